@@ -1,0 +1,1 @@
+"""contarm_bringup: default configuration, run recording, and the graph runner."""

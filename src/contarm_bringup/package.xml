@@ -1,0 +1,25 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>contarm_bringup</name>
+  <version>0.1.0</version>
+  <description>Bring-up of the contarm graph: default configs, recorder_node (rosbag2/MCAP recording of the graph's topics) and the graph runner.</description>
+  <maintainer email="maintainers@contarm.dev">contarm maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>contarm_interfaces</exec_depend>
+  <!-- rosbags (pure-Python rosbag2 writer/reader) has no rosdistro key yet:
+       the key comes from rosdep/contarm.yaml in this repository (see README). -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,27 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "contarm_bringup"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="contarm maintainers",
+    maintainer_email="maintainers@contarm.dev",
+    description="Bring-up of the contarm graph: configs, recorder_node, graph runner.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "recorder_node = contarm_bringup.recorder_node:main",
+        ],
+    },
+)

@@ -1,0 +1,219 @@
+"""Topic-level test harness: real node processes over real DDS.
+
+ros2 launch / launch_testing are not installable here, so tests start the
+installed node executables as processes themselves (`NodeProcess`), and talk
+to them from an rclpy node in the test process (`GraphProbe`). Every wait has
+a timeout and polls a condition; nothing sleeps a fixed time.
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+
+class HarnessTimeout(AssertionError):
+    """A condition a test waited for did not come true in time."""
+
+
+def find_executable(package: str, executable: str) -> Path:
+    """Where `ros2 run <package> <executable>` would look: <prefix>/lib/<package>/<executable>."""
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        candidate = Path(prefix) / "lib" / package / executable
+        if prefix and candidate.is_file() and os.access(candidate, os.X_OK):
+            return candidate
+    raise FileNotFoundError(
+        f"no executable {executable!r} of package {package!r} on AMENT_PREFIX_PATH (did `make setup` run?)")
+
+
+def ros_args(params: dict[str, object] | None = None, remaps: dict[str, str] | None = None,
+             name: str | None = None) -> list[str]:
+    """The --ros-args part of a command line for parameters, remappings and a node name."""
+    args = ["--ros-args"]
+    for key, value in (params or {}).items():
+        args += ["-p", f"{key}:={_param_text(value)}"]
+    for source, target in (remaps or {}).items():
+        args += ["-r", f"{source}:={target}"]
+    if name:
+        args += ["-r", f"__node:={name}"]
+    return args
+
+
+def _param_text(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_param_text(v) if not isinstance(v, str) else repr(v) for v in value) + "]"
+    return str(value)
+
+
+class NodeProcess:
+    """One node (or any command) running as its own process, its output in a log file."""
+
+    def __init__(self, command: Sequence[str], label: str, log_dir: Path, env: dict[str, str] | None = None):
+        self.command = [str(c) for c in command]
+        self.label = label
+        self.log_path = log_dir / f"{label}.log"
+        self._log_file = open(self.log_path, "wb")
+        self.process = subprocess.Popen(
+            self.command, stdout=self._log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env=env, start_new_session=True)
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
+
+    @property
+    def running(self) -> bool:
+        return self.process.poll() is None
+
+    @property
+    def returncode(self) -> int | None:
+        return self.process.poll()
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def wait_for_log(self, pattern: str, timeout: float = 20.0) -> re.Match[str]:
+        """Wait until the output matches `pattern` (a regex); fail early if the process exits."""
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        while True:
+            match = regex.search(self.log())
+            if match:
+                return match
+            if not self.running:
+                raise HarnessTimeout(f"{self.label} exited (rc={self.returncode}) before logging /{pattern}/")
+            if time.monotonic() > deadline:
+                raise HarnessTimeout(f"{self.label} did not log /{pattern}/ within {timeout} s")
+            time.sleep(0.02)
+
+    def wait(self, timeout: float = 20.0) -> int:
+        try:
+            return self.process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            raise HarnessTimeout(f"{self.label} still running after {timeout} s") from None
+
+    def send_signal(self, sig: int) -> None:
+        if self.running:
+            self.process.send_signal(sig)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL the whole process group; return the exit code."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if not self.running:
+                break
+            self.process.send_signal(sig)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                continue
+        if self.running:
+            os.killpg(self.process.pid, signal.SIGKILL)
+            self.process.wait()
+        try:  # children left in the group
+            os.killpg(self.process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self._log_file.close()
+        return self.process.returncode
+
+
+class ProcessGroup:
+    """The processes one test started; all are stopped at the end of the test."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.processes: list[NodeProcess] = []
+
+    def start_node(self, package: str, executable: str, *args: str, params=None, remaps=None,
+                   name: str | None = None, label: str | None = None) -> NodeProcess:
+        command = [find_executable(package, executable), *args, *ros_args(params, remaps, name)]
+        return self.start(command, label or name or executable)
+
+    def start_script(self, script: Path, *args: str, params=None, remaps=None, name=None,
+                     label=None) -> NodeProcess:
+        command = [sys.executable, script, *args, *ros_args(params, remaps, name)]
+        return self.start(command, label or name or script.stem)
+
+    def start(self, command: Sequence[str], label: str) -> NodeProcess:
+        taken = {p.label for p in self.processes}
+        unique, n = label, 1
+        while unique in taken:
+            n += 1
+            unique = f"{label}-{n}"
+        process = NodeProcess(command, unique, self.log_dir)
+        self.processes.append(process)
+        return process
+
+    def stop_all(self) -> None:
+        for process in reversed(self.processes):
+            process.stop()
+
+    def logs(self) -> str:
+        parts = []
+        for process in self.processes:
+            parts.append(f"----- {process.label} (pid {process.pid}, rc {process.returncode}): "
+                         f"{' '.join(process.command)}\n{process.log()}")
+        return "\n".join(parts)
+
+
+class GraphProbe:
+    """An rclpy node in the test process, with waits that spin until a condition holds."""
+
+    def __init__(self, name: str = "test_probe") -> None:
+        self.node: Node = rclpy.create_node(name)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.01, max(0.0, end - time.monotonic())))
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > deadline:
+                raise HarnessTimeout(f"timed out after {timeout} s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def wait_for_subscribers(self, publisher, count: int = 1, timeout: float = 20.0) -> None:
+        self.spin_until(lambda: publisher.get_subscription_count() >= count, timeout,
+                        f"{count} subscriber(s) on {publisher.topic_name}")
+
+    def wait_for_publishers(self, topic: str, count: int = 1, timeout: float = 20.0) -> None:
+        self.spin_until(lambda: self.node.count_publishers(topic) >= count, timeout,
+                        f"{count} publisher(s) on {topic}")
+
+    def wait_for_service(self, client, timeout: float = 20.0) -> None:
+        self.spin_until(client.service_is_ready, timeout, f"service {client.srv_name}")
+
+    def call(self, client, request, timeout: float = 20.0):
+        future = client.call_async(request)
+        self.spin_until(future.done, timeout, f"a response from {client.srv_name}")
+        return future.result()
+
+    def collector(self, msg_type, topic: str, qos: QoSProfile | int = 100) -> list:
+        """Subscribe and return the list the messages are appended to."""
+        received: list = []
+        self.node.create_subscription(msg_type, topic, received.append, qos)
+        return received
+
+
+def reliable(depth: int = 1000) -> QoSProfile:
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
