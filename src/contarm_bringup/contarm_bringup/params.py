@@ -10,7 +10,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, Union
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterUninitializedException
+from rclpy.exceptions import InvalidParameterValueException, ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -62,6 +62,10 @@ def declare_validated(node: Node, spec: Mapping[str, tuple[Any, str, Validator]]
             value = node.get_parameter(name).value
         except ParameterUninitializedException:
             value = []  # an EmptyArray parameter nobody set
+        except InvalidParameterValueException:
+            if isinstance(validator, tuple):  # rclpy enforced the descriptor's range
+                raise ParameterError(f"parameter '{name}': must be within [{validator[0]}, {validator[1]}]") from None
+            raise ParameterError(f"parameter '{name}': invalid value") from None
         except Exception as error:  # rclpy raises several types for an override of the wrong type
             raise ParameterError(f"parameter '{name}': {error}") from None
         if isinstance(value, (list, tuple)) or type(value).__name__ == "array":
