@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pytest
 import rclpy
+from rclpy.context import Context
 from rclpy.parameter import Parameter
 
 from contarm_bringup.params import EMPTY_STRINGS, ParameterError, declare_validated
@@ -18,19 +19,21 @@ SPEC = {
 
 @pytest.fixture
 def make_node():
-    rclpy.init()
+    context = Context()  # its own context: other tests may hold the default one
+    rclpy.init(context=context)
     nodes = []
 
     def make(**overrides):
         node = rclpy.create_node(
-            "params_test", parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+            "params_test", context=context,
+            parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
         nodes.append(node)
         return node
 
     yield make
     for node in nodes:
         node.destroy_node()
-    rclpy.shutdown()
+    rclpy.shutdown(context=context)
 
 
 def test_defaults_and_descriptors(make_node):
