@@ -64,7 +64,7 @@ def test_pip_only_rosdep_keys_are_defined_in_our_rosdep_file():
 def test_console_scripts_are_installed_where_ros2_run_looks(package_dir):
     setup_py = (package_dir / "setup.py").read_text()
     tree = ast.parse(setup_py)
-    scripts = [ast.literal_eval(n) for n in ast.walk(tree)
+    scripts = [n.value for n in ast.walk(tree)
                if isinstance(n, ast.Constant) and isinstance(n.value, str) and " = " in n.value]
     assert scripts, "no console_scripts declared"
     for entry in scripts:
