@@ -35,16 +35,23 @@ EMPTY_DOUBLES = EmptyArray(Parameter.Type.DOUBLE_ARRAY)
 EMPTY_INTEGERS = EmptyArray(Parameter.Type.INTEGER_ARRAY)
 
 
-def declare_validated(node: Node, spec: Mapping[str, tuple[Any, str, Validator]]) -> dict[str, Any]:
-    """Declare read-only parameters and return their validated values.
+DYNAMIC = True  # 4th element of a spec entry: the parameter may change at run time
 
-    `spec` maps name -> (default, description, validator); an array parameter
-    that starts empty gives EMPTY_STRINGS (or EMPTY_DOUBLES, ...) as default.
-    Raises ParameterError naming the first parameter that is wrong.
+
+def declare_validated(node: Node, spec: Mapping[str, tuple]) -> dict[str, Any]:
+    """Declare parameters and return their validated values.
+
+    `spec` maps name -> (default, description, validator[, DYNAMIC]); parameters
+    are read-only unless marked DYNAMIC (the node then validates changes in its
+    own on-set-parameters callback). An array parameter that starts empty gives
+    EMPTY_STRINGS (or EMPTY_DOUBLES, ...) as default. Raises ParameterError
+    naming the first parameter that is wrong.
     """
     values: dict[str, Any] = {}
-    for name, (default, description, validator) in spec.items():
-        descriptor = ParameterDescriptor(description=description, read_only=True)
+    for name, entry in spec.items():
+        default, description, validator = entry[:3]
+        dynamic = len(entry) > 3 and bool(entry[3])
+        descriptor = ParameterDescriptor(description=description, read_only=not dynamic)
         if isinstance(validator, tuple):
             low, high = validator
             if isinstance(default, int) and not isinstance(default, bool):

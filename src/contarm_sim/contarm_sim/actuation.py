@@ -1,0 +1,169 @@
+"""Actuation: servo model, actuator lag, least-tension moment distribution, excitation."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from contarm_sim.config import AX12_RANGE_RAD, AX12_TICKS, SERVO_HOME_TICKS, ArmConfig
+
+RAD_PER_TICK = AX12_RANGE_RAD / AX12_TICKS
+
+
+class ServoModel:
+    """AX-12 spool with a spring in series: servo position <-> tendon tension.
+
+    tension = pretension + k * r_spool * (theta - theta_home), theta = ticks * 300deg/1023,
+    with the tendon going slack (0 N) below zero. The tendon path-length change
+    caused by bending is neglected: this is the ideal spool-and-spring map, not
+    the arm's coupled equilibrium.
+    """
+
+    def __init__(self, config: ArmConfig) -> None:
+        act = config.actuation
+        self.pretension = act.pretension
+        self.newton_per_rad = act.tendon_stiffness * act.spool_radius  # N per rad of spool
+        self.n = config.n_tendons
+
+    @staticmethod
+    def ticks_to_rad(ticks) -> np.ndarray:
+        """Servo angle from home [rad]."""
+        return (np.asarray(ticks, float) - SERVO_HOME_TICKS) * RAD_PER_TICK
+
+    @staticmethod
+    def rad_to_ticks(angle) -> np.ndarray:
+        return np.asarray(angle, float) / RAD_PER_TICK + SERVO_HOME_TICKS
+
+    def tensions(self, ticks) -> np.ndarray:
+        ticks = np.asarray(ticks, float)
+        if ticks.shape != (self.n,):
+            raise ValueError(f"expected {self.n} servo positions, got {ticks.size}")
+        if not np.all(np.isfinite(ticks)) or np.any(ticks < 0) or np.any(ticks > AX12_TICKS):
+            raise ValueError(f"servo positions must be within [0, {AX12_TICKS:g}] ticks: {ticks.tolist()}")
+        return np.maximum(0.0, self.pretension + self.newton_per_rad * self.ticks_to_rad(ticks))
+
+    def positions(self, tensions) -> np.ndarray:
+        """Servo positions [ticks] that give these tensions (inverse of `tensions`)."""
+        tensions = np.asarray(tensions, float)
+        return self.rad_to_ticks((tensions - self.pretension) / self.newton_per_rad)
+
+
+class ActuatorLag:
+    """First-order lag of the applied tensions: T dx/dt = u - x, discretised exactly
+    for a command held over each sample (x += (1 - exp(-dt/T)) (u - x))."""
+
+    def __init__(self, time_constant: float, initial) -> None:
+        if time_constant < 0:
+            raise ValueError("time_constant must be >= 0")
+        self.time_constant = float(time_constant)
+        self.state = np.array(initial, float)
+
+    def step(self, command, dt: float) -> np.ndarray:
+        command = np.asarray(command, float)
+        if self.time_constant == 0.0:
+            self.state = command.copy()
+        else:
+            self.state = self.state + (1.0 - math.exp(-dt / self.time_constant)) * (command - self.state)
+        return self.state.copy()
+
+
+class MomentDistributor:
+    """Least-total-tension tendon tensions for a desired bending moment, per section.
+
+    A section's tendons (all ending at its end, at body-frame points r_i) produce
+    the bending moment b = sum_i tau_i (e3 x r_i) (in-plane, 2 components). Among
+    all tensions within [pretension, tension_max] giving b, the one with the least
+    total tension is unique when the section's tendons surround the backbone:
+    tensions = particular + c * null vector, with the slackest tendon at pretension.
+    """
+
+    def __init__(self, config: ArmConfig) -> None:
+        act = config.actuation
+        self.low, self.high = act.pretension, act.tension_max
+        self.sections = []
+        for j in range(len(config.section_lengths)):
+            idx = config.tendons_of_section(j)
+            if len(idx) < 3:
+                raise ValueError(f"section {j + 1} has {len(idx)} tendons; at least 3 are needed to "
+                                 "bend it in every direction")
+            A = np.array([np.cross([0.0, 0.0, 1.0], config.tendons[i].position)[:2] for i in idx]).T  # 2 x n
+            if np.linalg.matrix_rank(A) < 2:
+                raise ValueError(f"section {j + 1}: its tendons cannot bend it in every direction")
+            null = np.linalg.svd(A)[2][2:].T  # n x (n-2)
+            if null.shape[1] != 1:
+                raise ValueError(f"section {j + 1}: least-tension distribution needs exactly 3 tendons")
+            n = null[:, 0] * np.sign(null[:, 0].sum())
+            if np.any(n <= 1e-12):
+                raise ValueError(f"section {j + 1}: its tendons do not surround the backbone")
+            self.sections.append((idx, np.linalg.pinv(A), n))
+        self.n_tendons = config.n_tendons
+        self.max_moment = np.array([self._max_moment(j) for j in range(len(self.sections))])
+
+    def tensions(self, moments) -> np.ndarray:
+        """moments: (n_sections, 2) desired bending moments [N m] -> tensions (n_tendons,).
+
+        Raises ValueError if a moment needs more than tension_max."""
+        moments = np.asarray(moments, float).reshape(len(self.sections), 2)
+        out = np.empty(self.n_tendons)
+        for (idx, pinv, n), b in zip(self.sections, moments):
+            particular = pinv @ b
+            c = np.max((self.low - particular) / n)
+            tau = particular + c * n
+            if np.any(tau > self.high + 1e-9):
+                raise ValueError(f"moment {b.tolist()} N m needs {tau.max():.4g} N > tension_max")
+            out[idx] = np.clip(tau, self.low, self.high)
+        return out
+
+    def _max_moment(self, j: int) -> float:
+        """Largest |b| reachable in every direction within the tension limits."""
+        idx, pinv, n = self.sections[j]
+        worst = math.inf
+        for phi in np.linspace(0, 2 * math.pi, 721)[:-1]:
+            unit = np.array([math.cos(phi), math.sin(phi)])
+            particular = pinv @ unit
+            excess = particular - np.min(particular / n) * n  # tensions above pretension per unit moment
+            worst = min(worst, (self.high - self.low) / np.max(excess))
+        return worst
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """Sum-of-sines excitation of every section's bending moment (paper Sec. 2).
+
+    Each section's moment components b_x, b_y are sums of `n_sines` sines with
+    frequencies drawn in [f_min, f_max] Hz and random phases; the whole signal is
+    scaled so that |b| peaks at `amplitude` x the section's reachable moment, and
+    distributed over the tendons with the least total tension.
+    """
+
+    n_sines: int = 4
+    f_min: float = 0.01      # Hz
+    f_max: float = 1.0       # Hz
+    amplitude: float = 0.9   # of the largest moment reachable in every direction
+
+    def __post_init__(self) -> None:
+        if self.n_sines < 1:
+            raise ValueError("n_sines must be >= 1")
+        if not 0 < self.f_min <= self.f_max:
+            raise ValueError("need 0 < f_min <= f_max")
+        if not 0 < self.amplitude <= 1:
+            raise ValueError("amplitude must be in (0, 1]")
+
+    def moments(self, distributor: MomentDistributor, t: np.ndarray, seed: int) -> np.ndarray:
+        """(len(t), n_sections, 2) bending moments [N m]."""
+        rng = np.random.default_rng(seed)
+        n_sections = len(distributor.sections)
+        freq = rng.uniform(self.f_min, self.f_max, (n_sections, 2, self.n_sines))
+        phase = rng.uniform(0, 2 * math.pi, (n_sections, 2, self.n_sines))
+        weight = rng.uniform(0.5, 1.0, (n_sections, 2, self.n_sines))
+        arg = 2 * math.pi * freq[None] * np.asarray(t)[:, None, None, None] + phase[None]
+        b = np.sum(weight[None] * np.sin(arg), axis=-1)  # (N, sections, 2)
+        peak = np.max(np.linalg.norm(b, axis=-1), axis=0)  # per section
+        scale = self.amplitude * distributor.max_moment / np.maximum(peak, 1e-12)
+        return b * scale[None, :, None]
+
+    def tensions(self, distributor: MomentDistributor, t: np.ndarray, seed: int) -> np.ndarray:
+        """(len(t), n_tendons) tension commands [N], within the limits."""
+        b = self.moments(distributor, t, seed)
+        return np.array([distributor.tensions(sample) for sample in b])

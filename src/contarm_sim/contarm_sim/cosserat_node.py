@@ -1,0 +1,238 @@
+"""cosserat_node: the simulated arm, a stand-in for roboarm_node.
+
+    ros2 run contarm_sim cosserat_node --ros-args -p config:=roboarm
+    cosserat_node --ros-args -p rate:=33.3 -p noise_std:=0.0005
+
+Subscribes `tendon_command` (contarm_interfaces/TendonCommand, tension mode, or
+servo-position mode through the config's servo model). At `rate` it advances
+the actuator lag, solves the static shape (warm-started) and publishes
+`ee_position` (geometry_msgs/PointStamped, with optional Gaussian noise),
+`actuator_state` (sensor_msgs/JointState: servo angle [rad], tension [N]) and
+`backbone` (nav_msgs/Path, base, spacers and tip). A bad command is rejected
+with a logged reason and an ArmEvent on `events`; a solver failure keeps the
+last good state. `tip_mass`, `tip_force` and `noise_std` can be changed at run
+time (`ros2 param set`).
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+import rclpy
+from contarm_interfaces.msg import ArmEvent, TendonCommand
+from geometry_msgs.msg import PointStamped, PoseStamped
+from nav_msgs.msg import Path
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from contarm_bringup.params import DYNAMIC, ParameterError, declare_validated
+from contarm_sim.actuation import ActuatorLag, ServoModel
+from contarm_sim.config import ConfigError, load_config
+from contarm_sim.solver import ConvergenceError, Loads, StaticSolver
+
+
+def _rotation_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix (Shepperd's method)."""
+    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    if trace > 0:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        return ((R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s)
+    i = int(np.argmax(np.diag(R)))
+    j, k = (i + 1) % 3, (i + 2) % 3
+    s = 2.0 * math.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+    q = [0.0, 0.0, 0.0]
+    q[i] = 0.25 * s
+    q[j] = (R[j, i] + R[i, j]) / s
+    q[k] = (R[k, i] + R[i, k]) / s
+    w = (R[k, j] - R[j, k]) / s
+    return q[0], q[1], q[2], w
+
+
+class CommandError(ValueError):
+    """A TendonCommand that cannot be applied."""
+
+
+def command_tensions(msg: TendonCommand, names: list[str], config, servo: ServoModel) -> np.ndarray:
+    """Validated tensions [N] in config order from a TendonCommand; raises CommandError."""
+    values = np.asarray(msg.values, float)
+    if len(values) != len(names):
+        raise CommandError(f"expected {len(names)} values ({', '.join(names)}), got {len(values)}")
+    if msg.names:
+        if sorted(msg.names) != sorted(names) or len(set(msg.names)) != len(msg.names):
+            raise CommandError(f"names {list(msg.names)} are not the arm's tendons {names}")
+        order = {name: k for k, name in enumerate(msg.names)}
+        values = values[[order[name] for name in names]]
+    if not np.all(np.isfinite(values)):
+        raise CommandError(f"values not finite: {values.tolist()}")
+    if msg.mode == TendonCommand.MODE_TENSION:
+        tensions = values
+    elif msg.mode == TendonCommand.MODE_SERVO_POSITION:
+        try:
+            tensions = servo.tensions(values)
+        except ValueError as error:
+            raise CommandError(str(error)) from None
+    else:
+        raise CommandError(f"unknown mode {msg.mode}")
+    try:
+        return config.check_tensions(tensions)
+    except ValueError as error:
+        raise CommandError(str(error)) from None
+
+
+class CosseratNode(Node):
+    def __init__(self) -> None:
+        super().__init__("cosserat")
+        p = declare_validated(self, {
+            "config": ("roboarm", "arm configuration: a YAML path or a shipped name", None),
+            "rate": (33.3, "publishing and simulation rate [Hz]", (0.1, 1000.0)),
+            "noise_std": (0.0, "std of Gaussian noise added to ee_position [m]", (0.0, 0.1), DYNAMIC),
+            "tip_mass": (0.0, "mass carried at the tip [kg]", (0.0, 1.0), DYNAMIC),
+            "tip_force": ([0.0, 0.0, 0.0], "dead tip force in contarm_base [N]",
+                          lambda v: (len(v) == 3 and all(math.isfinite(x) for x in v)) or "need 3 finite numbers",
+                          DYNAMIC),
+            "gravity": (True, "apply the config's gravity", None),
+            "time_constant": (-1.0, "actuator lag [s]; -1 = the config's, 0 = none", (-1.0, 100.0)),
+            "integration_step": (0.015, "largest integration step of the rod solver [m]", (1e-4, 0.1)),
+            "seed": (0, "seed of the output noise", (0, 2 ** 31 - 1)),
+            "frame_id": ("contarm_base", "frame of the published positions", lambda v: bool(v) or "empty"),
+        })
+        try:
+            self.config = load_config(p["config"])
+        except ConfigError as error:
+            raise ParameterError(f"parameter 'config': {error}") from None
+        self.names = self.config.tendon_names
+        self.servo = ServoModel(self.config)
+        self.solver = StaticSolver(self.config, step=p["integration_step"])
+        tc = self.config.actuation.time_constant if p["time_constant"] < 0 else p["time_constant"]
+        pre = self.config.actuation.pretension
+        self.lag = ActuatorLag(tc, np.full(len(self.names), pre))
+        self.commanded = np.full(len(self.names), pre)
+        self.dt = 1.0 / p["rate"]
+        self.gravity = p["gravity"]
+        self.frame_id = p["frame_id"]
+        self.noise_std = p["noise_std"]
+        self.tip_mass = p["tip_mass"]
+        self.tip_force = np.array(p["tip_force"], float)
+        self.rng = np.random.default_rng(p["seed"])
+        self.solution = self.solver.solve(self._loads(self.lag.state))
+        self.add_on_set_parameters_callback(self._on_parameters)
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.ee_pub = self.create_publisher(PointStamped, "ee_position", reliable)
+        self.state_pub = self.create_publisher(JointState, "actuator_state", reliable)
+        self.backbone_pub = self.create_publisher(Path, "backbone", reliable)
+        self.event_pub = self.create_publisher(ArmEvent, "events", reliable)
+        self.create_subscription(TendonCommand, "tendon_command", self._on_command, reliable)
+        self.timer = self.create_timer(self.dt, self._tick)
+        self.get_logger().info(
+            f"simulating {self.config.name} ({len(self.names)} tendons, L = {self.config.length:.3f} m) "
+            f"at {p['rate']:g} Hz, lag {tc:g} s")
+
+    def _loads(self, tensions) -> Loads:
+        return Loads(np.asarray(tensions, float), self.tip_force.copy(), np.zeros(3), self.tip_mass, self.gravity)
+
+    def _on_parameters(self, params) -> SetParametersResult:
+        updates = {}
+        for param in params:
+            if param.name == "tip_mass":
+                if not (isinstance(param.value, float) and 0.0 <= param.value <= 1.0):
+                    return SetParametersResult(successful=False, reason="tip_mass must be within [0, 1] kg")
+                updates["tip_mass"] = param.value
+            elif param.name == "noise_std":
+                if not (isinstance(param.value, float) and 0.0 <= param.value <= 0.1):
+                    return SetParametersResult(successful=False, reason="noise_std must be within [0, 0.1] m")
+                updates["noise_std"] = param.value
+            elif param.name == "tip_force":
+                value = list(param.value) if param.value is not None else []
+                if len(value) != 3 or not all(isinstance(v, float) and math.isfinite(v) for v in value):
+                    return SetParametersResult(successful=False, reason="tip_force needs 3 finite numbers [N]")
+                updates["tip_force"] = np.array(value, float)
+            else:
+                return SetParametersResult(successful=False, reason=f"{param.name} is read-only")
+        for name, value in updates.items():
+            setattr(self, name, value)
+            self.get_logger().info(f"{name} set to {value}")
+        return SetParametersResult(successful=True)
+
+    def _event(self, kind: int, severity: int, message: str, values=()) -> None:
+        event = ArmEvent(kind=kind, severity=severity, source=self.get_fully_qualified_name(),
+                         message=message, values=[float(v) for v in values])
+        event.header.stamp = self.get_clock().now().to_msg()
+        self.event_pub.publish(event)
+
+    def _on_command(self, msg: TendonCommand) -> None:
+        try:
+            self.commanded = command_tensions(msg, self.names, self.config, self.servo)
+        except CommandError as error:
+            self.get_logger().warning(f"rejected tendon_command: {error}")
+            self._event(ArmEvent.KIND_COMMAND_REFUSED, ArmEvent.SEVERITY_WARN, f"rejected tendon_command: {error}")
+
+    def _tick(self) -> None:
+        previous = self.lag.state.copy()
+        applied = self.lag.step(self.commanded, self.dt)
+        try:
+            self.solution = self.solver.solve(self._loads(applied))
+        except (ConvergenceError, ValueError) as error:
+            self.lag.state = previous  # keep the last good state
+            self.get_logger().error(f"solver failed, keeping the last shape: {error}")
+            self._event(ArmEvent.KIND_INFO, ArmEvent.SEVERITY_ERROR, f"solver failed: {error}")
+        self._publish()
+
+    def _publish(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        tip = self.solution.tip_position
+        if self.noise_std > 0:
+            tip = tip + self.rng.normal(0.0, self.noise_std, 3)
+        point = PointStamped()
+        point.header.stamp = stamp
+        point.header.frame_id = self.frame_id
+        point.point.x, point.point.y, point.point.z = (float(v) for v in tip)
+        self.ee_pub.publish(point)
+
+        tensions = self.solution.loads.tensions
+        state = JointState(name=self.names,
+                           position=self.servo.ticks_to_rad(self.servo.positions(tensions)).tolist(),
+                           effort=tensions.tolist())
+        state.header.stamp = stamp
+        self.state_pub.publish(state)
+
+        shape = Path()
+        shape.header.stamp = stamp
+        shape.header.frame_id = self.frame_id
+        rows = np.concatenate([[0], self.solution.spacer_index])
+        for row in rows:
+            pose = PoseStamped()
+            pose.header = shape.header
+            x, y, z = (float(v) for v in self.solution.positions[row])
+            pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = x, y, z
+            qx, qy, qz, qw = _rotation_to_quaternion(self.solution.rotations[row])
+            pose.pose.orientation.x, pose.pose.orientation.y = qx, qy
+            pose.pose.orientation.z, pose.pose.orientation.w = qz, qw
+            shape.poses.append(pose)
+        self.backbone_pub.publish(shape)
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    try:
+        node = CosseratNode()
+    except (ParameterError, ConvergenceError) as error:
+        print(f"cosserat_node: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,259 @@
+"""datagen: identification data from the simulator (the paper's excitation protocol).
+
+    datagen --config roboarm --samples 6000 --dt 0.03 --seed 1 --out runs/data.npz
+    datagen ... --bag runs/data_bag --workers 2
+
+Per section, a sum-of-sines bending moment, distributed over the section's
+tendons with the least total tension (the slackest at pre-tension), so that an
+inverse model has one answer; the commanded tensions pass a first-order
+actuator lag (the config's time constant) and the arm's static shape is solved
+for the applied tensions at every sample. Writes the dataset file of DESIGN.md
+(t, u = commanded tensions [N], y = tip position [m], meta JSON) plus
+u_applied (the lagged tensions). Deterministic for a seed (and a worker count).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from contarm_sim.actuation import ActuatorLag, Excitation, MomentDistributor
+from contarm_sim.config import ArmConfig, ConfigError, load_config
+from contarm_sim.solver import ConvergenceError, Loads, StaticSolver
+
+CHUNK = 100  # samples per work item (progress granularity)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):
+        print(f"{self.prog}: {message}", file=sys.stderr)
+        sys.exit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="datagen", description="Identification data from the Cosserat-rod simulator.")
+    p.add_argument("--config", required=True, help="arm YAML file, or a shipped name (roboarm)")
+    p.add_argument("--samples", type=int, required=True, help="number of samples N")
+    p.add_argument("--dt", type=float, default=0.03, help="sample time [s] (paper: 0.03)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the excitation")
+    p.add_argument("--out", required=True, help="dataset file to write (.npz)")
+    p.add_argument("--bag", help="also write the run as a rosbag2 bag (MCAP) into this new directory")
+    p.add_argument("--workers", type=int, default=1, help="processes solving in parallel")
+    p.add_argument("--sines", type=int, default=4, help="sines per moment component")
+    p.add_argument("--f-min", type=float, default=0.01, help="lowest excitation frequency [Hz]")
+    p.add_argument("--f-max", type=float, default=1.0, help="highest excitation frequency [Hz]")
+    p.add_argument("--amplitude", type=float, default=0.9,
+                   help="peak moment as a fraction of the largest reachable in every direction")
+    p.add_argument("--time-constant", type=float, help="actuator lag [s] (default: the config's)")
+    p.add_argument("--no-gravity", action="store_true", help="switch gravity off")
+    p.add_argument("--tip-mass", type=float, default=0.0, help="carried tip mass [kg]")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def excitation_tensions(config: ArmConfig, t: np.ndarray, seed: int, excitation: Excitation) -> np.ndarray:
+    return excitation.tensions(MomentDistributor(config), t, seed)
+
+
+def applied_tensions(commands: np.ndarray, dt: float, time_constant: float, pretension: float) -> np.ndarray:
+    """Commanded -> applied tensions through the first-order lag, from rest (pre-tension)."""
+    lag = ActuatorLag(time_constant, np.full(commands.shape[1], pretension))
+    return np.array([lag.step(c, dt) for c in commands])
+
+
+_worker_solver: StaticSolver | None = None
+
+
+def _init_worker(config_path: str) -> None:
+    global _worker_solver
+    _worker_solver = StaticSolver(load_config(config_path))
+
+
+def _solve_chunk(args) -> tuple[int, np.ndarray, list]:
+    """Solve a contiguous chunk of samples, warm-started along the chunk."""
+    start, tensions, gravity, tip_mass, with_backbone = args
+    solver = _worker_solver
+    tips = np.empty((len(tensions), 3))
+    backbones = []
+    for k, tau in enumerate(tensions):
+        solution = solver.solve(Loads(tau, tip_mass=tip_mass, gravity=gravity))
+        tips[k] = solution.tip_position
+        if with_backbone:
+            backbones.append(solution.positions[np.concatenate([[0], solution.spacer_index])].copy())
+    return start, tips, backbones
+
+
+def generate(config: ArmConfig, samples: int, dt: float, seed: int, excitation: Excitation,
+             time_constant: float, gravity: bool = True, tip_mass: float = 0.0, workers: int = 1,
+             with_backbone: bool = False, progress=None):
+    """Returns (t, commands, applied, tips, backbones)."""
+    t = np.arange(samples) * dt
+    commands = excitation_tensions(config, t, seed, excitation)
+    applied = applied_tensions(commands, dt, time_constant, config.actuation.pretension)
+    items = [(s, applied[s:s + CHUNK], gravity, tip_mass, with_backbone) for s in range(0, samples, CHUNK)]
+    tips = np.empty((samples, 3))
+    backbones: list = [None] * samples
+    done = 0
+
+    def collect(result):
+        nonlocal done
+        start, chunk_tips, chunk_backbones = result
+        tips[start:start + len(chunk_tips)] = chunk_tips
+        for k, b in enumerate(chunk_backbones):
+            backbones[start + k] = b
+        done += len(chunk_tips)
+        if progress:
+            progress(done, samples)
+
+    if workers <= 1:
+        _init_worker(config.path)
+        for item in items:
+            collect(_solve_chunk(item))
+    else:
+        # each chunk starts cold in its worker: results do not depend on scheduling
+        with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(config.path,)) as pool:
+            for result in pool.map(_solve_chunk, items):
+                collect(result)
+    return t, commands, applied, tips, backbones
+
+
+def _progress_bar(quiet: bool):
+    if quiet:
+        return None
+    from tqdm import tqdm
+
+    bar = tqdm(total=None, unit="sample", desc="datagen", file=sys.stderr, smoothing=0.1)
+
+    def update(done, total):
+        if bar.total is None:
+            bar.total = total
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    return update
+
+
+def write_bag(path: Path, config: ArmConfig, t, commands, applied, tips, backbones) -> None:
+    """The run as the graph would have recorded it: tendon_command, actuator_state, ee_position, backbone."""
+    from builtin_interfaces.msg import Time
+    from contarm_bringup.recording import BagRecorder
+    from contarm_interfaces.msg import TendonCommand
+    from geometry_msgs.msg import PointStamped, PoseStamped
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from contarm_sim.actuation import ServoModel
+
+    servo = ServoModel(config)
+    names = config.tendon_names
+    with BagRecorder(path) as bag:
+        bag.add_topic("/tendon_command", "contarm_interfaces/msg/TendonCommand")
+        bag.add_topic("/actuator_state", "sensor_msgs/msg/JointState")
+        bag.add_topic("/ee_position", "geometry_msgs/msg/PointStamped")
+        bag.add_topic("/backbone", "nav_msgs/msg/Path")
+        for k, tk in enumerate(t):
+            ns = int(round(tk * 1e9))
+            stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+            command = TendonCommand(mode=TendonCommand.MODE_TENSION, names=names, values=commands[k].tolist())
+            command.header.stamp = stamp
+            state = JointState(name=names, position=servo.ticks_to_rad(servo.positions(applied[k])).tolist(),
+                               effort=applied[k].tolist())
+            state.header.stamp = stamp
+            state.header.frame_id = "contarm_base"
+            point = PointStamped()
+            point.header.stamp = stamp
+            point.header.frame_id = "contarm_base"
+            point.point.x, point.point.y, point.point.z = (float(v) for v in tips[k])
+            bag.write("/tendon_command", serialize_message(command), ns)
+            bag.write("/actuator_state", serialize_message(state), ns)
+            bag.write("/ee_position", serialize_message(point), ns)
+            if backbones[k] is not None:
+                shape = PathMsg()
+                shape.header.stamp = stamp
+                shape.header.frame_id = "contarm_base"
+                for p in backbones[k]:
+                    pose = PoseStamped()
+                    pose.header = shape.header
+                    pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (float(v) for v in p)
+                    pose.pose.orientation.w = 1.0
+                    shape.poses.append(pose)
+                bag.write("/backbone", serialize_message(shape), ns)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.samples < 1:
+            raise ValueError("--samples must be >= 1")
+        if not (math.isfinite(args.dt) and args.dt > 0):
+            raise ValueError("--dt must be > 0")
+        if args.workers < 1:
+            raise ValueError("--workers must be >= 1")
+        if not (math.isfinite(args.tip_mass) and args.tip_mass >= 0):
+            raise ValueError("--tip-mass must be >= 0")
+        config = load_config(args.config)
+        excitation = Excitation(args.sines, args.f_min, args.f_max, args.amplitude)
+        time_constant = config.actuation.time_constant if args.time_constant is None else args.time_constant
+        if not (math.isfinite(time_constant) and time_constant >= 0):
+            raise ValueError("--time-constant must be >= 0")
+        out = Path(args.out)
+        if out.suffix != ".npz":
+            raise ValueError(f"--out must end in .npz: {out}")
+        if not out.parent.is_dir():
+            raise ValueError(f"the directory of --out does not exist: {out.parent}")
+        bag = Path(args.bag) if args.bag else None
+        if bag is not None and bag.exists():
+            raise ValueError(f"--bag {bag} exists; refusing to overwrite it")
+    except (ValueError, ConfigError) as error:
+        print(f"datagen: {error}", file=sys.stderr)
+        return 2
+    started = time.perf_counter()
+    try:
+        t, commands, applied, tips, backbones = generate(
+            config, args.samples, args.dt, args.seed, excitation, time_constant,
+            gravity=not args.no_gravity, tip_mass=args.tip_mass, workers=args.workers,
+            with_backbone=bag is not None, progress=_progress_bar(args.quiet))
+    except (ConvergenceError, ValueError) as error:
+        print(f"datagen: {error}", file=sys.stderr)
+        return 2
+    elapsed = time.perf_counter() - started
+    meta = {
+        "dt": args.dt,
+        "actuation_mode": "tension",
+        "input_names": config.tendon_names,
+        "output_names": ["x", "y", "z"],
+        "input_unit": "N",
+        "output_unit": "m",
+        "arm_length": config.length,
+        "source": "contarm_sim datagen",
+        "config_name": config.name,
+        "config_path": config.path,
+        "config": config.source,
+        "seed": args.seed,
+        "samples": args.samples,
+        "excitation": {"kind": "sum_of_sines_moment_least_tension", "sines": args.sines, "f_min": args.f_min,
+                       "f_max": args.f_max, "amplitude": args.amplitude},
+        "time_constant": time_constant,
+        "gravity": not args.no_gravity,
+        "tip_mass": args.tip_mass,
+        "solve_seconds": round(elapsed, 3),
+    }
+    np.savez(out, t=t, u=commands, y=tips, u_applied=applied, meta=json.dumps(meta))
+    if bag is not None:
+        write_bag(bag, config, t, commands, applied, tips, backbones)
+    rate = args.samples / elapsed
+    print(f"datagen: {args.samples} samples in {elapsed:.1f} s ({rate:.0f}/s) -> {out}"
+          + (f" and {bag}" if bag else ""), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
