@@ -22,6 +22,7 @@ RESULTS_DIR = BENCH_DIR / "results"
 # name -> module in bench/ with run() -> dict of figures
 BENCHMARKS = {
     "ros_latency": "ros_latency",
+    "sim_speed": "sim_speed",
 }
 
 

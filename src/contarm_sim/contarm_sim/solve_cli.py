@@ -45,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-gravity", action="store_true", help="switch gravity off")
     parser.add_argument("--inextensible", action="store_true", help="no shear or extension (v = e3)")
     parser.add_argument("--step", type=_finite_float, default=0.015, help="largest integration step [m]")
+    parser.add_argument("--max-iterations", type=int, default=40, help="Newton iterations per load step")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--plot", metavar="FILE.png", help="draw the backbone in 3D into a PNG")
     return parser
@@ -114,7 +115,10 @@ def main(argv=None) -> int:
             raise ValueError("--tip-mass must be >= 0")
         if args.step <= 0:
             raise ValueError("--step must be > 0")
-        solver = StaticSolver(config, step=args.step, inextensible=args.inextensible)
+        if args.max_iterations < 1:
+            raise ValueError("--max-iterations must be >= 1")
+        solver = StaticSolver(config, step=args.step, inextensible=args.inextensible,
+                              max_iterations=args.max_iterations)
         loads = Loads(tensions, np.array(args.tip_force), np.array(args.tip_moment), args.tip_mass,
                       gravity=not args.no_gravity)
         solution = solver.solve(loads)

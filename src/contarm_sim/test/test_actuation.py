@@ -1,0 +1,78 @@
+"""Servo model, actuator lag, least-tension distribution and excitation."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from contarm_sim.actuation import ActuatorLag, Excitation, MomentDistributor, ServoModel
+from contarm_sim.config import load_config
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_config("roboarm")
+
+
+def test_servo_model_round_trip_and_limits(config):
+    servo = ServoModel(config)
+    assert np.allclose(servo.tensions([500.0] * 6), config.actuation.pretension)
+    tensions = np.array([0.05, 1.0, 2.0, 3.0, 4.0, 0.5])
+    assert np.allclose(servo.tensions(servo.positions(tensions)), tensions)
+    # k r per radian of spool: 200 N/m * 0.01 m = 2 N/rad, 300 deg over 1023 ticks
+    one_rad = 1023 / math.radians(300)
+    assert servo.tensions([500 + one_rad] * 6)[0] == pytest.approx(0.05 + 2.0)
+    assert servo.tensions([0.0] * 6)[0] == 0.0  # slack, never negative
+    with pytest.raises(ValueError, match="within"):
+        servo.tensions([1024.0] * 6)
+    with pytest.raises(ValueError, match="expected 6"):
+        servo.tensions([500.0])
+
+
+def test_first_order_lag():
+    lag = ActuatorLag(0.1, [0.0])
+    out = [lag.step([1.0], 0.03)[0] for _ in range(100)]
+    assert out[0] == pytest.approx(1 - math.exp(-0.3))
+    assert out[9] == pytest.approx(1 - math.exp(-3.0))
+    assert ActuatorLag(0.0, [0.0]).step([2.0], 0.03)[0] == 2.0
+
+
+def test_distribution_gives_the_moment_with_least_total_tension(config):
+    distributor = MomentDistributor(config)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        moments = rng.uniform(-1, 1, (2, 2)) * 0.5 * distributor.max_moment[:, None]
+        tensions = distributor.tensions(moments)
+        for j, (idx, _, _) in enumerate(distributor.sections):
+            tau = tensions[idx]
+            b = sum(t * np.cross([0, 0, 1.0], config.tendons[i].position)[:2] for t, i in zip(tau, idx))
+            assert np.allclose(b, moments[j], atol=1e-12)
+            assert tau.min() == pytest.approx(config.actuation.pretension)
+            # the linear program gives the same least total
+            A = np.array([np.cross([0, 0, 1.0], config.tendons[i].position)[:2] for i in idx]).T
+            lp = linprog(np.ones(3), A_eq=A, b_eq=moments[j],
+                         bounds=[(config.actuation.pretension, config.actuation.tension_max)] * 3)
+            assert tau.sum() == pytest.approx(lp.fun, rel=1e-9)
+
+
+def test_distribution_refuses_unreachable_moments(config):
+    distributor = MomentDistributor(config)
+    with pytest.raises(ValueError, match="tension_max"):
+        distributor.tensions([[1.0, 0.0], [0.0, 0.0]])
+
+
+def test_excitation_is_within_limits_and_deterministic(config):
+    distributor = MomentDistributor(config)
+    t = np.arange(2000) * 0.03
+    first = Excitation().tensions(distributor, t, seed=5)
+    assert first.shape == (2000, 6)
+    assert first.min() >= config.actuation.pretension - 1e-12
+    assert first.max() <= config.actuation.tension_max + 1e-12
+    assert np.array_equal(first, Excitation().tensions(distributor, t, seed=5))
+    assert not np.array_equal(first, Excitation().tensions(distributor, t, seed=6))
+    # it moves: every tendon spans much of its range
+    assert np.all(first.max(axis=0) - first.min(axis=0) > 1.0)
+    with pytest.raises(ValueError):
+        Excitation(amplitude=1.5)

@@ -1,0 +1,113 @@
+"""The solve and datagen executables, run as a user runs them (installed console scripts)."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from contarm_sim.config import load_config
+from contarm_sim.reference import ReferenceSolver
+from contarm_sim.solver import Loads, StaticSolver
+
+
+def executable(name: str) -> str:
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        path = Path(prefix) / "lib" / "contarm_sim" / name
+        if path.is_file():
+            return str(path)
+    raise FileNotFoundError(name)
+
+
+def run(name, *args):
+    return subprocess.run([executable(name), *map(str, args)], capture_output=True, text=True, timeout=300)
+
+
+def test_solve_json(tmp_path):
+    result = run("solve", "--config", "roboarm", "--tensions", 1.0, 0.05, 0.05, 0.05, 0.05, 0.5, "--json",
+                 "--plot", tmp_path / "shape.png")
+    assert result.returncode == 0, result.stderr
+    data = json.loads(result.stdout)
+    expected = StaticSolver(load_config("roboarm")).solve(Loads(np.array([1.0, 0.05, 0.05, 0.05, 0.05, 0.5])))
+    assert np.allclose(data["tip_position"], expected.tip_position, atol=1e-9)
+    assert np.array(data["tip_rotation"]).shape == (3, 3)
+    assert data["residual"] < 1e-7 and data["iterations"] >= 1
+    assert np.array(data["backbone"]).shape[1] == 3
+    assert (tmp_path / "shape.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("args, complaint", [
+    (["--tensions", 1, 1], "expected 6 values"),
+    (["--tensions", 1, 1, 1, 1, 1, "nan"], "not a finite number"),
+    (["--tensions", 1, 1, 1, 1, 1, 9], "outside the limits"),
+    (["--tensions", 1, 1, 1, 1, 1, 1, "--tip-force", 1, 2], "expected 3 argument"),
+])
+def test_solve_errors_are_one_line(args, complaint):
+    result = run("solve", "--config", "roboarm", *args)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and complaint in lines[0], result.stderr
+
+
+def test_solve_reports_non_convergence():
+    # a large sideways load with a budget of one Newton iteration per load step
+    result = run("solve", "--config", "roboarm", "--tensions", *[0.05] * 6, "--tip-force", 0.1, 0, 0,
+                 "--max-iterations", 1)
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and "did not converge" in result.stderr
+
+
+def test_datagen_writes_the_dataset_and_bag(tmp_path):
+    out, bag = tmp_path / "data.npz", tmp_path / "bag"
+    result = run("datagen", "--config", "roboarm", "--samples", 250, "--dt", 0.03, "--seed", 3,
+                 "--out", out, "--bag", bag, "--quiet")
+    assert result.returncode == 0, result.stderr
+    data = np.load(out)
+    assert data["t"].shape == (250,) and data["u"].shape == (250, 6) and data["y"].shape == (250, 3)
+    meta = json.loads(str(data["meta"]))
+    assert meta["dt"] == 0.03 and meta["actuation_mode"] == "tension"
+    assert meta["input_names"][0] == "s1_t1" and meta["output_names"] == ["x", "y", "z"]
+    assert meta["arm_length"] == pytest.approx(0.59) and "sections:" in meta["config"]
+    # the outputs are the static shapes of the lagged tensions
+    solver = StaticSolver(load_config("roboarm"))
+    for k in (0, 100, 249):
+        assert np.allclose(solver.solve(Loads(data["u_applied"][k])).tip_position, data["y"][k], atol=1e-7)
+    with AnyReader([bag]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert counts == {"/tendon_command": 250, "/actuator_state": 250, "/ee_position": 250, "/backbone": 250}
+        positions = [reader.deserialize(raw, c.msgtype).point for c, _, raw in reader.messages()
+                     if c.topic == "/ee_position"]
+    assert np.allclose([[p.x, p.y, p.z] for p in positions], data["y"])
+
+
+def test_datagen_is_deterministic_for_a_seed(tmp_path):
+    outs = []
+    for name, workers in (("a", 1), ("b", 1), ("c", 2)):
+        out = tmp_path / f"{name}.npz"
+        result = run("datagen", "--config", "roboarm_1section", "--samples", 300, "--seed", 9, "--out", out,
+                     "--workers", workers, "--quiet")
+        assert result.returncode == 0, result.stderr
+        outs.append(np.load(out))
+    assert np.array_equal(outs[0]["y"], outs[1]["y"]) and np.array_equal(outs[0]["u"], outs[1]["u"])
+    assert np.allclose(outs[0]["y"], outs[2]["y"], atol=1e-8)  # other workers: same within tolerance
+
+
+@pytest.mark.parametrize("args, complaint", [
+    (["--samples", 0], "--samples must be >= 1"),
+    (["--samples", 10, "--dt", -1], "--dt must be > 0"),
+    (["--samples", 10, "--amplitude", 2], "amplitude"),
+])
+def test_datagen_errors(tmp_path, args, complaint):
+    result = run("datagen", "--config", "roboarm", "--out", tmp_path / "x.npz", *args)
+    assert result.returncode == 2 and complaint in result.stderr
+
+
+def test_compiled_solver_agrees_with_the_plain_scipy_version():
+    config = load_config("roboarm_1section")
+    loads = Loads(np.array([1.0, 0.05, 0.3]))
+    reference_tip, _ = ReferenceSolver(config).solve(loads)
+    assert np.linalg.norm(StaticSolver(config).solve(loads).tip_position - reference_tip) < 1e-6

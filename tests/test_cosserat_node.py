@@ -1,0 +1,133 @@
+"""cosserat_node at the topic level: commands in, the core's solution out, bad input refused."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from contarm_interfaces.msg import ArmEvent, TendonCommand
+from contarm_sim.actuation import ServoModel
+from contarm_sim.config import load_config
+from contarm_sim.solver import Loads, StaticSolver
+from geometry_msgs.msg import PointStamped
+from nav_msgs.msg import Path
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from ros_harness import reliable
+from sensor_msgs.msg import JointState
+
+pytestmark = pytest.mark.topic
+
+CONFIG = load_config("roboarm")
+
+
+def expected_tip(tensions, tip_mass=0.0):
+    return StaticSolver(CONFIG).solve(Loads(np.asarray(tensions, float), tip_mass=tip_mass)).tip_position
+
+
+def xyz(msg: PointStamped) -> np.ndarray:
+    return np.array([msg.point.x, msg.point.y, msg.point.z])
+
+
+@pytest.fixture
+def sim(processes, probe):
+    node = processes.start_node("contarm_sim", "cosserat_node",
+                                params={"config": "roboarm", "rate": 50.0, "time_constant": 0.0},
+                                label="cosserat")
+    node.wait_for_log("simulating roboarm")
+    topics = {
+        "ee": probe.collector(PointStamped, "ee_position", reliable(100)),
+        "state": probe.collector(JointState, "actuator_state", reliable(100)),
+        "backbone": probe.collector(Path, "backbone", reliable(100)),
+        "events": probe.collector(ArmEvent, "events", reliable(100)),
+    }
+    commands = probe.node.create_publisher(TendonCommand, "tendon_command", reliable(10))
+    probe.wait_for_subscribers(commands)
+    probe.spin_until(lambda: len(topics["ee"]) > 0, 20, "the first ee_position")
+    return node, commands, topics
+
+
+def settle_on(probe, received, target, what, tol=1e-6):
+    """Spin until the latest ee_position is within tol of target."""
+    probe.spin_until(lambda: received and np.linalg.norm(xyz(received[-1]) - target) < tol, 20, what)
+
+
+def test_publishes_the_core_solution_for_commands(sim, probe):
+    node, commands, topics = sim
+    home = expected_tip([CONFIG.actuation.pretension] * 6)
+    settle_on(probe, topics["ee"], home, "the home position")
+    assert topics["ee"][-1].header.frame_id == "contarm_base"
+
+    tensions = [1.5, 0.05, 0.3, 0.05, 0.8, 0.05]
+    commands.publish(TendonCommand(mode=TendonCommand.MODE_TENSION, values=tensions))
+    settle_on(probe, topics["ee"], expected_tip(tensions), "ee_position of the tension command")
+    probe.spin_until(lambda: np.allclose(topics["state"][-1].effort, tensions), 10, "actuator_state effort")
+    state = topics["state"][-1]
+    assert list(state.name) == CONFIG.tendon_names
+    assert np.allclose(state.position, ServoModel(CONFIG).ticks_to_rad(ServoModel(CONFIG).positions(tensions)))
+
+    def backbone_tip():
+        last = topics["backbone"][-1].poses[-1].pose.position
+        return np.array([last.x, last.y, last.z])
+
+    probe.spin_until(lambda: np.linalg.norm(backbone_tip() - expected_tip(tensions)) < 1e-6, 10,
+                     "the backbone ending at the tip")
+    # base and every spacer (the tip one included)
+    assert len(topics["backbone"][-1].poses) == len(CONFIG.spacer_positions()) + 1
+
+    # by name, in another order
+    named = TendonCommand(mode=TendonCommand.MODE_TENSION, names=list(reversed(CONFIG.tendon_names)),
+                          values=list(reversed([0.05, 1.0, 0.05, 0.05, 0.05, 2.0])))
+    commands.publish(named)
+    settle_on(probe, topics["ee"], expected_tip([0.05, 1.0, 0.05, 0.05, 0.05, 2.0]), "the named command")
+
+    # servo positions through the servo model
+    ticks = [650.0, 500.0, 520.0, 500.0, 700.0, 500.0]
+    commands.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=ticks))
+    settle_on(probe, topics["ee"], expected_tip(ServoModel(CONFIG).tensions(ticks)), "the servo command")
+
+
+@pytest.mark.parametrize("bad, reason", [
+    (TendonCommand(values=[1.0] * 5), "expected 6 values"),
+    (TendonCommand(values=[1.0] * 5 + [float("nan")]), "not finite"),
+    (TendonCommand(values=[1.0] * 5 + [50.0]), "outside the limits"),
+    (TendonCommand(mode=7, values=[1.0] * 6), "unknown mode"),
+    (TendonCommand(names=["a"] * 6, values=[1.0] * 6), "not the arm's tendons"),
+    (TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[2000.0] * 6), "within"),
+])
+def test_bad_commands_are_refused_and_the_node_keeps_its_state(sim, probe, bad, reason):
+    node, commands, topics = sim
+    good = [0.05, 2.0, 0.05, 0.05, 0.05, 0.05]
+    commands.publish(TendonCommand(values=good))
+    settle_on(probe, topics["ee"], expected_tip(good), "the good command")
+    commands.publish(bad)
+    probe.spin_until(lambda: any(e.kind == ArmEvent.KIND_COMMAND_REFUSED for e in topics["events"]), 10,
+                     "a COMMAND_REFUSED event")
+    event = next(e for e in topics["events"] if e.kind == ArmEvent.KIND_COMMAND_REFUSED)
+    assert reason in event.message and event.source == "/cosserat"
+    count = len(topics["ee"])
+    probe.spin_until(lambda: len(topics["ee"]) >= count + 10, 10, "more ee_position after the bad command")
+    assert np.linalg.norm(xyz(topics["ee"][-1]) - expected_tip(good)) < 1e-6
+    assert node.running and reason in node.log()
+
+
+def test_tip_mass_changes_at_run_time(sim, probe):
+    node, commands, topics = sim
+    tensions = [0.05, 0.05, 0.05, 1.0, 0.05, 0.05]
+    commands.publish(TendonCommand(values=tensions))
+    settle_on(probe, topics["ee"], expected_tip(tensions), "the command")
+    client = probe.node.create_client(SetParameters, "/cosserat/set_parameters")
+    probe.wait_for_service(client)
+
+    def set_tip_mass(value):
+        value_msg = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+        return probe.call(client, SetParameters.Request(parameters=[Parameter(name="tip_mass", value=value_msg)]))
+
+    assert set_tip_mass(0.005).results[0].successful
+    settle_on(probe, topics["ee"], expected_tip(tensions, tip_mass=0.005), "the loaded position")
+    refused = set_tip_mass(-1.0).results[0]
+    assert not refused.successful
+
+
+def test_bad_config_stops_with_one_line(processes, tmp_path):
+    node = processes.start_node("contarm_sim", "cosserat_node", params={"config": str(tmp_path / "none.yaml")})
+    assert node.wait() == 2
+    assert "no arm configuration file" in node.log() and "Traceback" not in node.log()
