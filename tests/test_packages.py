@@ -22,6 +22,10 @@ ROSDEP_KEY_OF_MODULE = {
     "yaml": "python3-yaml",
     "numpy": "python3-numpy",
     "rosbags": "python3-rosbags-pip",
+    "scipy": "python3-scipy",
+    "numba": "python3-numba",
+    "matplotlib": "python3-matplotlib",
+    "tqdm": "python3-tqdm",
 }
 
 
@@ -37,7 +41,7 @@ def imported_modules(package_dir: Path) -> set[str]:
 
 
 def test_expected_packages_exist():
-    assert {p.name for p in PACKAGES} >= {"contarm_interfaces", "contarm_bringup"}
+    assert {p.name for p in PACKAGES} >= {"contarm_interfaces", "contarm_bringup", "contarm_sim"}
 
 
 @pytest.mark.parametrize("package_dir", PACKAGES, ids=lambda p: p.name)
