@@ -17,3 +17,17 @@ python3-mcap-ros2-support-pip:
   ubuntu:
     pip:
       packages: [mcap==1.6.0, mcap-ros2-support==0.6.0]
+python3-torch-pip:
+  debian:
+    pip:
+      packages: [torch==2.13.0]
+  ubuntu:
+    pip:
+      packages: [torch==2.13.0]
+python3-safetensors-pip:
+  debian:
+    pip:
+      packages: [safetensors==0.8.0]
+  ubuntu:
+    pip:
+      packages: [safetensors==0.8.0]

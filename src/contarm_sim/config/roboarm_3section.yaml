@@ -47,4 +47,4 @@ actuation:
   tension_max: 4.0                  # N (assumed; about 80 degrees of bending per section)
   spool_radius: 0.010               # m (assumed)
   tendon_stiffness: 200.0           # N/m, low-stiffness spring in series (assumed: 0..4 N spans ~390 servo ticks)
-  time_constant: 0.1                # s, first-order actuator lag (assumed)
+  time_constant: 0.02               # s, first-order actuator lag (assumed: a servo settles within a sample)

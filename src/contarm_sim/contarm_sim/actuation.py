@@ -139,8 +139,8 @@ class Excitation:
 
     n_sines: int = 4
     f_min: float = 0.01      # Hz
-    f_max: float = 1.0       # Hz
-    amplitude: float = 0.9   # of the largest moment reachable in every direction
+    f_max: float = 0.5       # Hz
+    amplitude: float = 0.7   # of the largest moment reachable in every direction
 
     def __post_init__(self) -> None:
         if self.n_sines < 1:

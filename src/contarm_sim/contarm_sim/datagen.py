@@ -7,9 +7,11 @@ Per section, a sum-of-sines bending moment, distributed over the section's
 tendons with the least total tension (the slackest at pre-tension), so that an
 inverse model has one answer; the commanded tensions pass a first-order
 actuator lag (the config's time constant) and the arm's static shape is solved
-for the applied tensions at every sample. Writes the dataset file of DESIGN.md
-(t, u = commanded tensions [N], y = tip position [m], meta JSON) plus
-u_applied (the lagged tensions). Deterministic for a seed (and a worker count).
+for the applied tensions at every sample: y[k] is the tip at t_k, when commands
+up to u[k-1] have acted (the command u[k] sent at t_k shows from y[k+1] on).
+Writes the dataset file of DESIGN.md (t, u = commanded tensions [N],
+y = tip position [m], meta JSON) plus u_applied (the tensions acting at t_k).
+Deterministic for a seed (and a worker count).
 """
 from __future__ import annotations
 
@@ -47,8 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="processes solving in parallel")
     p.add_argument("--sines", type=int, default=4, help="sines per moment component")
     p.add_argument("--f-min", type=float, default=0.01, help="lowest excitation frequency [Hz]")
-    p.add_argument("--f-max", type=float, default=1.0, help="highest excitation frequency [Hz]")
-    p.add_argument("--amplitude", type=float, default=0.9,
+    p.add_argument("--f-max", type=float, default=0.5, help="highest excitation frequency [Hz]")
+    p.add_argument("--amplitude", type=float, default=0.7,
                    help="peak moment as a fraction of the largest reachable in every direction")
     p.add_argument("--time-constant", type=float, help="actuator lag [s] (default: the config's)")
     p.add_argument("--no-gravity", action="store_true", help="switch gravity off")
@@ -62,9 +64,15 @@ def excitation_tensions(config: ArmConfig, t: np.ndarray, seed: int, excitation:
 
 
 def applied_tensions(commands: np.ndarray, dt: float, time_constant: float, pretension: float) -> np.ndarray:
-    """Commanded -> applied tensions through the first-order lag, from rest (pre-tension)."""
+    """Tensions acting at each sample time t_k, from rest (pre-tension): command k is
+    sent at t_k and acts over [t_k, t_k+1] through the first-order lag, so the shape
+    measured at t_k depends on commands 0..k-1 only (a causal, one-sample-delay plant)."""
     lag = ActuatorLag(time_constant, np.full(commands.shape[1], pretension))
-    return np.array([lag.step(c, dt) for c in commands])
+    applied = np.empty_like(commands)
+    applied[0] = lag.state
+    for k in range(1, len(commands)):
+        applied[k] = lag.step(commands[k - 1], dt)
+    return applied
 
 
 _worker_solver: StaticSolver | None = None

@@ -1,0 +1,192 @@
+"""Identification workflow: direction-specific data, training, selection, evaluation."""
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from contarm_model.data import Dataset, Split, contiguous_split
+from contarm_model.metrics import axis_metrics
+from contarm_model.narx import NarxModel, NarxSpec
+from contarm_model.training import closed_loop_finetune, train_adam, train_lm
+
+
+@dataclass(frozen=True)
+class DirectionData:
+    """Model inputs/outputs for one direction. Inverse: the tension u(k-1) that moved the
+    arm to y(k) is predicted from y(k), y(k-1), ... and u(k-2), ... (input delay 0)."""
+
+    direction: str
+    inputs: np.ndarray
+    outputs: np.ndarray
+    input_names: list
+    output_names: list
+    input_delay: int
+
+
+def direction_data(data: Dataset, direction: str) -> DirectionData:
+    if direction == "forward":
+        return DirectionData("forward", data.u, data.y, data.input_names, data.output_names, 1)
+    if direction == "inverse":
+        return DirectionData("inverse", data.y[1:], data.u[:-1], data.output_names, data.input_names, 0)
+    raise ValueError(f"direction must be forward or inverse, got {direction!r}")
+
+
+@dataclass
+class TrainOptions:
+    optimiser: str = "lm"            # lm | adam
+    epochs: int = 500
+    max_fail: int = 6
+    mu: float = 1e-3
+    closed_loop_iterations: int = 0  # parallel fine-tuning after open-loop training (models with nb > 0)
+    closed_loop_horizon: int = 60
+    seed: int = 0
+    time_limit: float | None = None
+    threads: int = 1
+
+
+@dataclass
+class FitResult:
+    model: NarxModel
+    spec: NarxSpec
+    seconds: float
+    record: dict = field(default_factory=dict)
+
+
+def _blocks(dd: DirectionData, split: Split):
+    def block(s: slice):
+        return dd.inputs[s], dd.outputs[s]
+
+    return block(split.train), block(split.validation), block(split.test)
+
+
+def free_run_rmse(model: NarxModel, inputs: np.ndarray, outputs: np.ndarray) -> float:
+    lag = model.spec.max_lag
+    predicted = model.free_run(inputs, outputs[:lag])
+    return float(np.sqrt(np.mean((predicted[lag:] - outputs[lag:]) ** 2)))
+
+
+def one_step_rmse(model: NarxModel, inputs: np.ndarray, outputs: np.ndarray) -> float:
+    lag = model.spec.max_lag
+    predicted = model.one_step(inputs, outputs)
+    return float(np.sqrt(np.mean((predicted[lag:] - outputs[lag:]) ** 2)))
+
+
+def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ...], form: str = "lagged",
+        activation: str = "tanh", options: TrainOptions | None = None, progress=None) -> FitResult:
+    options = options or TrainOptions()
+    torch.set_num_threads(max(1, options.threads))
+    (tu, ty), (vu, vy), _ = _blocks(dd, split)
+    spec = NarxSpec(dd.inputs.shape[1], dd.outputs.shape[1], na=na, nb=nb, input_delay=dd.input_delay,
+                    form=form, hidden=tuple(hidden), activation=activation)
+    model = NarxModel.for_data(spec, tu, ty, seed=options.seed)
+    features, targets = model.training_arrays(tu, ty)
+    val_features, val_targets = model.training_arrays(vu, vy)
+
+    def validation_one_step() -> float:
+        with torch.no_grad():
+            return float(torch.mean((model.net(val_features) - val_targets) ** 2))
+
+    started = time.perf_counter()
+    if options.optimiser == "lm":
+        result = train_lm(model, features, targets, validation_one_step, epochs=options.epochs, mu=options.mu,
+                          max_fail=options.max_fail, time_limit=options.time_limit, progress=progress)
+    elif options.optimiser == "adam":
+        result = train_adam(model, features, targets, validation_one_step, epochs=options.epochs,
+                            max_fail=max(options.max_fail, 30), seed=options.seed, time_limit=options.time_limit,
+                            progress=progress)
+    else:
+        raise ValueError(f"optimiser must be lm or adam, got {options.optimiser!r}")
+    record = {"optimiser": options.optimiser, "epochs": result.epochs, "stop": result.stop_reason,
+              "open_loop_seconds": round(result.seconds, 3)}
+    if nb > 0 and options.closed_loop_iterations > 0:
+        cl = closed_loop_finetune(model, tu, ty, lambda: free_run_rmse(model, vu, vy) ** 2,
+                                  horizon=options.closed_loop_horizon, iterations=options.closed_loop_iterations)
+        record.update(closed_loop_iterations=cl.epochs, closed_loop_stop=cl.stop_reason,
+                      closed_loop_seconds=round(cl.seconds, 3))
+    seconds = time.perf_counter() - started
+    record.update(seconds=round(seconds, 3), seed=options.seed,
+                  validation_one_step_rmse=one_step_rmse(model, vu, vy),
+                  validation_free_run_rmse=free_run_rmse(model, vu, vy))
+    return FitResult(model, spec, seconds, record)
+
+
+def evaluate(model: NarxModel, inputs: np.ndarray, outputs: np.ndarray, arm_length: float, names) -> dict:
+    """Metrics of one-step and free-run prediction (rows after the first max_lag)."""
+    lag = model.spec.max_lag
+    one = model.one_step(inputs, outputs)
+    free = model.free_run(inputs, outputs[:lag])
+    return {
+        "one_step": axis_metrics(one[lag:], outputs[lag:], arm_length, names),
+        "free_run": axis_metrics(free[lag:], outputs[lag:], arm_length, names),
+        "samples": int(len(outputs) - lag),
+    }
+
+
+def parse_grid(items: list[str]) -> dict[str, list]:
+    """['hidden=10,20', 'na=1,2'] -> {'hidden': [10, 20], 'na': [1, 2]}."""
+    grid: dict[str, list] = {}
+    for item in items:
+        key, _, values = item.partition("=")
+        if key not in ("hidden", "na", "nb", "form", "activation") or not values:
+            raise ValueError(f"bad grid item {item!r}: use hidden=.., na=.., nb=.., form=.., activation=..")
+        parsed = [v.strip() for v in values.split(",") if v.strip()]
+        if key in ("hidden", "na", "nb"):
+            try:
+                parsed = [int(v) for v in parsed]
+            except ValueError:
+                raise ValueError(f"grid {key} needs integers: {values}") from None
+        grid[key] = parsed
+    return grid
+
+
+def grid_search(dd: DirectionData, split: Split, grid: dict[str, list], base: dict, options: TrainOptions,
+                test_metrics_of=None, log=None) -> tuple[FitResult, list[dict]]:
+    """Train every combination; choose by validation free-run RMSE only. Returns (best, table)."""
+    keys = ["hidden", "na", "nb", "form", "activation"]
+    values = [grid.get(k, [base[k]]) for k in keys]
+    rows, best, best_score = [], None, math.inf
+    _, _, (eu, ey) = _blocks(dd, split)
+    for combo in itertools.product(*values):
+        cfg = dict(zip(keys, combo))
+        hidden = (cfg["hidden"],) if isinstance(cfg["hidden"], int) else tuple(cfg["hidden"])
+        result = fit(dd, split, cfg["na"], cfg["nb"], hidden, cfg["form"], cfg["activation"], options)
+        test_rmse = free_run_rmse(result.model, eu, ey)
+        row = {"hidden": list(hidden), "na": cfg["na"], "nb": cfg["nb"], "form": cfg["form"],
+               "activation": cfg["activation"], "parameters": result.model.n_parameters,
+               "validation_one_step_rmse": result.record["validation_one_step_rmse"],
+               "validation_free_run_rmse": result.record["validation_free_run_rmse"],
+               "test_free_run_rmse": test_rmse, "seconds": round(result.seconds, 2),
+               "epochs": result.record["epochs"]}
+        rows.append(row)
+        if log:
+            log(row)
+        score = row["validation_free_run_rmse"]
+        if math.isfinite(score) and score < best_score:
+            best, best_score = result, score
+    if best is None:
+        raise RuntimeError("no model of the grid trained to a finite validation error")
+    for row in rows:
+        row["chosen"] = (row["hidden"] == list(best.spec.hidden) and row["na"] == best.spec.na
+                         and row["nb"] == best.spec.nb and row["form"] == best.spec.form
+                         and row["activation"] == best.spec.activation)
+    return best, rows
+
+
+def table_markdown(rows: list[dict], unit_scale: float = 1000.0, unit: str = "mm") -> str:
+    head = (f"| hidden | na | nb | form | activation | parameters | val one-step RMSE [{unit}] | "
+            f"val free-run RMSE [{unit}] | test free-run RMSE [{unit}] | training [s] | chosen |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
+    lines = [f"| {r['hidden']} | {r['na']} | {r['nb']} | {r['form']} | {r['activation']} | {r['parameters']} | "
+             f"{r['validation_one_step_rmse'] * unit_scale:.4f} | {r['validation_free_run_rmse'] * unit_scale:.4f} | "
+             f"{r['test_free_run_rmse'] * unit_scale:.4f} | {r['seconds']} | {'yes' if r['chosen'] else ''} |"
+             for r in rows]
+    return head + "\n".join(lines) + "\n"
+
+
+def default_split(n: int) -> Split:
+    return contiguous_split(n)

@@ -1,0 +1,204 @@
+"""NARX models: regressors, the network, one-step and free-run prediction.
+
+y(k) = f( u(k-d), ..., u(k-d-na+1), y(k-1), ..., y(k-nb) )          (paper Eq. 12, form "lagged")
+
+with d the input delay (1: strictly causal, the forward model; 0: the current
+input acts, as the inverse model needs). Form "difference" (Eq. 15-17) feeds
+the same windows through difference operators, d = 1 - q^-1:
+[x(k-1), dx(k-1), d^2 x(k-1), ...], which separates level from rate and
+usually conditions training better. Data are standardised with statistics of
+the training block (saved with the model); regressors are standardised again
+after the transform. f is an MLP (one hidden layer by default) in float64.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from contarm_model.data import Normaliser
+
+ACTIVATIONS = {"tanh": nn.Tanh, "sigmoid": nn.Sigmoid, "relu": nn.ReLU, "softplus": nn.Softplus, "elu": nn.ELU}
+FORMS = ("lagged", "difference")
+DTYPE = torch.float64
+
+
+class SpecError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class NarxSpec:
+    n_inputs: int
+    n_outputs: int
+    na: int = 2                 # input lags
+    nb: int = 2                 # output lags (0: NFIR, no feedback)
+    input_delay: int = 1        # smallest input lag d
+    form: str = "lagged"
+    hidden: tuple[int, ...] = (10,)
+    activation: str = "tanh"
+
+    def __post_init__(self) -> None:
+        if self.n_inputs < 1 or self.n_outputs < 1:
+            raise SpecError("need at least one input and one output")
+        if self.na < 1 or self.nb < 0:
+            raise SpecError(f"need na >= 1 and nb >= 0, got na={self.na}, nb={self.nb}")
+        if self.input_delay not in (0, 1):
+            raise SpecError("input_delay must be 0 or 1")
+        if self.form not in FORMS:
+            raise SpecError(f"form must be one of {FORMS}, got {self.form!r}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise SpecError(f"hidden sizes must be >= 1, got {self.hidden}")
+        if self.activation not in ACTIVATIONS:
+            raise SpecError(f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+
+    @property
+    def n_features(self) -> int:
+        return self.n_inputs * self.na + self.n_outputs * self.nb
+
+    @property
+    def max_lag(self) -> int:
+        """Samples of history a prediction needs."""
+        return max(self.input_delay + self.na - 1, self.nb, 1)
+
+    def to_json(self) -> dict:
+        data = asdict(self)
+        data["hidden"] = list(self.hidden)
+        return data
+
+    @classmethod
+    def from_json(cls, data: dict) -> "NarxSpec":
+        data = dict(data)
+        data["hidden"] = tuple(data["hidden"])
+        return cls(**data)
+
+
+def difference_matrix(n: int) -> np.ndarray:
+    """Rows: d^j applied to a window [x(k-1), ..., x(k-n)], j = 0..n-1 (binomial weights)."""
+    D = np.zeros((n, n))
+    for j in range(n):
+        for i in range(j + 1):
+            D[j, i] = (-1) ** i * math.comb(j, i)
+    return D
+
+
+def lag_windows(x: np.ndarray, first_lag: int, n_lags: int, ks: np.ndarray) -> np.ndarray:
+    """(len(ks), n_lags, channels): x(k - first_lag - j) for j = 0..n_lags-1."""
+    index = ks[:, None] - first_lag - np.arange(n_lags)[None, :]
+    return x[index]
+
+
+def raw_regressors(spec: NarxSpec, u: np.ndarray, y: np.ndarray, ks: np.ndarray) -> np.ndarray:
+    """Regressors (before feature standardisation) at sample indices ks >= max_lag."""
+    U = lag_windows(u, spec.input_delay, spec.na, ks)          # (n, na, r)
+    parts = []
+    if spec.form == "difference":
+        U = np.einsum("ij,njc->nic", difference_matrix(spec.na), U)
+    parts.append(U.reshape(len(ks), -1))
+    if spec.nb:
+        Y = lag_windows(y, 1, spec.nb, ks)
+        if spec.form == "difference":
+            Y = np.einsum("ij,njc->nic", difference_matrix(spec.nb), Y)
+        parts.append(Y.reshape(len(ks), -1))
+    return np.concatenate(parts, axis=1)
+
+
+class NarxNet(nn.Module):
+    def __init__(self, spec: NarxSpec) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = spec.n_features
+        for size in spec.hidden:
+            layers += [nn.Linear(width, size, dtype=DTYPE), ACTIVATIONS[spec.activation]()]
+            width = size
+        layers.append(nn.Linear(width, spec.n_outputs, dtype=DTYPE))
+        self.body = nn.Sequential(*layers)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.body(features)
+
+
+class NarxModel:
+    """A NARX network with its normalisation: predicts in physical units."""
+
+    def __init__(self, spec: NarxSpec, u_norm: Normaliser, y_norm: Normaliser, f_norm: Normaliser,
+                 net: NarxNet | None = None, seed: int = 0) -> None:
+        self.spec = spec
+        self.u_norm, self.y_norm, self.f_norm = u_norm, y_norm, f_norm
+        if net is None:
+            torch.manual_seed(seed)
+            net = NarxNet(spec)
+        self.net = net
+        self._f_mean = torch.as_tensor(f_norm.mean, dtype=DTYPE)
+        self._f_std = torch.as_tensor(f_norm.std, dtype=DTYPE)
+
+    @classmethod
+    def for_data(cls, spec: NarxSpec, u_train: np.ndarray, y_train: np.ndarray, seed: int = 0) -> "NarxModel":
+        """Normalisers fitted on the training block only."""
+        u_norm, y_norm = Normaliser.fit(u_train), Normaliser.fit(y_train)
+        ks = np.arange(spec.max_lag, len(u_train))
+        f_norm = Normaliser.fit(raw_regressors(spec, u_norm.apply(u_train), y_norm.apply(y_train), ks))
+        return cls(spec, u_norm, y_norm, f_norm, seed=seed)
+
+    @property
+    def n_parameters(self) -> int:
+        return sum(p.numel() for p in self.net.parameters())
+
+    def features(self, u: np.ndarray, y: np.ndarray, ks: np.ndarray) -> torch.Tensor:
+        raw = raw_regressors(self.spec, self.u_norm.apply(u), self.y_norm.apply(y), ks)
+        return torch.as_tensor(self.f_norm.apply(raw), dtype=DTYPE)
+
+    def training_arrays(self, u: np.ndarray, y: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """(features, normalised targets) for series-parallel training on a block."""
+        ks = np.arange(self.spec.max_lag, len(u))
+        target = torch.as_tensor(self.y_norm.apply(y[ks]), dtype=DTYPE)
+        return self.features(u, y, ks), target
+
+    # -- prediction ----------------------------------------------------------
+    def one_step(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Series-parallel: each y(k) from measured past outputs. Rows < max_lag are copied."""
+        ks = np.arange(self.spec.max_lag, len(u))
+        out = np.array(y, float, copy=True)
+        with torch.no_grad():
+            z = self.net(self.features(u, y, ks)).numpy()
+        out[ks] = self.y_norm.invert(z)
+        return out
+
+    def free_run(self, u: np.ndarray, y_initial: np.ndarray) -> np.ndarray:
+        """Parallel: the model's own past outputs fed back; y_initial gives the first max_lag outputs."""
+        with torch.no_grad():
+            return self.free_run_torch(torch.as_tensor(self.u_norm.apply(np.asarray(u, float)), dtype=DTYPE),
+                                       torch.as_tensor(self.y_norm.apply(np.asarray(y_initial, float)),
+                                                       dtype=DTYPE)).numpy()
+
+    def free_run_torch(self, un: torch.Tensor, yn_initial: torch.Tensor, physical: bool = True) -> torch.Tensor:
+        """Differentiable free run on normalised data. un: (N, r) or (B, N, r); yn_initial:
+        (>= max_lag, m) or (B, >= max_lag, m). Returns outputs for all N rows."""
+        batched = un.dim() == 3
+        if not batched:
+            un, yn_initial = un[None], yn_initial[None]
+        spec = self.spec
+        B, N, _ = un.shape
+        lag = spec.max_lag
+        outputs = [yn_initial[:, k] for k in range(lag)]
+        Du = torch.as_tensor(difference_matrix(spec.na), dtype=DTYPE) if spec.form == "difference" else None
+        Dy = torch.as_tensor(difference_matrix(spec.nb), dtype=DTYPE) if spec.form == "difference" and spec.nb else None
+        for k in range(lag, N):
+            window_u = torch.stack([un[:, k - spec.input_delay - j] for j in range(spec.na)], dim=1)  # (B, na, r)
+            if Du is not None:
+                window_u = torch.einsum("ij,bjc->bic", Du, window_u)
+            parts = [window_u.reshape(B, -1)]
+            if spec.nb:
+                window_y = torch.stack([outputs[k - 1 - j] for j in range(spec.nb)], dim=1)
+                if Dy is not None:
+                    window_y = torch.einsum("ij,bjc->bic", Dy, window_y)
+                parts.append(window_y.reshape(B, -1))
+            feats = (torch.cat(parts, dim=1) - self._f_mean) / self._f_std
+            outputs.append(self.net(feats))
+        yn = torch.stack(outputs, dim=1)
+        if physical:
+            yn = yn * torch.as_tensor(self.y_norm.std, dtype=DTYPE) + torch.as_tensor(self.y_norm.mean, dtype=DTYPE)
+        return yn if batched else yn[0]

@@ -1,0 +1,158 @@
+"""train: identify a NARX forward (T -> X) or inverse (X -> T) model.
+
+    train --data runs/data.npz --direction forward --out runs/fk --na 2 --nb 0 --hidden 40
+    train --data runs/bag --config roboarm --direction inverse --out runs/ik --grid hidden=10,20 na=1,2,3
+    ros2 run contarm_model train ...
+
+Splits the data in contiguous blocks (train, validation = the end of the first
+90 %, test = the last 10 %), fits the normalisation on the training block,
+trains in series-parallel with Levenberg-Marquardt (or Adam), optionally
+fine-tunes in closed loop, and with --grid trains every combination and keeps
+the one with the best validation free-run error. Writes MODEL_DIR (weights,
+model.json with metrics on the test block) and, with --grid, grid.json and
+grid.md (the selection table).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from contarm_model.data import DataError, contiguous_split, load_dataset
+from contarm_model.identify import (
+    TrainOptions,
+    direction_data,
+    evaluate,
+    fit,
+    grid_search,
+    parse_grid,
+    table_markdown,
+)
+from contarm_model.inverse import workspace_points
+from contarm_model.modelio import save_model
+from contarm_model.narx import ACTIVATIONS, FORMS, SpecError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):
+        print(f"{self.prog}: {message}", file=sys.stderr)
+        sys.exit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="train", description="Identify a NARX model (Levenberg-Marquardt).")
+    p.add_argument("--data", required=True, help="dataset file (.npz) or rosbag2 bag directory")
+    p.add_argument("--direction", choices=["forward", "inverse"], required=True)
+    p.add_argument("--out", required=True, help="model directory to write")
+    p.add_argument("--na", type=int, default=2, help="input lags")
+    p.add_argument("--nb", type=int, default=0, help="output lags (0: no feedback)")
+    p.add_argument("--hidden", type=int, nargs="+", default=[40], help="hidden layer sizes")
+    p.add_argument("--form", choices=FORMS, default="lagged", help="regressor form (paper Eq. 12 or 15-17)")
+    p.add_argument("--activation", choices=sorted(ACTIVATIONS), default="tanh")
+    p.add_argument("--grid", nargs="+", metavar="KEY=V1,V2", help="model selection grid, e.g. hidden=10,20 na=1,2")
+    p.add_argument("--optimiser", choices=["lm", "adam"], default="lm")
+    p.add_argument("--epochs", type=int, default=500)
+    p.add_argument("--max-fail", type=int, default=6, help="validation checks without improvement before stopping")
+    p.add_argument("--closed-loop", type=int, default=0, metavar="N",
+                   help="closed-loop (parallel) fine-tuning iterations after open-loop training")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--time-limit", type=float, help="seconds of training per model")
+    p.add_argument("--test-fraction", type=float, default=0.1)
+    p.add_argument("--validation-fraction", type=float, default=0.15)
+    p.add_argument("--config", help="arm config (gives L for a bag)")
+    p.add_argument("--arm-length", type=float, help="arm length L [m] for a bag")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default: one core)")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def arm_length_option(args) -> float | None:
+    if args.arm_length:
+        return args.arm_length
+    if args.config:
+        from contarm_sim.config import load_config
+
+        return load_config(args.config).length
+    return None
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.na < 1 or args.nb < 0 or args.epochs < 1:
+            raise ValueError("need --na >= 1, --nb >= 0, --epochs >= 1")
+        out = Path(args.out)
+        if out.exists() and any(out.iterdir()):
+            raise ValueError(f"--out {out} exists and is not empty; refusing to overwrite a model")
+        data = load_dataset(args.data, arm_length=arm_length_option(args)) if Path(args.data).is_dir() \
+            else load_dataset(args.data)
+        split = contiguous_split(len(data), args.test_fraction, args.validation_fraction)
+        grid = parse_grid(args.grid) if args.grid else None
+    except (DataError, ValueError, SpecError) as error:
+        print(f"train: {error}", file=sys.stderr)
+        return 2
+    torch.set_num_threads(max(1, args.threads))
+    dd = direction_data(data, args.direction)
+    options = TrainOptions(optimiser=args.optimiser, epochs=args.epochs, max_fail=args.max_fail,
+                           closed_loop_iterations=args.closed_loop, seed=args.seed, time_limit=args.time_limit,
+                           threads=args.threads)
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    say(f"train: {len(data)} samples of {data.meta.get('source', args.data)}: train {split.train.stop}, "
+        f"validation {split.validation.stop - split.validation.start}, test {split.test.stop - split.test.start}")
+    started = time.perf_counter()
+
+    def progress(epoch, train_mse, val, mu):
+        if epoch % 10 == 0 or epoch == 1:
+            say(f"  epoch {epoch:4d}  train mse {train_mse:.3e}  validation {val:.3e}  mu {mu:.1e}")
+
+    rows = None
+    try:
+        if grid:
+            base = {"hidden": tuple(args.hidden), "na": args.na, "nb": args.nb, "form": args.form,
+                    "activation": args.activation}
+            if "hidden" not in grid:
+                grid["hidden"] = [tuple(args.hidden)]
+            best, rows = grid_search(dd, split, grid, base, options, log=lambda row: say(
+                f"  grid {row['hidden']} na={row['na']} nb={row['nb']} {row['form']}: val free-run "
+                f"{row['validation_free_run_rmse'] * 1000:.4f} ({row['parameters']} parameters, {row['seconds']} s)"))
+        else:
+            best = fit(dd, split, args.na, args.nb, tuple(args.hidden), args.form, args.activation, options,
+                       progress=None if args.quiet else progress)
+    except (SpecError, ValueError, RuntimeError) as error:
+        print(f"train: {error}", file=sys.stderr)
+        return 2
+    test_in, test_out = dd.inputs[split.test], dd.outputs[split.test]
+    metrics = {"test": evaluate(best.model, test_in, test_out, data.arm_length, dd.output_names)}
+    train_out = dd.outputs[split.train]
+    extra = {"split": {"train": [split.train.start, split.train.stop],
+                       "validation": [split.validation.start, split.validation.stop],
+                       "test": [split.test.start, split.test.stop]},
+             "data_source": str(data.meta.get("source", args.data)),
+             "output_range": {"min": train_out.min(axis=0).tolist(), "max": train_out.max(axis=0).tolist()}}
+    if args.direction == "forward":
+        extra["workspace_points"] = workspace_points(train_out).tolist()
+    else:
+        extra["input_range"] = {"min": dd.inputs[split.train].min(axis=0).tolist(),
+                                "max": dd.inputs[split.train].max(axis=0).tolist()}
+    save_model(best.model, out, direction=args.direction, actuation_mode=data.meta["actuation_mode"],
+               arm_length=data.arm_length, input_names=dd.input_names, output_names=dd.output_names,
+               dt=data.dt, data_hash=data.digest(), metrics=metrics, training=best.record, extra=extra)
+    if rows is not None:
+        (out / "grid.json").write_text(json.dumps(rows, indent=2) + "\n")
+        scale, unit = (1000.0, "mm") if args.direction == "forward" else (1.0, "N")
+        (out / "grid.md").write_text(table_markdown(rows, scale, unit))
+    free = metrics["test"]["free_run"]
+    scale, unit = (1000.0, "mm") if args.direction == "forward" else (1.0, "N")
+    say(f"train: {best.spec.to_json()} in {best.seconds:.1f} s ({time.perf_counter() - started:.1f} s in all)")
+    say("train: test free-run RMSE " + ", ".join(f"{k} {v['rmse'] * scale:.4f} {unit}" for k, v in free.items()))
+    say(f"train: wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,270 @@
+"""Training NARX networks: Levenberg-Marquardt (series-parallel), Adam, closed-loop fine-tuning.
+
+Levenberg-Marquardt as MATLAB's trainlm does it: minimise the sum of squared
+one-step errors e(w); each epoch forms the Jacobian J = de/dw, then tries steps
+(J^T J + mu I) dw = -J^T e, multiplying mu by mu_inc until the error falls and
+by mu_dec after a success; it stops at `epochs`, mu > mu_max, a vanishing
+gradient, or after `max_fail` epochs without a better validation error, and
+keeps the weights of the best validation error. The validation error is a
+callback, so it can be the free-run error.
+
+Why our own LM: scipy's MINPACK `lm` re-forms the Jacobian by finite
+differences and took 0.31 s per evaluation on this problem size, and no
+maintained torch LM package offers validation stopping with an autograd
+Jacobian; the loop is short and each step is a Cholesky solve of a P x P system.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch.func import functional_call, jacrev, vmap
+
+from contarm_model.narx import ACTIVATIONS, DTYPE, NarxModel
+
+
+@dataclass
+class TrainResult:
+    epochs: int
+    train_mse: float
+    validation_error: float
+    stop_reason: str
+    seconds: float
+    history: list = field(default_factory=list)   # (epoch, train mse, validation error, mu)
+
+
+def _flat(params: dict[str, torch.Tensor]) -> torch.Tensor:
+    return torch.cat([p.reshape(-1) for p in params.values()])
+
+
+def _unflat(vector: torch.Tensor, like: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    out, start = {}, 0
+    for name, p in like.items():
+        out[name] = vector[start:start + p.numel()].reshape(p.shape)
+        start += p.numel()
+    return out
+
+
+def _activation_derivative(layer: torch.nn.Module, pre: torch.Tensor, post: torch.Tensor) -> torch.Tensor:
+    if isinstance(layer, torch.nn.Tanh):
+        return 1.0 - post * post
+    if isinstance(layer, torch.nn.Sigmoid):
+        return post * (1.0 - post)
+    if isinstance(layer, torch.nn.ReLU):
+        return (pre > 0).to(pre.dtype)
+    if isinstance(layer, torch.nn.Softplus):
+        return torch.sigmoid(pre)
+    if isinstance(layer, torch.nn.ELU):
+        return torch.where(pre > 0, torch.ones_like(pre), post + 1.0)
+    raise TypeError(f"no derivative for {type(layer).__name__}")
+
+
+def mlp_jacobian(net: torch.nn.Module, x: torch.Tensor) -> torch.Tensor | None:
+    """Per-sample Jacobian (N, m, P) of an MLP of Linear and elementwise activation layers,
+    in named_parameters order, by back-propagating each output's unit vector through the
+    batch (reverse mode, by hand: one backward pass per output instead of one per row).
+    None for any other architecture (then torch.func is used)."""
+    layers = list(net.body) if hasattr(net, "body") else None
+    if not layers or not all(isinstance(l, torch.nn.Linear) or type(l) in ACTIVATIONS.values() for l in layers):
+        return None
+    with torch.no_grad():
+        linear_inputs, activations = {}, {}
+        h = x
+        for index, layer in enumerate(layers):
+            if isinstance(layer, torch.nn.Linear):
+                linear_inputs[index] = h
+                h = layer(h)
+            else:
+                pre = h
+                h = layer(h)
+                activations[index] = (pre, h)
+        n, m = x.shape[0], h.shape[1]
+        delta = torch.eye(m, dtype=x.dtype).expand(n, m, m).clone()  # d output_i / d (layer output)
+        grads = {}
+        for index in range(len(layers) - 1, -1, -1):
+            layer = layers[index]
+            if isinstance(layer, torch.nn.Linear):
+                a = linear_inputs[index]
+                grads[index] = ((delta[:, :, :, None] * a[:, None, None, :]).reshape(n, m, -1), delta)
+                delta = delta @ layer.weight
+            else:
+                pre, post = activations[index]
+                delta = delta * _activation_derivative(layer, pre, post)[:, None, :]
+        parts = []
+        for index in sorted(grads):
+            parts += list(grads[index])
+        return torch.cat(parts, dim=2)
+
+
+def train_lm(model: NarxModel, features: torch.Tensor, targets: torch.Tensor,
+             validation: Callable[[], float], epochs: int = 1000, mu: float = 1e-3, mu_dec: float = 0.1,
+             mu_inc: float = 10.0, mu_max: float = 1e10, max_fail: int = 6, min_grad: float = 1e-10,
+             time_limit: float | None = None, progress: Callable[[int, float, float, float], None] | None = None
+             ) -> TrainResult:
+    net = model.net
+    names = [n for n, _ in net.named_parameters()]
+    params = {n: p.detach().clone() for n, p in net.named_parameters()}
+    n_rows = features.shape[0] * targets.shape[1]
+
+    def predict_one(flat_w: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        return functional_call(net, _unflat(flat_w, params), (x[None],))[0]
+
+    per_sample_jacobian = vmap(jacrev(predict_one), in_dims=(None, 0))
+
+    def errors(flat_w: torch.Tensor) -> torch.Tensor:
+        return (functional_call(net, _unflat(flat_w, params), (features,)) - targets).reshape(-1)
+
+    def load(flat_w: torch.Tensor) -> None:
+        with torch.no_grad():
+            for name, value in _unflat(flat_w, params).items():
+                net.get_parameter(name).copy_(value)
+
+    def jacobian(flat_w: torch.Tensor) -> torch.Tensor:
+        fast = mlp_jacobian(net, features)  # the net holds flat_w already (see load)
+        return (fast if fast is not None else per_sample_jacobian(flat_w, features)).reshape(n_rows, -1)
+
+    w = _flat(params)
+    started = time.perf_counter()
+    with torch.no_grad():
+        e = errors(w)
+    sse = float(e @ e)
+    load(w)
+    best_val, best_w, fails = validation(), w.clone(), 0
+    history = [(0, sse / n_rows, best_val, mu)]
+    reason = "epochs"
+    epoch = 0
+    eye = torch.eye(w.numel(), dtype=DTYPE)
+    for epoch in range(1, epochs + 1):
+        J = jacobian(w)
+        JtJ = J.T @ J
+        g = J.T @ e
+        if float(g.abs().max()) < min_grad:
+            reason = "gradient"
+            break
+        improved = False
+        while mu <= mu_max:
+            try:
+                L = torch.linalg.cholesky(JtJ + mu * eye)
+                step = -torch.cholesky_solve(g[:, None], L)[:, 0]
+            except RuntimeError:  # not positive definite at this mu
+                mu *= mu_inc
+                continue
+            w_new = w + step
+            with torch.no_grad():
+                e_new = errors(w_new)
+            sse_new = float(e_new @ e_new)
+            if sse_new < sse and math.isfinite(sse_new):
+                w, e, sse = w_new, e_new, sse_new
+                mu *= mu_dec
+                improved = True
+                break
+            mu *= mu_inc
+        if not improved:
+            reason = "mu_max"
+            break
+        load(w)
+        val = validation()
+        history.append((epoch, sse / n_rows, val, mu))
+        if progress:
+            progress(epoch, sse / n_rows, val, mu)
+        if val <= best_val:  # ties keep the later weights (lower training error)
+            best_val, best_w, fails = val, w.clone(), 0
+        else:
+            fails += 1
+            if fails >= max_fail:
+                reason = "validation"
+                break
+        if time_limit is not None and time.perf_counter() - started > time_limit:
+            reason = "time"
+            break
+    load(best_w)
+    return TrainResult(epoch, history[-1][1], best_val, reason, time.perf_counter() - started, history)
+
+
+def train_adam(model: NarxModel, features: torch.Tensor, targets: torch.Tensor, validation: Callable[[], float],
+               epochs: int = 2000, lr: float = 3e-3, batch: int = 512, max_fail: int = 50, seed: int = 0,
+               time_limit: float | None = None, progress=None) -> TrainResult:
+    """Mini-batch Adam on the one-step error, validation every epoch, best weights kept."""
+    net = model.net
+    optimiser = torch.optim.Adam(net.parameters(), lr=lr)
+    generator = torch.Generator().manual_seed(seed)
+    started = time.perf_counter()
+    best_val, best_state, fails = validation(), {k: v.clone() for k, v in net.state_dict().items()}, 0
+    history, reason, epoch, mse = [], "epochs", 0, math.nan
+    for epoch in range(1, epochs + 1):
+        order = torch.randperm(features.shape[0], generator=generator)
+        total = 0.0
+        for start in range(0, len(order), batch):
+            idx = order[start:start + batch]
+            optimiser.zero_grad()
+            loss = torch.mean((net(features[idx]) - targets[idx]) ** 2)
+            loss.backward()
+            optimiser.step()
+            total += float(loss) * len(idx)
+        mse = total / len(order)
+        val = validation()
+        history.append((epoch, mse, val, lr))
+        if progress:
+            progress(epoch, mse, val, lr)
+        if val < best_val:
+            best_val, best_state, fails = val, {k: v.clone() for k, v in net.state_dict().items()}, 0
+        else:
+            fails += 1
+            if fails >= max_fail:
+                reason = "validation"
+                break
+        if time_limit is not None and time.perf_counter() - started > time_limit:
+            reason = "time"
+            break
+    net.load_state_dict(best_state)
+    return TrainResult(epoch, mse, best_val, reason, time.perf_counter() - started, history)
+
+
+def closed_loop_finetune(model: NarxModel, u: np.ndarray, y: np.ndarray, validation: Callable[[], float],
+                         horizon: int = 100, stride: int = 25, iterations: int = 150, lr: float = 1e-3,
+                         max_fail: int = 15, time_limit: float | None = None, progress=None) -> TrainResult:
+    """Parallel-configuration training: minimise the free-run error over windows of
+    `horizon` samples (each started from measured outputs), backpropagating through
+    the recursion (Adam). Keeps the weights of the best validation (free-run) error."""
+    spec = model.spec
+    lag = spec.max_lag
+    un = torch.as_tensor(model.u_norm.apply(u), dtype=DTYPE)
+    yn = torch.as_tensor(model.y_norm.apply(y), dtype=DTYPE)
+    starts = list(range(0, len(u) - horizon - lag, stride))
+    if not starts:
+        raise ValueError("the training block is shorter than the fine-tuning horizon")
+    U = torch.stack([un[s:s + lag + horizon] for s in starts])
+    Y = torch.stack([yn[s:s + lag + horizon] for s in starts])
+    optimiser = torch.optim.Adam(model.net.parameters(), lr=lr)
+    started = time.perf_counter()
+    best_val = validation()
+    best_state = {k: v.clone() for k, v in model.net.state_dict().items()}
+    fails, history, reason, it, loss_value = 0, [], "iterations", 0, math.nan
+    for it in range(1, iterations + 1):
+        optimiser.zero_grad()
+        predicted = model.free_run_torch(U, Y[:, :lag], physical=False)
+        loss = torch.mean((predicted[:, lag:] - Y[:, lag:]) ** 2)
+        loss.backward()
+        optimiser.step()
+        loss_value = float(loss)
+        with torch.no_grad():
+            val = validation()
+        history.append((it, loss_value, val, lr))
+        if progress:
+            progress(it, loss_value, val, lr)
+        if val < best_val:
+            best_val, best_state, fails = val, {k: v.clone() for k, v in model.net.state_dict().items()}, 0
+        else:
+            fails += 1
+            if fails >= max_fail:
+                reason = "validation"
+                break
+        if time_limit is not None and time.perf_counter() - started > time_limit:
+            reason = "time"
+            break
+    model.net.load_state_dict(best_state)
+    return TrainResult(it, loss_value, best_val, reason, time.perf_counter() - started, history)

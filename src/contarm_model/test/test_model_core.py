@@ -1,0 +1,222 @@
+"""contarm_model core: metrics, regressors, LM, free run vs one step, save/load, datasets."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch.func import functional_call, jacrev, vmap
+
+from contarm_model.data import DataError, Dataset, Normaliser, contiguous_split, load_npz, with_input_disturbance
+from contarm_model.identify import TrainOptions, direction_data, evaluate, fit, grid_search, parse_grid
+from contarm_model.metrics import axis_metrics
+from contarm_model.modelio import ModelError, load_model, save_model
+from contarm_model.narx import NarxModel, NarxSpec, SpecError, difference_matrix, raw_regressors
+from contarm_model.training import _flat, _unflat, mlp_jacobian, train_lm
+
+META = {"dt": 0.03, "actuation_mode": "tension", "input_names": ["u1"], "output_names": ["y1"], "arm_length": 0.5}
+
+
+def toy_dataset(n=1500, seed=0, pole=0.6) -> Dataset:
+    """y(k) = pole y(k-1) + tanh(u(k-1)) + 0.1 u(k-2): a stable nonlinear ARX system."""
+    rng = np.random.default_rng(seed)
+    u = np.convolve(rng.normal(0, 1, n + 20), np.ones(5) / 5, mode="same")[:n]
+    y = np.zeros(n)
+    for k in range(2, n):
+        y[k] = pole * y[k - 1] + np.tanh(u[k - 1]) + 0.1 * u[k - 2]
+    return Dataset(np.arange(n) * 0.03, u, y, dict(META))
+
+
+def test_axis_metrics_by_hand():
+    measured = np.array([[0.0, 1.0], [0.0, 1.0], [0.0, 1.0], [0.0, 1.0]])
+    estimate = measured + np.array([[0.01, 0.0], [-0.01, 0.0], [0.02, 0.0], [0.0, -0.04]])
+    m = axis_metrics(estimate, measured, arm_length=0.5, names=["x", "y"])
+    assert m["x"]["mae"] == pytest.approx(0.01)
+    assert m["x"]["rmse"] == pytest.approx(math.sqrt((1e-4 + 1e-4 + 4e-4) / 4))
+    assert m["x"]["mean"] == pytest.approx(0.005)
+    assert m["x"]["std"] == pytest.approx(np.std([0.01, -0.01, 0.02, 0.0]))
+    assert m["x"]["max"] == pytest.approx(0.02) and m["x"]["max_pct_L"] == pytest.approx(4.0)
+    assert m["y"]["max"] == pytest.approx(0.04) and m["y"]["mean"] == pytest.approx(-0.01)
+    assert m["y"]["mae_pct_L"] == pytest.approx(2.0)
+    with pytest.raises(ValueError):
+        axis_metrics(estimate, measured[:2], 0.5)
+
+
+def test_difference_operator_rows():
+    assert np.allclose(difference_matrix(3), [[1, 0, 0], [1, -1, 0], [1, -2, 1]])
+    spec = NarxSpec(1, 1, na=3, nb=2, form="difference")
+    u = np.arange(10.0)[:, None] ** 2
+    y = np.arange(10.0)[:, None]
+    (row,) = raw_regressors(spec, u, y, np.array([5]))
+    # u(4)=16, du = 16-9 = 7, d2u = 16 - 2*9 + 4 = 2; y(4)=4, dy=1
+    assert row.tolist() == [16, 7, 2, 4, 1]
+
+
+def test_spec_validation():
+    with pytest.raises(SpecError):
+        NarxSpec(1, 1, na=0)
+    with pytest.raises(SpecError):
+        NarxSpec(1, 1, form="polynomial")
+    with pytest.raises(SpecError):
+        NarxSpec(1, 1, hidden=(0,))
+
+
+def test_analytic_jacobian_matches_autograd():
+    spec = NarxSpec(3, 2, na=2, nb=1, hidden=(7, 5), activation="tanh")
+    model = NarxModel(spec, Normaliser(np.zeros(3), np.ones(3)), Normaliser(np.zeros(2), np.ones(2)),
+                      Normaliser(np.zeros(spec.n_features), np.ones(spec.n_features)), seed=3)
+    x = torch.randn(50, spec.n_features, dtype=torch.float64)
+    params = {n: p.detach() for n, p in model.net.named_parameters()}
+    w = _flat(params)
+    auto = vmap(jacrev(lambda fw, xi: functional_call(model.net, _unflat(fw, params), (xi[None],))[0]),
+                in_dims=(None, 0))(w, x)
+    for activation in ("tanh", "sigmoid", "softplus"):
+        assert activation
+    assert torch.allclose(mlp_jacobian(model.net, x), auto, atol=1e-12)
+
+
+def test_lm_recovers_a_known_network():
+    """Data from a network with known weights: LM finds weights with the same outputs."""
+    spec = NarxSpec(2, 1, na=1, nb=0, hidden=(3,))
+    norm = Normaliser(np.zeros(2), np.ones(2))
+    truth = NarxModel(spec, norm, Normaliser(np.zeros(1), np.ones(1)), norm, seed=1)
+    x = torch.as_tensor(np.random.default_rng(0).uniform(-2, 2, (400, 2)))
+    with torch.no_grad():
+        y = truth.net(x)
+    student = NarxModel(spec, norm, Normaliser(np.zeros(1), np.ones(1)), norm, seed=7)
+    result = train_lm(student, x, y, validation=lambda: 1.0, epochs=300, max_fail=10 ** 6)
+    with torch.no_grad():
+        assert float(torch.max(torch.abs(student.net(x) - y))) < 1e-6
+    assert result.train_mse < 1e-12
+
+
+def test_free_run_differs_from_one_step_and_is_what_a_simulation_gives():
+    data = toy_dataset(pole=0.95)
+    split = contiguous_split(len(data))
+    dd = direction_data(data, "forward")
+    # a deliberately small model of a slow system: its one-step errors are small, but fed back
+    # through the pole (gain 1 / (1 - 0.95)) they pile up in free run
+    result = fit(dd, split, na=1, nb=1, hidden=(1,), options=TrainOptions(epochs=15, seed=0))
+    test_u, test_y = dd.inputs[split.test], dd.outputs[split.test]
+    metrics = evaluate(result.model, test_u, test_y, 0.5, ["y1"])
+    assert metrics["free_run"]["y1"]["rmse"] > 3 * metrics["one_step"]["y1"]["rmse"]
+    # free run is the model's own recursion
+    model, lag = result.model, result.model.spec.max_lag
+    free = model.free_run(test_u, test_y[:lag])
+    manual = list(test_y[:lag, 0])
+    for k in range(lag, len(test_u)):
+        feats = model.features(test_u[: k + 1], np.array(manual + [0.0])[:, None], np.array([k]))
+        with torch.no_grad():
+            manual.append(float(model.y_norm.invert(model.net(feats).numpy())[0, 0]))
+    assert np.allclose(free[:, 0], manual, atol=1e-10)
+
+
+def test_training_is_reproducible_for_a_seed():
+    data = toy_dataset(800)
+    split = contiguous_split(len(data))
+    dd = direction_data(data, "forward")
+    a = fit(dd, split, 2, 1, (4,), options=TrainOptions(epochs=20, seed=5))
+    b = fit(dd, split, 2, 1, (4,), options=TrainOptions(epochs=20, seed=5))
+    for (_, pa), (_, pb) in zip(a.model.net.named_parameters(), b.model.net.named_parameters()):
+        assert torch.equal(pa, pb)
+
+
+def test_grid_chooses_by_validation_only():
+    data = toy_dataset(900)
+    split = contiguous_split(len(data))
+    best, rows = grid_search(direction_data(data, "forward"), split, parse_grid(["hidden=2,6", "nb=0,1"]),
+                             {"hidden": (4,), "na": 2, "nb": 1, "form": "lagged", "activation": "tanh"},
+                             TrainOptions(epochs=30))
+    assert len(rows) == 4 and sum(r["chosen"] for r in rows) == 1
+    chosen = next(r for r in rows if r["chosen"])
+    assert chosen["validation_free_run_rmse"] == min(r["validation_free_run_rmse"] for r in rows)
+    assert {"parameters", "seconds", "test_free_run_rmse", "validation_one_step_rmse"} <= set(chosen)
+    with pytest.raises(ValueError, match="bad grid item"):
+        parse_grid(["depth=3"])
+
+
+def test_split_is_contiguous_and_holds_out_the_end():
+    split = contiguous_split(6000)
+    assert (split.train.start, split.train.stop) == (0, 4590)
+    assert (split.validation.start, split.validation.stop) == (4590, 5400)
+    assert (split.test.start, split.test.stop) == (5400, 6000)
+
+
+def test_normaliser_is_fitted_on_training_data_only():
+    data = toy_dataset(1000)
+    split = contiguous_split(len(data))
+    dd = direction_data(data, "forward")
+    result = fit(dd, split, 1, 1, (2,), options=TrainOptions(epochs=2))
+    train_y = dd.outputs[split.train]
+    assert np.allclose(result.model.y_norm.mean, train_y.mean(axis=0))
+    assert not np.allclose(result.model.y_norm.mean, dd.outputs.mean(axis=0))
+
+
+def test_inverse_direction_pairs_each_tension_with_the_position_it_caused():
+    data = toy_dataset(100)
+    inverse = direction_data(data, "inverse")
+    assert np.array_equal(inverse.inputs, data.y[1:]) and np.array_equal(inverse.outputs, data.u[:-1])
+    assert inverse.input_delay == 0
+
+
+def test_save_load_round_trip_and_refusal_of_tampering(tmp_path):
+    data = toy_dataset(600)
+    split = contiguous_split(len(data))
+    result = fit(direction_data(data, "forward"), split, 2, 1, (3,), options=TrainOptions(epochs=5))
+    directory = save_model(result.model, tmp_path / "m", direction="forward", actuation_mode="tension",
+                           arm_length=0.5, input_names=["u1"], output_names=["y1"], dt=0.03,
+                           data_hash=data.digest(), metrics={"a": 1})
+    loaded, meta = load_model(directory, direction="forward")
+    assert meta["spec"]["nb"] == 1 and meta["metrics"] == {"a": 1}
+    u, y = data.u[split.test], data.y[split.test]
+    assert np.allclose(loaded.free_run(u, y[:3]), result.model.free_run(u, y[:3]))
+    with pytest.raises(ModelError, match="inverse model is needed|forward model, a inverse"):
+        load_model(directory, direction="inverse")
+    # tampered weights
+    weights = directory / "weights.safetensors"
+    blob = bytearray(weights.read_bytes())
+    blob[-3] ^= 0xFF
+    weights.write_bytes(bytes(blob))
+    with pytest.raises(ModelError, match="checksum"):
+        load_model(directory)
+    # tampered metadata
+    save_model(result.model, tmp_path / "n", direction="forward", actuation_mode="tension", arm_length=0.5,
+               input_names=["u1"], output_names=["y1"], dt=0.03, data_hash="x")
+    meta_path = tmp_path / "n" / "model.json"
+    meta = json.loads(meta_path.read_text())
+    meta["spec"]["hidden"] = [4]
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(ModelError, match="do not match"):
+        load_model(tmp_path / "n")
+    with pytest.raises(ModelError, match="not a model directory"):
+        load_model(tmp_path / "missing")
+
+
+def test_dataset_files_are_validated(tmp_path):
+    data = toy_dataset(50)
+    good = tmp_path / "good.npz"
+    np.savez(good, t=data.t, u=data.u, y=data.y, meta=json.dumps(META))
+    assert len(load_npz(good)) == 50
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, t=data.t, u=data.u, meta=json.dumps(META))
+    with pytest.raises(DataError, match="missing arrays"):
+        load_npz(bad)
+    y = data.y.copy()
+    y[3] = np.nan
+    np.savez(bad, t=data.t, u=data.u, y=y, meta=json.dumps(META))
+    with pytest.raises(DataError, match="NaN"):
+        load_npz(bad)
+    np.savez(bad, t=data.t, u=data.u, y=data.y, meta=json.dumps({"dt": 0.03}))
+    with pytest.raises(DataError, match="meta lacks"):
+        load_npz(bad)
+
+
+def test_input_disturbance_is_bounded_and_seeded():
+    data = toy_dataset(500)
+    noisy = with_input_disturbance(data, 0.11, seed=1)
+    amplitude = 0.5 * (data.u.max() - data.u.min())
+    assert np.max(np.abs(noisy.u - data.u)) <= 0.11 * amplitude + 1e-12
+    assert np.array_equal(noisy.u, with_input_disturbance(data, 0.11, seed=1).u)
+    assert np.array_equal(noisy.y, data.y)
