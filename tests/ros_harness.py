@@ -173,6 +173,7 @@ class GraphProbe:
 
     def __init__(self, name: str = "test_probe") -> None:
         self.node: Node = rclpy.create_node(name)
+        self.subscriptions: dict[str, object] = {}
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
 
@@ -211,8 +212,14 @@ class GraphProbe:
     def collector(self, msg_type, topic: str, qos: QoSProfile | int = 100) -> list:
         """Subscribe and return the list the messages are appended to."""
         received: list = []
-        self.node.create_subscription(msg_type, topic, received.append, qos)
+        self.subscriptions[topic] = self.node.create_subscription(msg_type, topic, received.append, qos)
         return received
+
+    def wait_for_matched_publishers(self, topic: str, count: int = 1, timeout: float = 20.0) -> None:
+        """Until `count` publishers are matched with our subscription on `topic` (made by collector)."""
+        subscription = self.subscriptions[topic]
+        self.spin_until(lambda: subscription.get_publisher_count() >= count, timeout,
+                        f"{count} matched publisher(s) on {topic}")
 
 
 def reliable(depth: int = 1000) -> QoSProfile:

@@ -26,6 +26,8 @@ ROSDEP_KEY_OF_MODULE = {
     "numba": "python3-numba",
     "matplotlib": "python3-matplotlib",
     "tqdm": "python3-tqdm",
+    "torch": "python3-torch-pip",
+    "safetensors": "python3-safetensors-pip",
 }
 
 
@@ -41,7 +43,7 @@ def imported_modules(package_dir: Path) -> set[str]:
 
 
 def test_expected_packages_exist():
-    assert {p.name for p in PACKAGES} >= {"contarm_interfaces", "contarm_bringup", "contarm_sim"}
+    assert {p.name for p in PACKAGES} >= {"contarm_interfaces", "contarm_bringup", "contarm_sim", "contarm_model"}
 
 
 @pytest.mark.parametrize("package_dir", PACKAGES, ids=lambda p: p.name)

@@ -121,6 +121,16 @@ class MessageDefinitions:
         self._find_share = find_share or ament_share_dirs()
         self._cache: dict[str, tuple[str, str]] = {}
 
+    def message_class(self, msgtype: str):
+        """The rosbags class of `msgtype` (its definition loaded if needed), for building messages."""
+        self.definition(msgtype)
+        return self._typestore.types[msgtype]
+
+    def serialize(self, message, msgtype: str) -> bytes:
+        """CDR bytes of a rosbags message object, exactly as rosbag2 stores them."""
+        self.definition(msgtype)
+        return bytes(self._typestore.serialize_cdr(message, msgtype))
+
     def definition(self, msgtype: str) -> tuple[str, str]:
         """(concatenated message definition, RIHS01 hash) of `msgtype` like 'pkg/msg/Name'."""
         if msgtype not in self._cache:
@@ -217,7 +227,7 @@ class BagRecorder:
             raise RecordingError(f"bag path {self.path} exists; refusing to overwrite it")
         if not self.path.parent.is_dir():
             raise RecordingError(f"the directory {self.path.parent} for the bag does not exist")
-        self._definitions = definitions or MessageDefinitions()
+        self.definitions = self._definitions = definitions or MessageDefinitions()
         self._writer = Writer(self.path, version=9, storage_plugin=STORAGE_PLUGINS[storage])
         try:
             self._writer.open()

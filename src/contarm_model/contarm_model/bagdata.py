@@ -22,6 +22,23 @@ from contarm_model.data import DataError, Dataset
 TENSION, SERVO = 0, 1  # TendonCommand.MODE_*
 
 
+def _deserialize(reader, raw: bytes, msgtype: str):
+    """rosbags' CDR reader insists that the message ends where the buffer does, but
+    rmw_fastrtps's serialize_message was seen to append 8 bytes (a JointState with an
+    empty sequence): a message that parses once up to 8 trailing bytes are cut is accepted."""
+    try:
+        return reader.deserialize(raw, msgtype)
+    except Exception as error:  # AnyReaderError
+        if "size mismatch" not in str(error):
+            raise DataError(f"cannot decode a {msgtype} message: {error}") from None
+        for cut in range(1, 9):
+            try:
+                return reader.deserialize(raw[:-cut], msgtype)
+            except Exception:  # noqa: BLE001 - try the next length
+                continue
+        raise DataError(f"cannot decode a {msgtype} message: {error}") from None
+
+
 def _stamp_ns(msg, received_ns: int) -> int:
     header = getattr(msg, "header", None)
     if header is not None and (header.stamp.sec or header.stamp.nanosec):
@@ -66,7 +83,7 @@ def dataset_from_bag(path: str | Path, input_topic: str | None = None, output_to
         names, mode = None, None
         connections = [c for c in reader.connections if c.topic in (chosen, output_topic)]
         for connection, received, raw in reader.messages(connections=connections):
-            msg = reader.deserialize(raw, connection.msgtype)
+            msg = _deserialize(reader, raw, connection.msgtype)
             stamp = _stamp_ns(msg, received)
             if connection.topic == output_topic:
                 out_stamps.append(stamp)

@@ -250,7 +250,7 @@ def closed_loop_finetune(model: NarxModel, u: np.ndarray, y: np.ndarray, validat
         loss = torch.mean((predicted[:, lag:] - Y[:, lag:]) ** 2)
         loss.backward()
         optimiser.step()
-        loss_value = float(loss)
+        loss_value = float(loss.detach())
         with torch.no_grad():
             val = validation()
         history.append((it, loss_value, val, lr))

@@ -149,51 +149,45 @@ def _progress_bar(quiet: bool):
 
 
 def write_bag(path: Path, config: ArmConfig, t, commands, applied, tips, backbones) -> None:
-    """The run as the graph would have recorded it: tendon_command, actuator_state, ee_position, backbone."""
-    from builtin_interfaces.msg import Time
+    """The run as the graph would have recorded it: tendon_command, actuator_state, ee_position, backbone.
+    Messages are serialised with rosbags (exact CDR, as rosbag2 stores them)."""
     from contarm_bringup.recording import BagRecorder
-    from contarm_interfaces.msg import TendonCommand
-    from geometry_msgs.msg import PointStamped, PoseStamped
-    from nav_msgs.msg import Path as PathMsg
-    from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import JointState
 
     from contarm_sim.actuation import ServoModel
 
     servo = ServoModel(config)
     names = config.tendon_names
+    topics = {"/tendon_command": "contarm_interfaces/msg/TendonCommand",
+              "/actuator_state": "sensor_msgs/msg/JointState",
+              "/ee_position": "geometry_msgs/msg/PointStamped",
+              "/backbone": "nav_msgs/msg/Path"}
     with BagRecorder(path) as bag:
-        bag.add_topic("/tendon_command", "contarm_interfaces/msg/TendonCommand")
-        bag.add_topic("/actuator_state", "sensor_msgs/msg/JointState")
-        bag.add_topic("/ee_position", "geometry_msgs/msg/PointStamped")
-        bag.add_topic("/backbone", "nav_msgs/msg/Path")
+        d = bag.definitions
+        Time, Header = d.message_class("builtin_interfaces/msg/Time"), d.message_class("std_msgs/msg/Header")
+        Point, Pose = d.message_class("geometry_msgs/msg/Point"), d.message_class("geometry_msgs/msg/Pose")
+        Quaternion = d.message_class("geometry_msgs/msg/Quaternion")
+        PoseStamped = d.message_class("geometry_msgs/msg/PoseStamped")
+        classes = {topic: d.message_class(msgtype) for topic, msgtype in topics.items()}
+        for topic, msgtype in topics.items():
+            bag.add_topic(topic, msgtype)
         for k, tk in enumerate(t):
             ns = int(round(tk * 1e9))
-            stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-            command = TendonCommand(mode=TendonCommand.MODE_TENSION, names=names, values=commands[k].tolist())
-            command.header.stamp = stamp
-            state = JointState(name=names, position=servo.ticks_to_rad(servo.positions(applied[k])).tolist(),
-                               effort=applied[k].tolist())
-            state.header.stamp = stamp
-            state.header.frame_id = "contarm_base"
-            point = PointStamped()
-            point.header.stamp = stamp
-            point.header.frame_id = "contarm_base"
-            point.point.x, point.point.y, point.point.z = (float(v) for v in tips[k])
-            bag.write("/tendon_command", serialize_message(command), ns)
-            bag.write("/actuator_state", serialize_message(state), ns)
-            bag.write("/ee_position", serialize_message(point), ns)
+            header = Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id="contarm_base")
+            messages = {
+                "/tendon_command": classes["/tendon_command"](header=header, mode=0, names=names,
+                                                              values=np.asarray(commands[k], float)),
+                "/actuator_state": classes["/actuator_state"](
+                    header=header, name=names, position=servo.ticks_to_rad(servo.positions(applied[k])),
+                    velocity=np.zeros(0), effort=np.asarray(applied[k], float)),
+                "/ee_position": classes["/ee_position"](header=header, point=Point(*map(float, tips[k]))),
+            }
             if backbones[k] is not None:
-                shape = PathMsg()
-                shape.header.stamp = stamp
-                shape.header.frame_id = "contarm_base"
-                for p in backbones[k]:
-                    pose = PoseStamped()
-                    pose.header = shape.header
-                    pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (float(v) for v in p)
-                    pose.pose.orientation.w = 1.0
-                    shape.poses.append(pose)
-                bag.write("/backbone", serialize_message(shape), ns)
+                poses = [PoseStamped(header=header, pose=Pose(position=Point(*map(float, p)),
+                                                              orientation=Quaternion(0.0, 0.0, 0.0, 1.0)))
+                         for p in backbones[k]]
+                messages["/backbone"] = classes["/backbone"](header=header, poses=poses)
+            for topic, message in messages.items():
+                bag.write(topic, d.serialize(message, topics[topic]), ns)
 
 
 def main(argv=None) -> int:

@@ -93,7 +93,7 @@ def test_datagen_is_deterministic_for_a_seed(tmp_path):
         assert result.returncode == 0, result.stderr
         outs.append(np.load(out))
     assert np.array_equal(outs[0]["y"], outs[1]["y"]) and np.array_equal(outs[0]["u"], outs[1]["u"])
-    assert np.allclose(outs[0]["y"], outs[2]["y"], atol=1e-8)  # other workers: same within tolerance
+    assert np.allclose(outs[0]["y"], outs[2]["y"], rtol=0, atol=2e-6)  # other workers: same within the solver tolerance
 
 
 @pytest.mark.parametrize("args, complaint", [

@@ -1,0 +1,162 @@
+"""narx_node and excitation_node at the topic level, with small models trained in the test."""
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+from contarm_interfaces.msg import TendonCommand
+from contarm_interfaces.srv import ForwardKinematics, InverseKinematics
+from geometry_msgs.msg import Point, PointStamped
+from ros_harness import find_executable, reliable
+
+from contarm_model.data import load_npz
+from contarm_model.inverse import InverseKinematics as Ik
+from contarm_model.modelio import load_model
+from contarm_sim.actuation import Excitation, MomentDistributor
+from contarm_sim.config import load_config
+
+pytestmark = pytest.mark.topic
+CONFIG = "roboarm_1section"
+
+
+def run(package, name, *args):
+    result = subprocess.run([str(find_executable(package, name)), *map(str, args)], capture_output=True, text=True,
+                            timeout=600)
+    assert result.returncode == 0, result.stderr
+    return result
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    base = tmp_path_factory.mktemp("models")
+    data = base / "data.npz"
+    run("contarm_sim", "datagen", "--config", CONFIG, "--samples", 1500, "--seed", 2, "--out", data, "--quiet")
+    for direction in ("forward", "inverse"):
+        run("contarm_model", "train", "--data", data, "--direction", direction, "--out", base / direction,
+            "--na", 2, "--nb", 0, "--hidden", 12, "--epochs", 60, "--quiet")
+    return base / "forward", base / "inverse", data
+
+
+@pytest.fixture
+def narx(processes, probe, models):
+    forward, inverse, _ = models
+    node = processes.start_node("contarm_model", "narx_node", label="narx",
+                                params={"forward_model": str(forward), "inverse_model": str(inverse),
+                                        "config": CONFIG})
+    node.wait_for_log("serving")
+    fk = probe.node.create_client(ForwardKinematics, "forward_kinematics")
+    ik = probe.node.create_client(InverseKinematics, "inverse_kinematics")
+    probe.wait_for_service(fk)
+    probe.wait_for_service(ik)
+    return node, fk, ik
+
+
+def commands(rows):
+    return [TendonCommand(mode=TendonCommand.MODE_TENSION, values=[float(v) for v in r]) for r in rows]
+
+
+def test_forward_kinematics_single_and_sequence(narx, probe, models):
+    node, fk, _ = narx
+    forward, _, data_path = models
+    model, meta = load_model(forward)
+    config = load_config(CONFIG)
+    helper = Ik(model, np.full(3, 0.05), np.full(3, 4.0), np.asarray(meta["workspace_points"]))
+    rest = np.full(3, config.actuation.pretension)
+    data = load_npz(data_path)
+    sequence = data.u[100:160]
+
+    response = probe.call(fk, ForwardKinematics.Request(evaluation=ForwardKinematics.Request.EVALUATE_SEQUENCE,
+                                                        inputs=commands(sequence)))
+    assert response.success, response.message
+    got = np.array([[p.x, p.y, p.z] for p in response.positions])
+    assert np.allclose(got, helper.sequence(sequence, rest), atol=1e-12)
+    assert response.sample_time == pytest.approx(0.03)
+    # the model follows the simulator (trained on it): within a few mm over this stretch
+    assert np.max(np.abs(got[5:] - data.y[101:161][5:])) < 0.02
+
+    single = probe.call(fk, ForwardKinematics.Request(evaluation=ForwardKinematics.Request.EVALUATE_STEADY_STATE,
+                                                      inputs=commands([[1.0, 0.05, 0.05]])))
+    assert single.success and len(single.positions) == 1
+    assert np.allclose([single.positions[0].x, single.positions[0].y, single.positions[0].z],
+                       helper.steady_state(np.array([1.0, 0.05, 0.05]))[0], atol=1e-12)
+
+
+def test_inverse_kinematics_matches_targets(narx, probe, models):
+    node, fk, ik = narx
+    _, _, data_path = models
+    data = load_npz(data_path)
+    targets = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in data.y[300:306]]
+    response = probe.call(ik, InverseKinematics.Request(targets=targets, refine=True, tolerance=0.0005), timeout=60)
+    assert response.success, response.message
+    assert len(response.commands) == 6 and len(response.predicted_errors) == 6
+    values = np.array([c.values for c in response.commands])
+    assert values.min() >= 0.05 - 1e-9 and values.max() <= 4.0 + 1e-9
+    assert max(response.predicted_errors) < 0.002
+    # the tensions reach the targets in the forward model (steady state)
+    check = probe.call(fk, ForwardKinematics.Request(evaluation=ForwardKinematics.Request.EVALUATE_STEADY_STATE,
+                                                     inputs=list(response.commands)))
+    reached = np.array([[p.x, p.y, p.z] for p in check.positions])
+    assert np.allclose(np.linalg.norm(reached - data.y[300:306], axis=1), response.predicted_errors, atol=1e-9)
+
+
+@pytest.mark.parametrize("service, request_, reason", [
+    ("fk", ForwardKinematics.Request(), "no inputs"),
+    ("fk", ForwardKinematics.Request(inputs=[TendonCommand(values=[1.0, 1.0])]), "expected 3 values"),
+    ("fk", ForwardKinematics.Request(inputs=[TendonCommand(values=[1.0, 1.0, float("nan")])]), "not finite"),
+    ("fk", ForwardKinematics.Request(inputs=[TendonCommand(values=[1.0, 1.0, 9.0])]), "outside"),
+    ("fk", ForwardKinematics.Request(inputs=[TendonCommand(mode=1, values=[500.0] * 3)]), "mode"),
+    ("ik", InverseKinematics.Request(), "no targets"),
+    ("ik", InverseKinematics.Request(targets=[Point(x=float("nan"))]), "not finite"),
+    ("ik", InverseKinematics.Request(targets=[Point(x=2.0, y=0.0, z=0.0)]), "from the trained workspace"),
+])
+def test_bad_requests_are_refused_and_the_node_keeps_serving(narx, probe, service, request_, reason):
+    node, fk, ik = narx
+    client = fk if service == "fk" else ik
+    response = probe.call(client, request_)
+    assert not response.success and reason in response.message, response.message
+    ok = probe.call(fk, ForwardKinematics.Request(inputs=commands([[0.05, 0.05, 0.05]])))
+    assert ok.success and node.running
+
+
+def test_estimate_follows_the_command_stream(narx, probe, models):
+    node, fk, _ = narx
+    _, _, data_path = models
+    data = load_npz(data_path)
+    estimates = probe.collector(PointStamped, "ee_position_estimate", reliable())
+    pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
+    probe.wait_for_subscribers(pub)
+    probe.wait_for_matched_publishers("ee_position_estimate")
+    stream = data.u[200:240]
+    for msg in commands(stream):
+        pub.publish(msg)
+    probe.spin_until(lambda: len(estimates) == len(stream), 20, "an estimate per command")
+    got = np.array([[e.point.x, e.point.y, e.point.z] for e in estimates])
+    expected = probe.call(fk, ForwardKinematics.Request(inputs=commands(stream)))
+    # the stream estimate k is the sequence prediction one sample later (the command acts next sample)
+    sequence = np.array([[p.x, p.y, p.z] for p in expected.positions])
+    assert np.allclose(got[:-1], sequence[1:], atol=1e-12)
+
+
+def test_bad_model_path_stops_the_node_with_one_line(processes, tmp_path):
+    node = processes.start_node("contarm_model", "narx_node", params={"forward_model": str(tmp_path)})
+    assert node.wait() == 2
+    assert "not a model directory" in node.log() and "Traceback" not in node.log()
+
+
+def test_excitation_node_sends_the_datagen_excitation_and_stops(processes, probe):
+    received = probe.collector(TendonCommand, "tendon_command", reliable(1000))
+    node = processes.start_node("contarm_model", "excitation_node", label="excitation",
+                                params={"config": "roboarm", "samples": 60, "dt": 0.01, "seed": 3,
+                                        "start_delay": 0.5})
+    probe.wait_for_publishers("/tendon_command")
+    probe.spin_until(lambda: not node.running, 30, "the excitation node to finish")
+    assert node.returncode == 0 and "excitation finished after 60 samples" in node.log()
+    probe.spin_until(lambda: len(received) == 61, 10, "60 commands and the final pre-tension")
+    values = np.array([m.values for m in received])
+    config = load_config("roboarm")
+    expected = Excitation().tensions(MomentDistributor(config), np.arange(60) * 0.01, seed=3)
+    assert np.allclose(values[:60], expected)
+    assert np.allclose(values[60], config.actuation.pretension)
+    assert values.min() >= config.actuation.tension_min and values.max() <= config.actuation.tension_max
+    assert list(received[0].names) == config.tendon_names
