@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 SAMPLES, SEED = 6000, 1
-RECIPE = {"na": 2, "nb": 0, "hidden": 40, "epochs": 600, "max_fail": 25}
+RECIPE = {"na": 2, "nb": 0, "hidden": 40, "epochs": 600, "max_fail": 25, "weight_decay": 1e-3}
 
 
 def _exe(package: str, name: str) -> str:
@@ -154,7 +154,7 @@ def run() -> dict:
     subprocess.run([_exe("contarm_model", "train"), "--data", str(data_path), "--direction", "forward", "--out",
                     str(model_dir), "--na", str(RECIPE["na"]), "--nb", str(RECIPE["nb"]), "--hidden",
                     str(RECIPE["hidden"]), "--epochs", str(RECIPE["epochs"]), "--max-fail", str(RECIPE["max_fail"]),
-                    "--quiet"], check=True)
+                    "--weight-decay", str(RECIPE["weight_decay"]), "--quiet"], check=True)
     train_wall = time.perf_counter() - started
     meta = json.loads((model_dir / "model.json").read_text())
     free = meta["metrics"]["test"]["free_run"]

@@ -42,6 +42,7 @@ class TrainOptions:
     epochs: int = 500
     max_fail: int = 6
     mu: float = 1e-3
+    weight_decay: float = 0.0        # LM ridge term lambda |w|^2
     closed_loop_iterations: int = 0  # parallel fine-tuning after open-loop training (models with nb > 0)
     closed_loop_horizon: int = 60
     seed: int = 0
@@ -94,7 +95,8 @@ def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ..
     started = time.perf_counter()
     if options.optimiser == "lm":
         result = train_lm(model, features, targets, validation_one_step, epochs=options.epochs, mu=options.mu,
-                          max_fail=options.max_fail, time_limit=options.time_limit, progress=progress)
+                          max_fail=options.max_fail, weight_decay=options.weight_decay,
+                          time_limit=options.time_limit, progress=progress)
     elif options.optimiser == "adam":
         result = train_adam(model, features, targets, validation_one_step, epochs=options.epochs,
                             max_fail=max(options.max_fail, 30), seed=options.seed, time_limit=options.time_limit,

@@ -58,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--optimiser", choices=["lm", "adam"], default="lm")
     p.add_argument("--epochs", type=int, default=500)
     p.add_argument("--max-fail", type=int, default=6, help="validation checks without improvement before stopping")
+    p.add_argument("--weight-decay", type=float, default=0.0, help="LM ridge term lambda |w|^2 (regularisation)")
     p.add_argument("--closed-loop", type=int, default=0, metavar="N",
                    help="closed-loop (parallel) fine-tuning iterations after open-loop training")
     p.add_argument("--seed", type=int, default=0)
@@ -99,6 +100,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(max(1, args.threads))
     dd = direction_data(data, args.direction)
     options = TrainOptions(optimiser=args.optimiser, epochs=args.epochs, max_fail=args.max_fail,
+                           weight_decay=args.weight_decay,
                            closed_loop_iterations=args.closed_loop, seed=args.seed, time_limit=args.time_limit,
                            threads=args.threads)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))

@@ -103,8 +103,10 @@ def mlp_jacobian(net: torch.nn.Module, x: torch.Tensor) -> torch.Tensor | None:
 def train_lm(model: NarxModel, features: torch.Tensor, targets: torch.Tensor,
              validation: Callable[[], float], epochs: int = 1000, mu: float = 1e-3, mu_dec: float = 0.1,
              mu_inc: float = 10.0, mu_max: float = 1e10, max_fail: int = 6, min_grad: float = 1e-10,
-             time_limit: float | None = None, progress: Callable[[int, float, float, float], None] | None = None
-             ) -> TrainResult:
+             weight_decay: float = 0.0, time_limit: float | None = None,
+             progress: Callable[[int, float, float, float], None] | None = None) -> TrainResult:
+    """weight_decay: lambda of the objective sum(e^2) + lambda |w|^2 (a ridge term, as in
+    MATLAB's regularised performance), solved with (J^T J + (lambda + mu) I) dw = -(J^T e + lambda w)."""
     net = model.net
     names = [n for n, _ in net.named_parameters()]
     params = {n: p.detach().clone() for n, p in net.named_parameters()}
@@ -129,9 +131,14 @@ def train_lm(model: NarxModel, features: torch.Tensor, targets: torch.Tensor,
 
     w = _flat(params)
     started = time.perf_counter()
+    decay = float(weight_decay)
+
+    def objective(err: torch.Tensor, flat_w: torch.Tensor) -> float:
+        return float(err @ err) + decay * float(flat_w @ flat_w)
+
     with torch.no_grad():
         e = errors(w)
-    sse = float(e @ e)
+    sse = objective(e, w)
     load(w)
     best_val, best_w, fails = validation(), w.clone(), 0
     history = [(0, sse / n_rows, best_val, mu)]
@@ -141,14 +148,14 @@ def train_lm(model: NarxModel, features: torch.Tensor, targets: torch.Tensor,
     for epoch in range(1, epochs + 1):
         J = jacobian(w)
         JtJ = J.T @ J
-        g = J.T @ e
+        g = J.T @ e + decay * w
         if float(g.abs().max()) < min_grad:
             reason = "gradient"
             break
         improved = False
         while mu <= mu_max:
             try:
-                L = torch.linalg.cholesky(JtJ + mu * eye)
+                L = torch.linalg.cholesky(JtJ + (mu + decay) * eye)
                 step = -torch.cholesky_solve(g[:, None], L)[:, 0]
             except RuntimeError:  # not positive definite at this mu
                 mu *= mu_inc
@@ -156,7 +163,7 @@ def train_lm(model: NarxModel, features: torch.Tensor, targets: torch.Tensor,
             w_new = w + step
             with torch.no_grad():
                 e_new = errors(w_new)
-            sse_new = float(e_new @ e_new)
+            sse_new = objective(e_new, w_new)
             if sse_new < sse and math.isfinite(sse_new):
                 w, e, sse = w_new, e_new, sse_new
                 mu *= mu_dec
