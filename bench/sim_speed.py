@@ -10,6 +10,7 @@
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import statistics
 import time
@@ -34,10 +35,8 @@ def _stats_ms(samples_s):
 
 
 def run() -> dict:
-    try:
+    with contextlib.suppress(AttributeError, OSError):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
-    except (AttributeError, OSError):
-        pass
     config = load_config("roboarm")
     t = np.arange(1200) * DT
     commands = excitation_tensions(config, t, seed=1, excitation=Excitation())

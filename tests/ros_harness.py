@@ -7,6 +7,7 @@ a timeout and polls a condition; nothing sleeps a fixed time.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -121,10 +122,8 @@ class NodeProcess:
         if self.running:
             os.killpg(self.process.pid, signal.SIGKILL)
             self.process.wait()
-        try:  # children left in the group
+        with contextlib.suppress(ProcessLookupError):  # children left in the group
             os.killpg(self.process.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
         self._log_file.close()
         return self.process.returncode
 

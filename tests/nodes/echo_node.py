@@ -10,11 +10,10 @@ the DDS path itself.
 """
 import sys
 
-import rclpy
+from contarm_bringup.node_main import run_node
 from contarm_interfaces.msg import TendonCommand
 from contarm_interfaces.srv import ForwardKinematics
 from geometry_msgs.msg import Point
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -41,16 +40,7 @@ class EchoNode(Node):
 
 
 def main():
-    rclpy.init()
-    node = EchoNode()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(EchoNode, "echo_node")
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ from contarm_model.narx import DTYPE, NarxModel
 
 
 class WorkspaceError(ValueError):
-    pass
+    """A target outside the positions the models were trained on."""
 
 
 def workspace_points(outputs: np.ndarray, limit: int = 3000) -> np.ndarray:
@@ -108,7 +108,7 @@ class InverseKinematics:
             miss = torch.sum((position - target_t) ** 2) / tolerance ** 2
             value = torch.sum(t) / (len(x) * scale) + weight * miss
             value.backward()
-            return float(value), t.grad.numpy().astype(float)
+            return float(value.detach()), t.grad.numpy().astype(float)
 
         result = minimize(objective, np.clip(guess, self.low, self.high), jac=True, method="L-BFGS-B",
                           bounds=list(zip(self.low, self.high)), options={"maxiter": 300, "ftol": 1e-12})

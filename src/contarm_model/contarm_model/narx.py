@@ -27,7 +27,7 @@ DTYPE = torch.float64
 
 
 class SpecError(ValueError):
-    pass
+    """A NARX structure that cannot be built (delays, form, layers, activation)."""
 
 
 @dataclass(frozen=True)

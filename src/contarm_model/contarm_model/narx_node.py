@@ -19,14 +19,13 @@ import math
 import sys
 
 import numpy as np
-import rclpy
 from contarm_interfaces.msg import TendonCommand
 from contarm_interfaces.srv import ForwardKinematics, InverseKinematics
 from geometry_msgs.msg import Point, PointStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from contarm_bringup.node_main import run_node
 from contarm_bringup.params import ParameterError, declare_validated
 from contarm_model.inverse import InverseKinematics as Ik
 from contarm_model.inverse import WorkspaceError
@@ -36,7 +35,7 @@ MODES = {"tension": TendonCommand.MODE_TENSION, "servo_position": TendonCommand.
 
 
 class RequestError(ValueError):
-    pass
+    """A service request or command that cannot be served; the reason goes back to the caller."""
 
 
 class NarxNode(Node):
@@ -194,21 +193,7 @@ class NarxNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    try:
-        node = NarxNode()
-    except ParameterError as error:
-        print(f"narx_node: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NarxNode, "narx_node", args, startup_errors=(ParameterError,))
 
 
 if __name__ == "__main__":

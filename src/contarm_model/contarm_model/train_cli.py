@@ -20,7 +20,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from contarm_model.data import DataError, contiguous_split, load_dataset

@@ -108,7 +108,6 @@ def train_lm(model: NarxModel, features: torch.Tensor, targets: torch.Tensor,
     """weight_decay: lambda of the objective sum(e^2) + lambda |w|^2 (a ridge term, as in
     MATLAB's regularised performance), solved with (J^T J + (lambda + mu) I) dw = -(J^T e + lambda w)."""
     net = model.net
-    names = [n for n, _ in net.named_parameters()]
     params = {n: p.detach().clone() for n, p in net.named_parameters()}
     n_rows = features.shape[0] * targets.shape[1]
 

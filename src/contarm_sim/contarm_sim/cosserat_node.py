@@ -19,16 +19,15 @@ import math
 import sys
 
 import numpy as np
-import rclpy
 from contarm_interfaces.msg import ArmEvent, TendonCommand
 from geometry_msgs.msg import PointStamped, PoseStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from contarm_bringup.node_main import run_node
 from contarm_bringup.params import DYNAMIC, ParameterError, declare_validated
 from contarm_sim.actuation import ActuatorLag, ServoModel
 from contarm_sim.config import ConfigError, load_config
@@ -217,21 +216,7 @@ class CosseratNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    try:
-        node = CosseratNode()
-    except (ParameterError, ConvergenceError) as error:
-        print(f"cosserat_node: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(CosseratNode, "cosserat_node", args, startup_errors=(ParameterError, ConvergenceError))
 
 
 if __name__ == "__main__":

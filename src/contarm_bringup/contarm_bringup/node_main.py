@@ -1,0 +1,36 @@
+"""The main() every contarm node shares: start, spin, stop cleanly.
+
+A node whose construction fails with one of `startup_errors` (a bad parameter,
+a missing file) prints one line `<name>: <reason>` and exits 2, without a
+traceback; SIGINT/SIGTERM end the spin and the node is destroyed before
+rclpy shuts down.
+"""
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from contarm_bringup.params import ParameterError
+
+
+def run_node(factory: Callable[[], Node], name: str, args=None,
+             startup_errors: tuple[type[BaseException], ...] = (ParameterError,)) -> int:
+    rclpy.init(args=args)
+    try:
+        node = factory()
+    except startup_errors as error:
+        print(f"{name}: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        node.get_logger().info("shutting down")
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
