@@ -203,10 +203,22 @@ class GraphProbe:
     def wait_for_service(self, client, timeout: float = 20.0) -> None:
         self.spin_until(client.service_is_ready, timeout, f"service {client.srv_name}")
 
-    def call(self, client, request, timeout: float = 20.0):
-        future = client.call_async(request)
-        self.spin_until(future.done, timeout, f"a response from {client.srv_name}")
-        return future.result()
+    def call(self, client, request, timeout: float = 20.0, resend_after: float = 5.0):
+        """Call a service and wait for the answer. The request is sent again after
+        `resend_after` s without one: rmw_fastrtps drops a response when the server has not
+        matched the client's response reader yet (seen on a loaded machine as 'failed to send
+        response (timeout)'), and our services are idempotent."""
+        deadline = time.monotonic() + timeout
+        while True:
+            future = client.call_async(request)
+            wait = min(resend_after, deadline - time.monotonic())
+            try:
+                self.spin_until(future.done, max(wait, 0.0), f"a response from {client.srv_name}")
+                return future.result()
+            except HarnessTimeout:
+                client.remove_pending_request(future)
+                if time.monotonic() >= deadline:
+                    raise HarnessTimeout(f"no response from {client.srv_name} within {timeout} s") from None
 
     def collector(self, msg_type, topic: str, qos: QoSProfile | int = 100) -> list:
         """Subscribe and return the list the messages are appended to."""

@@ -128,8 +128,9 @@ def test_estimate_follows_the_command_stream(narx, probe, models):
     probe.wait_for_subscribers(pub)
     probe.wait_for_matched_publishers("ee_position_estimate")
     stream = data.u[200:240]
-    for msg in commands(stream):
+    for msg in commands(stream):  # a command stream at about 100 Hz
         pub.publish(msg)
+        probe.spin_for(0.01)
     probe.spin_until(lambda: len(estimates) == len(stream), 20, "an estimate per command")
     got = np.array([[e.point.x, e.point.y, e.point.z] for e in estimates])
     expected = probe.call(fk, ForwardKinematics.Request(inputs=commands(stream)))

@@ -91,7 +91,8 @@ class NarxNode(Node):
         self.u_hist = np.repeat(self.rest[None], lag, axis=0)
         self.y_hist = np.repeat(self.ik.steady_state(self.rest), lag, axis=0)
 
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        # deep queues: a burst of commands must not overwrite unread ones (KEEP_LAST)
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.estimate_pub = self.create_publisher(PointStamped, "ee_position_estimate", reliable)
         self.create_subscription(TendonCommand, "tendon_command", self._on_command, reliable)
         self.create_service(ForwardKinematics, "forward_kinematics", self._forward_kinematics)
