@@ -115,7 +115,7 @@ class RecorderNode(Node):
             f"recording {'all discovered topics' if self._selector.records_all else sorted(p['topics'])} "
             f"to {self._bag.path} ({p['storage']})")
         self._discover()
-        self._timer = self.create_timer(p["discovery_period"], self._discover)
+        self._discovery = self.create_timer(p["discovery_period"], self._discover)
 
     @property
     def received(self) -> int:
@@ -156,6 +156,10 @@ class RecorderNode(Node):
         self._skipped.add(topic)
         self.get_logger().warning(f"not recording {topic}: {why}")
 
+    def stop_discovery(self) -> None:
+        """No new topics from now on (shutdown has begun)."""
+        self.destroy_timer(self._discovery)
+
     def finish(self) -> None:
         self._bag.close()
         counts = self._bag.message_counts
@@ -195,7 +199,7 @@ def main(args=None) -> int:
     try:
         while not stop:
             executor.spin_once(timeout_sec=0.1)
-        node.destroy_timer(node._timer)
+        node.stop_discovery()
         drain(executor, node)
     finally:
         node.finish()

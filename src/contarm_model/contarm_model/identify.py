@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from contarm_model.data import Dataset, Split, contiguous_split
+from contarm_model.data import Dataset, Split
 from contarm_model.metrics import axis_metrics
 from contarm_model.narx import NarxModel, NarxSpec
 from contarm_model.training import closed_loop_finetune, train_adam, train_lm
@@ -189,6 +189,3 @@ def table_markdown(rows: list[dict], unit_scale: float = 1000.0, unit: str = "mm
              for r in rows]
     return head + "\n".join(lines) + "\n"
 
-
-def default_split(n: int) -> Split:
-    return contiguous_split(n)
