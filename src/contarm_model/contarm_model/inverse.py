@@ -32,6 +32,13 @@ def workspace_points(outputs: np.ndarray, limit: int = 3000) -> np.ndarray:
     return np.asarray(outputs[::step], float)
 
 
+def workspace_inputs(inputs: np.ndarray, outputs: np.ndarray, limit: int = 3000) -> np.ndarray:
+    """The inputs that led to workspace_points (u(k-1) for y(k); y(0) keeps u(0))."""
+    step = max(1, len(outputs) // limit)
+    rows = np.maximum(np.arange(0, len(outputs), step) - 1, 0)
+    return np.asarray(inputs[rows], float)
+
+
 @dataclass
 class IkAnswer:
     commands: np.ndarray      # (n, r) within limits
@@ -42,8 +49,14 @@ class IkAnswer:
 
 class InverseKinematics:
     def __init__(self, forward: NarxModel, low: np.ndarray, high: np.ndarray, workspace: np.ndarray,
-                 inverse: NarxModel | None = None, settle_steps: int = 30, workspace_tolerance: float = 0.02) -> None:
+                 inverse: NarxModel | None = None, settle_steps: int = 30, workspace_tolerance: float = 0.02,
+                 workspace_tensions: np.ndarray | None = None, prior_weight: float = 0.0) -> None:
+        """workspace_tensions: the inputs of the workspace points; with them a target starts from
+        the inputs of its nearest trained position, and prior_weight > 0 keeps the answer near them
+        (where the forward model is accurate) at the price of a little more total tension."""
         self.forward, self.inverse = forward, inverse
+        self.workspace_tensions = None if workspace_tensions is None else np.asarray(workspace_tensions, float)
+        self.prior_weight = float(prior_weight)
         self.low, self.high = np.asarray(low, float), np.asarray(high, float)
         self.workspace = np.asarray(workspace, float)
         self.settle_steps = settle_steps
@@ -97,16 +110,24 @@ class InverseKinematics:
         out = model.free_run(inputs, initial)[lag:]
         return np.clip(out, self.low, self.high)
 
-    def refine(self, target: np.ndarray, guess: np.ndarray, tolerance: float) -> np.ndarray:
+    def nearest_trained_inputs(self, target: np.ndarray) -> np.ndarray | None:
+        if self.workspace_tensions is None:
+            return None
+        return self.workspace_tensions[int(np.argmin(np.linalg.norm(self.workspace - target, axis=1)))]
+
+    def refine(self, target: np.ndarray, guess: np.ndarray, tolerance: float, prior=None) -> np.ndarray:
         scale = float(np.max(self.high))
         target_t = torch.as_tensor(target, dtype=DTYPE)
         weight = 10.0
+        prior_t = None if prior is None or self.prior_weight == 0 else torch.as_tensor(prior, dtype=DTYPE)
 
         def objective(x: np.ndarray):
             t = torch.as_tensor(x, dtype=DTYPE).requires_grad_(True)
             position = self.steady_state_torch(t[None])[0]
             miss = torch.sum((position - target_t) ** 2) / tolerance ** 2
             value = torch.sum(t) / (len(x) * scale) + weight * miss
+            if prior_t is not None:
+                value = value + self.prior_weight * torch.sum(((t - prior_t) / scale) ** 2)
             value.backward()
             return float(value.detach()), t.grad.numpy().astype(float)
 
@@ -121,7 +142,13 @@ class InverseKinematics:
         if refine:
             previous = None
             for k, target in enumerate(targets):
-                guess = commands[k] if previous is None or self.inverse is not None else previous
-                commands[k] = previous = self.refine(target, guess, tolerance)
+                nearest = self.nearest_trained_inputs(target)
+                if self.inverse is not None:
+                    guess = commands[k]          # the learned inverse's answer
+                elif nearest is not None:
+                    guess = nearest              # the inputs of the nearest trained position
+                else:
+                    guess = commands[k] if previous is None else previous
+                commands[k] = previous = self.refine(target, guess, tolerance, prior=nearest)
         predicted = self.steady_state(commands)
         return IkAnswer(commands, predicted, np.linalg.norm(predicted - targets, axis=1), refine)

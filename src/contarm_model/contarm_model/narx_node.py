@@ -47,6 +47,8 @@ class NarxNode(Node):
             "config": ("roboarm", "arm configuration: tension limits, names, L", None),
             "workspace_tolerance": (0.02, "largest distance of a target from trained positions [m]", (1e-4, 1.0)),
             "ik_tolerance": (0.001, "position tolerance of the IK refinement [m]", (1e-6, 0.1)),
+            "ik_prior_weight": (0.0, "pull of the IK answer toward the inputs of the nearest trained position "
+                                "(0: least total tension only)", (0.0, 1000.0)),
             "max_sequence": (5000, "longest sequence a request may carry", (1, 1000000)),
         })
         try:
@@ -79,8 +81,11 @@ class NarxNode(Node):
             low, high = np.zeros(self.config.n_tendons), np.full(self.config.n_tendons, 1023.0)
             self.rest = np.full(self.config.n_tendons, 500.0)
         self.low, self.high = low, high
+        tensions = meta.get("workspace_inputs")
         self.ik = Ik(self.forward, low, high, np.asarray(meta.get("workspace_points", []), float).reshape(-1, 3),
-                     self.inverse, workspace_tolerance=p["workspace_tolerance"])
+                     self.inverse, workspace_tolerance=p["workspace_tolerance"],
+                     workspace_tensions=None if tensions is None else np.asarray(tensions, float),
+                     prior_weight=p["ik_prior_weight"])
         if len(self.ik.workspace) == 0:
             raise ParameterError("the forward model carries no workspace points; retrain it with train")
         self.ik_tolerance = p["ik_tolerance"]

@@ -32,7 +32,7 @@ from contarm_model.identify import (
     parse_grid,
     table_markdown,
 )
-from contarm_model.inverse import workspace_points
+from contarm_model.inverse import workspace_inputs, workspace_points
 from contarm_model.modelio import save_model
 from contarm_model.narx import ACTIVATIONS, FORMS, SpecError
 
@@ -137,6 +137,7 @@ def main(argv=None) -> int:
              "output_range": {"min": train_out.min(axis=0).tolist(), "max": train_out.max(axis=0).tolist()}}
     if args.direction == "forward":
         extra["workspace_points"] = workspace_points(train_out).tolist()
+        extra["workspace_inputs"] = workspace_inputs(dd.inputs[split.train], train_out).tolist()
     else:
         extra["input_range"] = {"min": dd.inputs[split.train].min(axis=0).tolist(),
                                 "max": dd.inputs[split.train].max(axis=0).tolist()}
