@@ -43,6 +43,7 @@ class TrainOptions:
     max_fail: int = 6
     mu: float = 1e-3
     weight_decay: float = 0.0        # LM ridge term lambda |w|^2
+    restarts: int = 1                # per-output LM: initialisations per head, best validation kept
     closed_loop_iterations: int = 0  # parallel fine-tuning after open-loop training (models with nb > 0)
     closed_loop_horizon: int = 60
     seed: int = 0
@@ -78,12 +79,13 @@ def one_step_rmse(model: NarxModel, inputs: np.ndarray, outputs: np.ndarray) -> 
 
 
 def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ...], form: str = "lagged",
-        activation: str = "tanh", options: TrainOptions | None = None, progress=None) -> FitResult:
+        activation: str = "tanh", options: TrainOptions | None = None, progress=None,
+        per_output: bool = False) -> FitResult:
     options = options or TrainOptions()
     torch.set_num_threads(max(1, options.threads))
     (tu, ty), (vu, vy), _ = _blocks(dd, split)
     spec = NarxSpec(dd.inputs.shape[1], dd.outputs.shape[1], na=na, nb=nb, input_delay=dd.input_delay,
-                    form=form, hidden=tuple(hidden), activation=activation)
+                    form=form, hidden=tuple(hidden), activation=activation, per_output=per_output)
     model = NarxModel.for_data(spec, tu, ty, seed=options.seed)
     features, targets = model.training_arrays(tu, ty)
     val_features, val_targets = model.training_arrays(vu, vy)
@@ -92,11 +94,17 @@ def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ..
         with torch.no_grad():
             return float(torch.mean((model.net(val_features) - val_targets) ** 2))
 
+    def head_validation(k: int) -> float:
+        with torch.no_grad():
+            return float(torch.mean((model.net.heads[k](val_features) - val_targets[:, k:k + 1]) ** 2))
+
     started = time.perf_counter()
     if options.optimiser == "lm":
         result = train_lm(model, features, targets, validation_one_step, epochs=options.epochs, mu=options.mu,
                           max_fail=options.max_fail, weight_decay=options.weight_decay,
-                          time_limit=options.time_limit, progress=progress)
+                          time_limit=options.time_limit, progress=progress,
+                          head_validation=head_validation if per_output else None,
+                          restarts=options.restarts, seed=options.seed)
     elif options.optimiser == "adam":
         result = train_adam(model, features, targets, validation_one_step, epochs=options.epochs,
                             max_fail=max(options.max_fail, 30), seed=options.seed, time_limit=options.time_limit,
@@ -156,7 +164,8 @@ def grid_search(dd: DirectionData, split: Split, grid: dict[str, list], base: di
     for combo in itertools.product(*values):
         cfg = dict(zip(keys, combo))
         hidden = (cfg["hidden"],) if isinstance(cfg["hidden"], int) else tuple(cfg["hidden"])
-        result = fit(dd, split, cfg["na"], cfg["nb"], hidden, cfg["form"], cfg["activation"], options)
+        result = fit(dd, split, cfg["na"], cfg["nb"], hidden, cfg["form"], cfg["activation"], options,
+                     per_output=bool(base.get("per_output", False)))
         test_rmse = free_run_rmse(result.model, eu, ey)
         row = {"hidden": list(hidden), "na": cfg["na"], "nb": cfg["nb"], "form": cfg["form"],
                "activation": cfg["activation"], "parameters": result.model.n_parameters,

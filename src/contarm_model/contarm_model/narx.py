@@ -40,6 +40,7 @@ class NarxSpec:
     form: str = "lagged"
     hidden: tuple[int, ...] = (10,)
     activation: str = "tanh"
+    per_output: bool = False    # one sub-network per output (MISO per axis) instead of one shared
 
     def __post_init__(self) -> None:
         if self.n_inputs < 1 or self.n_outputs < 1:
@@ -73,6 +74,7 @@ class NarxSpec:
     def from_json(cls, data: dict) -> "NarxSpec":
         data = dict(data)
         data["hidden"] = tuple(data["hidden"])
+        data["per_output"] = bool(data.get("per_output", False))
         return cls(**data)
 
 
@@ -106,18 +108,29 @@ def raw_regressors(spec: NarxSpec, u: np.ndarray, y: np.ndarray, ks: np.ndarray)
     return np.concatenate(parts, axis=1)
 
 
+def _mlp(spec: NarxSpec, n_out: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    width = spec.n_features
+    for size in spec.hidden:
+        layers += [nn.Linear(width, size, dtype=DTYPE), ACTIVATIONS[spec.activation]()]
+        width = size
+    layers.append(nn.Linear(width, n_out, dtype=DTYPE))
+    return nn.Sequential(*layers)
+
+
 class NarxNet(nn.Module):
+    """The MLP f: one shared network (`body`), or with per_output one network per output (`heads`)."""
+
     def __init__(self, spec: NarxSpec) -> None:
         super().__init__()
-        layers: list[nn.Module] = []
-        width = spec.n_features
-        for size in spec.hidden:
-            layers += [nn.Linear(width, size, dtype=DTYPE), ACTIVATIONS[spec.activation]()]
-            width = size
-        layers.append(nn.Linear(width, spec.n_outputs, dtype=DTYPE))
-        self.body = nn.Sequential(*layers)
+        if spec.per_output:
+            self.heads = nn.ModuleList([_mlp(spec, 1) for _ in range(spec.n_outputs)])
+        else:
+            self.body = _mlp(spec, spec.n_outputs)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
+        if hasattr(self, "heads"):
+            return torch.cat([head(features) for head in self.heads], dim=1)
         return self.body(features)
 
 

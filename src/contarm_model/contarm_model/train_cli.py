@@ -53,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hidden", type=int, nargs="+", default=[40], help="hidden layer sizes")
     p.add_argument("--form", choices=FORMS, default="lagged", help="regressor form (paper Eq. 12 or 15-17)")
     p.add_argument("--activation", choices=sorted(ACTIVATIONS), default="tanh")
+    p.add_argument("--per-output", action="store_true",
+                   help="one network per output (MISO per axis) instead of one shared network")
+    p.add_argument("--restarts", type=int, default=1,
+                   help="with --per-output: initialisations per output network, the best validation kept")
     p.add_argument("--grid", nargs="+", metavar="KEY=V1,V2", help="model selection grid, e.g. hidden=10,20 na=1,2")
     p.add_argument("--optimiser", choices=["lm", "adam"], default="lm")
     p.add_argument("--epochs", type=int, default=500)
@@ -99,7 +103,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(max(1, args.threads))
     dd = direction_data(data, args.direction)
     options = TrainOptions(optimiser=args.optimiser, epochs=args.epochs, max_fail=args.max_fail,
-                           weight_decay=args.weight_decay,
+                           weight_decay=args.weight_decay, restarts=args.restarts,
                            closed_loop_iterations=args.closed_loop, seed=args.seed, time_limit=args.time_limit,
                            threads=args.threads)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
@@ -115,7 +119,7 @@ def main(argv=None) -> int:
     try:
         if grid:
             base = {"hidden": tuple(args.hidden), "na": args.na, "nb": args.nb, "form": args.form,
-                    "activation": args.activation}
+                    "activation": args.activation, "per_output": args.per_output}
             if "hidden" not in grid:
                 grid["hidden"] = [tuple(args.hidden)]
             best, rows = grid_search(dd, split, grid, base, options, log=lambda row: say(
@@ -123,7 +127,7 @@ def main(argv=None) -> int:
                 f"{row['validation_free_run_rmse'] * 1000:.4f} ({row['parameters']} parameters, {row['seconds']} s)"))
         else:
             best = fit(dd, split, args.na, args.nb, tuple(args.hidden), args.form, args.activation, options,
-                       progress=None if args.quiet else progress)
+                       progress=None if args.quiet else progress, per_output=args.per_output)
     except (SpecError, ValueError, RuntimeError) as error:
         print(f"train: {error}", file=sys.stderr)
         return 2

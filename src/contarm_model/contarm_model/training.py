@@ -68,7 +68,7 @@ def mlp_jacobian(net: torch.nn.Module, x: torch.Tensor) -> torch.Tensor | None:
     in named_parameters order, by back-propagating each output's unit vector through the
     batch (reverse mode, by hand: one backward pass per output instead of one per row).
     None for any other architecture (then torch.func is used)."""
-    layers = list(net.body) if hasattr(net, "body") else None
+    layers = list(net) if isinstance(net, torch.nn.Sequential) else (list(net.body) if hasattr(net, "body") else None)
     if not layers or not all(isinstance(l, torch.nn.Linear) or type(l) in ACTIVATIONS.values() for l in layers):
         return None
     with torch.no_grad():
@@ -104,10 +104,48 @@ def train_lm(model: NarxModel, features: torch.Tensor, targets: torch.Tensor,
              validation: Callable[[], float], epochs: int = 1000, mu: float = 1e-3, mu_dec: float = 0.1,
              mu_inc: float = 10.0, mu_max: float = 1e10, max_fail: int = 6, min_grad: float = 1e-10,
              weight_decay: float = 0.0, time_limit: float | None = None,
+             progress: Callable[[int, float, float, float], None] | None = None,
+             head_validation: Callable[[int], float] | None = None, restarts: int = 1,
+             seed: int = 0) -> TrainResult:
+    """Levenberg-Marquardt on the model's network. A per-output network (spec.per_output)
+    trains each head on its own output column, with its own damping and its own
+    validation stop (`head_validation(k)`): the heads share no weights, so each is an
+    independent MISO problem, with a P x P system a third the size of the shared one's.
+    With restarts > 1 each head is trained from that many initialisations (seeded) and
+    the one with the best validation error is kept."""
+    net = model.net
+    if not hasattr(net, "heads"):
+        return _train_lm_module(net, features, targets, validation, epochs, mu, mu_dec, mu_inc, mu_max, max_fail,
+                                min_grad, weight_decay, time_limit, progress)
+    started = time.perf_counter()
+    results = []
+    for k, head in enumerate(net.heads):
+        check = (lambda k=k: head_validation(k)) if head_validation else validation
+        best = None
+        for attempt in range(max(1, restarts)):
+            if attempt:
+                torch.manual_seed(seed + 1000 * attempt + k)
+                for layer in head:
+                    if isinstance(layer, torch.nn.Linear):
+                        layer.reset_parameters()
+            result = _train_lm_module(head, features, targets[:, k:k + 1], check, epochs, mu, mu_dec, mu_inc,
+                                      mu_max, max_fail, min_grad, weight_decay, time_limit, progress)
+            if best is None or result.validation_error < best[0].validation_error:
+                best = (result, {n: v.clone() for n, v in head.state_dict().items()})
+        head.load_state_dict(best[1])
+        results.append(best[0])
+    history = [row for r in results for row in r.history]
+    return TrainResult(max(r.epochs for r in results), float(np.mean([r.train_mse for r in results])), validation(),
+                       ",".join(r.stop_reason for r in results), time.perf_counter() - started, history)
+
+
+def _train_lm_module(net: torch.nn.Module, features: torch.Tensor, targets: torch.Tensor,
+             validation: Callable[[], float], epochs: int = 1000, mu: float = 1e-3, mu_dec: float = 0.1,
+             mu_inc: float = 10.0, mu_max: float = 1e10, max_fail: int = 6, min_grad: float = 1e-10,
+             weight_decay: float = 0.0, time_limit: float | None = None,
              progress: Callable[[int, float, float, float], None] | None = None) -> TrainResult:
     """weight_decay: lambda of the objective sum(e^2) + lambda |w|^2 (a ridge term, as in
     MATLAB's regularised performance), solved with (J^T J + (lambda + mu) I) dw = -(J^T e + lambda w)."""
-    net = model.net
     params = {n: p.detach().clone() for n, p in net.named_parameters()}
     n_rows = features.shape[0] * targets.shape[1]
 

@@ -63,8 +63,9 @@ def test_spec_validation():
         NarxSpec(1, 1, hidden=(0,))
 
 
-def test_analytic_jacobian_matches_autograd():
-    spec = NarxSpec(3, 2, na=2, nb=1, hidden=(7, 5), activation="tanh")
+@pytest.mark.parametrize("activation", ["tanh", "sigmoid", "relu", "softplus", "elu"])
+def test_analytic_jacobian_matches_autograd(activation):
+    spec = NarxSpec(3, 2, na=2, nb=1, hidden=(7, 5), activation=activation)
     model = NarxModel(spec, Normaliser(np.zeros(3), np.ones(3)), Normaliser(np.zeros(2), np.ones(2)),
                       Normaliser(np.zeros(spec.n_features), np.ones(spec.n_features)), seed=3)
     x = torch.randn(50, spec.n_features, dtype=torch.float64)
@@ -72,8 +73,6 @@ def test_analytic_jacobian_matches_autograd():
     w = _flat(params)
     auto = vmap(jacrev(lambda fw, xi: functional_call(model.net, _unflat(fw, params), (xi[None],))[0]),
                 in_dims=(None, 0))(w, x)
-    for activation in ("tanh", "sigmoid", "softplus"):
-        assert activation
     assert torch.allclose(mlp_jacobian(model.net, x), auto, atol=1e-12)
 
 
@@ -220,3 +219,37 @@ def test_input_disturbance_is_bounded_and_seeded():
     assert np.max(np.abs(noisy.u - data.u)) <= 0.11 * amplitude + 1e-12
     assert np.array_equal(noisy.u, with_input_disturbance(data, 0.11, seed=1).u)
     assert np.array_equal(noisy.y, data.y)
+
+
+def test_per_output_networks_train_each_output_and_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    n = 900
+    u = np.convolve(rng.normal(0, 1, n + 10), np.ones(4) / 4, mode="same")[:n, None].repeat(2, axis=1)
+    u[:, 1] = np.roll(u[:, 1], 7)
+    y = np.zeros((n, 2))
+    y[1:, 0] = np.tanh(u[:-1, 0])
+    y[1:, 1] = u[:-1, 1] ** 2
+    meta = dict(META, input_names=["u1", "u2"], output_names=["y1", "y2"])
+    data = Dataset(np.arange(n) * 0.03, u, y, meta)
+    split = contiguous_split(n)
+    result = fit(direction_data(data, "forward"), split, 1, 0, (6,), per_output=True,
+                 options=TrainOptions(epochs=80, restarts=2, seed=1))
+    net = result.model.net
+    assert len(net.heads) == 2 and result.model.n_parameters == 2 * (2 * 6 + 6 + 6 + 1)
+    assert result.record["stop"].count(",") == 1  # one stop reason per head
+    metrics = evaluate(result.model, data.u[split.test], data.y[split.test], 0.5, ["y1", "y2"])
+    assert metrics["free_run"]["y1"]["rmse"] < 0.05 and metrics["free_run"]["y2"]["rmse"] < 0.05
+    # the closed-form Jacobian of one head equals autograd's
+    x = torch.randn(20, result.model.spec.n_features, dtype=torch.float64)
+    head = net.heads[1]
+    params = {k: p.detach() for k, p in head.named_parameters()}
+    w = _flat(params)
+    auto = vmap(jacrev(lambda fw, xi: functional_call(head, _unflat(fw, params), (xi[None],))[0]),
+                in_dims=(None, 0))(w, x)
+    assert torch.allclose(mlp_jacobian(head, x), auto, atol=1e-12)
+    directory = save_model(result.model, tmp_path / "po", direction="forward", actuation_mode="tension",
+                           arm_length=0.5, input_names=["u1", "u2"], output_names=["y1", "y2"], dt=0.03,
+                           data_hash=data.digest())
+    loaded, meta_out = load_model(directory)
+    assert meta_out["spec"]["per_output"] is True
+    assert np.allclose(loaded.free_run(data.u[:50], data.y[:1]), result.model.free_run(data.u[:50], data.y[:1]))
