@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from contarm_bringup.cli import OneLineParser
 
 from contarm_model.data import DataError, contiguous_split, load_dataset, with_input_disturbance
 from contarm_model.identify import direction_data, evaluate
@@ -25,14 +26,8 @@ from contarm_model.metrics import axis_metrics
 from contarm_model.modelio import ModelError, check_compatible, load_model
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):
-        print(f"{self.prog}: {message}", file=sys.stderr)
-        sys.exit(2)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="evaluate", description="Evaluate a NARX model.")
+    p = OneLineParser(prog="evaluate", description="Evaluate a NARX model.")
     p.add_argument("--model", required=True, help="model directory")
     p.add_argument("--data", required=True, help="dataset file (.npz) or rosbag2 bag directory")
     p.add_argument("--block", choices=["test", "all"], default="test")

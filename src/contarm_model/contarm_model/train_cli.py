@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import torch
+from contarm_bringup.cli import OneLineParser
 
 from contarm_model.data import DataError, contiguous_split, load_dataset
 from contarm_model.identify import (
@@ -37,14 +38,8 @@ from contarm_model.modelio import save_model
 from contarm_model.narx import ACTIVATIONS, FORMS, SpecError
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):
-        print(f"{self.prog}: {message}", file=sys.stderr)
-        sys.exit(2)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="train", description="Identify a NARX model (Levenberg-Marquardt).")
+    p = OneLineParser(prog="train", description="Identify a NARX model (Levenberg-Marquardt).")
     p.add_argument("--data", required=True, help="dataset file (.npz) or rosbag2 bag directory")
     p.add_argument("--direction", choices=["forward", "inverse"], required=True)
     p.add_argument("--out", required=True, help="model directory to write")

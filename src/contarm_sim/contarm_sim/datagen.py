@@ -24,6 +24,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from contarm_bringup.cli import OneLineParser
 
 from contarm_sim.actuation import ActuatorLag, Excitation, MomentDistributor
 from contarm_sim.config import ArmConfig, ConfigError, load_config
@@ -32,14 +33,8 @@ from contarm_sim.solver import ConvergenceError, Loads, StaticSolver
 CHUNK = 100  # samples per work item (progress granularity)
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):
-        print(f"{self.prog}: {message}", file=sys.stderr)
-        sys.exit(2)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="datagen", description="Identification data from the Cosserat-rod simulator.")
+    p = OneLineParser(prog="datagen", description="Identification data from the Cosserat-rod simulator.")
     p.add_argument("--config", required=True, help="arm YAML file, or a shipped name (roboarm)")
     p.add_argument("--samples", type=int, required=True, help="number of samples N")
     p.add_argument("--dt", type=float, default=0.03, help="sample time [s] (paper: 0.03)")

@@ -14,15 +14,10 @@ import math
 import sys
 
 import numpy as np
+from contarm_bringup.cli import OneLineParser
 
 from contarm_sim.config import ConfigError, load_config
 from contarm_sim.solver import ConvergenceError, Loads, Solution, StaticSolver, equilibrium_error
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, exit 2
-        print(f"{self.prog}: {message}", file=sys.stderr)
-        sys.exit(2)
 
 
 def _finite_float(text: str) -> float:
@@ -33,7 +28,7 @@ def _finite_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="solve", description="Static Cosserat-rod solve of a tendon-driven arm.")
+    parser = OneLineParser(prog="solve", description="Static Cosserat-rod solve of a tendon-driven arm.")
     parser.add_argument("--config", required=True, help="arm YAML file, or a shipped name (roboarm)")
     parser.add_argument("--tensions", type=_finite_float, nargs="+", required=True, metavar="T",
                         help="one tension per tendon [N], config order (s1_t1, s1_t2, ...)")
