@@ -25,11 +25,9 @@ RECIPE = {"na": 2, "nb": 0, "hidden": 40, "epochs": 600, "max_fail": 25, "weight
 
 
 def _exe(package: str, name: str) -> str:
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        path = Path(prefix) / "lib" / package / name
-        if path.is_file():
-            return str(path)
-    raise FileNotFoundError(name)
+    from contarm_bringup.executables import find_executable
+
+    return str(find_executable(package, name))
 
 
 def _axis_rmse_mm(estimate, measured):

@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import rclpy
+from contarm_bringup.executables import find_executable  # noqa: F401 (part of the harness API)
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -25,16 +26,6 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 class HarnessTimeout(AssertionError):
     """A condition a test waited for did not come true in time."""
-
-
-def find_executable(package: str, executable: str) -> Path:
-    """Where `ros2 run <package> <executable>` would look: <prefix>/lib/<package>/<executable>."""
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        candidate = Path(prefix) / "lib" / package / executable
-        if prefix and candidate.is_file() and os.access(candidate, os.X_OK):
-            return candidate
-    raise FileNotFoundError(
-        f"no executable {executable!r} of package {package!r} on AMENT_PREFIX_PATH (did `make setup` run?)")
 
 
 def ros_args(params: dict[str, object] | None = None, remaps: dict[str, str] | None = None,

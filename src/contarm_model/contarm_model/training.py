@@ -37,6 +37,26 @@ class TrainResult:
     history: list = field(default_factory=list)   # (epoch, train mse, validation error, mu)
 
 
+class _EarlyStopping:
+    """Best validation error so far, a snapshot of the weights that gave it, and the count
+    of validation checks without improvement; `check` says whether to stop."""
+
+    def __init__(self, value: float, snapshot, max_fail: int, ties_improve: bool = False) -> None:
+        self.value, self.snapshot, self.max_fail, self.ties_improve = value, snapshot, max_fail, ties_improve
+        self.fails = 0
+
+    def check(self, value: float, take_snapshot: Callable[[], object]) -> bool:
+        if value < self.value or (self.ties_improve and value == self.value):
+            self.value, self.snapshot, self.fails = value, take_snapshot(), 0
+            return False
+        self.fails += 1
+        return self.fails >= self.max_fail
+
+
+def _state(net: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in net.state_dict().items()}
+
+
 def _flat(params: dict[str, torch.Tensor]) -> torch.Tensor:
     return torch.cat([p.reshape(-1) for p in params.values()])
 
@@ -131,7 +151,7 @@ def train_lm(model: NarxModel, features: torch.Tensor, targets: torch.Tensor,
             result = _train_lm_module(head, features, targets[:, k:k + 1], check, epochs, mu, mu_dec, mu_inc,
                                       mu_max, max_fail, min_grad, weight_decay, time_limit, progress)
             if best is None or result.validation_error < best[0].validation_error:
-                best = (result, {n: v.clone() for n, v in head.state_dict().items()})
+                best = (result, _state(head))
         head.load_state_dict(best[1])
         results.append(best[0])
     history = [row for r in results for row in r.history]
@@ -177,8 +197,8 @@ def _train_lm_module(net: torch.nn.Module, features: torch.Tensor, targets: torc
         e = errors(w)
     sse = objective(e, w)
     load(w)
-    best_val, best_w, fails = validation(), w.clone(), 0
-    history = [(0, sse / n_rows, best_val, mu)]
+    best = _EarlyStopping(validation(), w.clone(), max_fail, ties_improve=True)  # ties: lower training error
+    history = [(0, sse / n_rows, best.value, mu)]
     reason = "epochs"
     epoch = 0
     eye = torch.eye(w.numel(), dtype=DTYPE)
@@ -215,18 +235,14 @@ def _train_lm_module(net: torch.nn.Module, features: torch.Tensor, targets: torc
         history.append((epoch, sse / n_rows, val, mu))
         if progress:
             progress(epoch, sse / n_rows, val, mu)
-        if val <= best_val:  # ties keep the later weights (lower training error)
-            best_val, best_w, fails = val, w.clone(), 0
-        else:
-            fails += 1
-            if fails >= max_fail:
-                reason = "validation"
-                break
+        if best.check(val, w.clone):
+            reason = "validation"
+            break
         if time_limit is not None and time.perf_counter() - started > time_limit:
             reason = "time"
             break
-    load(best_w)
-    return TrainResult(epoch, history[-1][1], best_val, reason, time.perf_counter() - started, history)
+    load(best.snapshot)
+    return TrainResult(epoch, history[-1][1], best.value, reason, time.perf_counter() - started, history)
 
 
 def train_adam(model: NarxModel, features: torch.Tensor, targets: torch.Tensor, validation: Callable[[], float],
@@ -237,7 +253,7 @@ def train_adam(model: NarxModel, features: torch.Tensor, targets: torch.Tensor, 
     optimiser = torch.optim.Adam(net.parameters(), lr=lr)
     generator = torch.Generator().manual_seed(seed)
     started = time.perf_counter()
-    best_val, best_state, fails = validation(), {k: v.clone() for k, v in net.state_dict().items()}, 0
+    best = _EarlyStopping(validation(), _state(net), max_fail)
     history, reason, epoch, mse = [], "epochs", 0, math.nan
     for epoch in range(1, epochs + 1):
         order = torch.randperm(features.shape[0], generator=generator)
@@ -254,18 +270,14 @@ def train_adam(model: NarxModel, features: torch.Tensor, targets: torch.Tensor, 
         history.append((epoch, mse, val, lr))
         if progress:
             progress(epoch, mse, val, lr)
-        if val < best_val:
-            best_val, best_state, fails = val, {k: v.clone() for k, v in net.state_dict().items()}, 0
-        else:
-            fails += 1
-            if fails >= max_fail:
-                reason = "validation"
-                break
+        if best.check(val, lambda: _state(net)):
+            reason = "validation"
+            break
         if time_limit is not None and time.perf_counter() - started > time_limit:
             reason = "time"
             break
-    net.load_state_dict(best_state)
-    return TrainResult(epoch, mse, best_val, reason, time.perf_counter() - started, history)
+    net.load_state_dict(best.snapshot)
+    return TrainResult(epoch, mse, best.value, reason, time.perf_counter() - started, history)
 
 
 def closed_loop_finetune(model: NarxModel, u: np.ndarray, y: np.ndarray, validation: Callable[[], float],
@@ -285,9 +297,8 @@ def closed_loop_finetune(model: NarxModel, u: np.ndarray, y: np.ndarray, validat
     Y = torch.stack([yn[s:s + lag + horizon] for s in starts])
     optimiser = torch.optim.Adam(model.net.parameters(), lr=lr)
     started = time.perf_counter()
-    best_val = validation()
-    best_state = {k: v.clone() for k, v in model.net.state_dict().items()}
-    fails, history, reason, it, loss_value = 0, [], "iterations", 0, math.nan
+    best = _EarlyStopping(validation(), _state(model.net), max_fail)
+    history, reason, it, loss_value = [], "iterations", 0, math.nan
     for it in range(1, iterations + 1):
         optimiser.zero_grad()
         predicted = model.free_run_torch(U, Y[:, :lag], physical=False)
@@ -300,15 +311,11 @@ def closed_loop_finetune(model: NarxModel, u: np.ndarray, y: np.ndarray, validat
         history.append((it, loss_value, val, lr))
         if progress:
             progress(it, loss_value, val, lr)
-        if val < best_val:
-            best_val, best_state, fails = val, {k: v.clone() for k, v in model.net.state_dict().items()}, 0
-        else:
-            fails += 1
-            if fails >= max_fail:
-                reason = "validation"
-                break
+        if best.check(val, lambda: _state(model.net)):
+            reason = "validation"
+            break
         if time_limit is not None and time.perf_counter() - started > time_limit:
             reason = "time"
             break
-    model.net.load_state_dict(best_state)
-    return TrainResult(it, loss_value, best_val, reason, time.perf_counter() - started, history)
+    model.net.load_state_dict(best.snapshot)
+    return TrainResult(it, loss_value, best.value, reason, time.perf_counter() - started, history)

@@ -2,9 +2,7 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,21 +11,14 @@ from contarm_interfaces.msg import TendonCommand
 from geometry_msgs.msg import PointStamped
 from rclpy.serialization import serialize_message
 
+from contarm_bringup.executables import find_executable
 from contarm_bringup.recording import BagRecorder
 from contarm_model.bagdata import dataset_from_bag
 from contarm_model.data import DataError, load_npz
 
 
-def executable(package: str, name: str) -> str:
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        path = Path(prefix) / "lib" / package / name
-        if path.is_file():
-            return str(path)
-    raise FileNotFoundError(name)
-
-
 def run(package, name, *args, timeout=600):
-    return subprocess.run([executable(package, name), *map(str, args)], capture_output=True, text=True,
+    return subprocess.run([str(find_executable(package, name)), *map(str, args)], capture_output=True, text=True,
                           timeout=timeout)
 
 

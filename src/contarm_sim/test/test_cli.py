@@ -2,25 +2,20 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
+from contarm_bringup.executables import find_executable
 from contarm_sim.config import load_config
 from contarm_sim.reference import ReferenceSolver
 from contarm_sim.solver import Loads, StaticSolver
 
 
 def executable(name: str) -> str:
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        path = Path(prefix) / "lib" / "contarm_sim" / name
-        if path.is_file():
-            return str(path)
-    raise FileNotFoundError(name)
+    return str(find_executable("contarm_sim", name))
 
 
 def run(name, *args):
