@@ -1,18 +1,22 @@
-# contarm: `make setup`, `make test`, `make bench`. See README.md.
+# contarm: `make setup`, `make demo`, `make test`, `make bench`. See README.md.
 SHELL := /bin/bash
 .DEFAULT_GOAL := help
 RUN := scripts/with_env.sh
 
-.PHONY: help setup test test-unit test-topic bench lock clean
+.PHONY: help setup demo test test-unit test-topic bench lock clean
 
 help:
 	@echo "make setup   install pinned dependencies into .venv and build src/ into install/"
+	@echo "make demo    set up if needed, then the main job: track a circle, the obstacle case and a load (runs/)"
 	@echo "make test    set up if needed, then run every test (unit and topic-level)"
 	@echo "make bench   set up if needed, then run the benchmarks (JSON in bench/results/)"
 	@echo "make clean   remove build/, install/, log/ (keeps .venv)"
 
 setup:
 	@scripts/setup.sh
+
+demo: setup
+	@$(RUN) demo $(DEMO_ARGS)
 
 test: setup
 	@$(RUN) python -m pytest $(PYTEST_ARGS)

@@ -1,7 +1,7 @@
 """NARX identification: training time, accuracy, DDS latency, and sysidentpy side by side.
 
 On 6000 samples of roboarm.yaml from datagen (seed 1, the defaults), 90/10 split:
-- our forward model with the default recipe (train's defaults): training time on
+- our forward model with RECIPE (one network per axis, LM): training time on
   one core, free-run test metrics;
 - `forward_kinematics` round trip over Fast DDS to narx_node (one input), p50/p99;
 - sysidentpy 0.9 on the same data and split: NARXNN (torch, Adam; free run with
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 SAMPLES, SEED = 6000, 1
-RECIPE = {"na": 2, "nb": 0, "hidden": 40, "epochs": 600, "max_fail": 25, "weight_decay": 1e-3}
+RECIPE = {"na": 2, "nb": 0, "hidden": 40, "per_output": True, "epochs": 600, "max_fail": 25, "weight_decay": 1e-3}
 
 
 def _exe(package: str, name: str) -> str:
@@ -174,7 +174,8 @@ def run() -> dict:
     subprocess.run([_exe("contarm_model", "train"), "--data", str(data_path), "--direction", "forward", "--out",
                     str(model_dir), "--na", str(RECIPE["na"]), "--nb", str(RECIPE["nb"]), "--hidden",
                     str(RECIPE["hidden"]), "--epochs", str(RECIPE["epochs"]), "--max-fail", str(RECIPE["max_fail"]),
-                    "--weight-decay", str(RECIPE["weight_decay"]), "--quiet"], check=True)
+                    "--weight-decay", str(RECIPE["weight_decay"])] + (["--per-output"] if RECIPE["per_output"] else [])
+                   + ["--quiet"], check=True)
     train_wall = time.perf_counter() - started
     meta = json.loads((model_dir / "model.json").read_text())
     free = meta["metrics"]["test"]["free_run"]

@@ -3,7 +3,8 @@
 A node whose construction fails with one of `startup_errors` (a bad parameter,
 a missing file) prints one line `<name>: <reason>` and exits 2, without a
 traceback; SIGINT/SIGTERM end the spin and the node is destroyed before
-rclpy shuts down.
+rclpy shuts down. `threads` > 1 spins a MultiThreadedExecutor (a node whose
+callbacks wait on service responses, e.g. an action server, needs one).
 """
 from __future__ import annotations
 
@@ -11,14 +12,14 @@ import sys
 from collections.abc import Callable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 
 from contarm_bringup.params import ParameterError
 
 
 def run_node(factory: Callable[[], Node], name: str, args=None,
-             startup_errors: tuple[type[BaseException], ...] = (ParameterError,)) -> int:
+             startup_errors: tuple[type[BaseException], ...] = (ParameterError,), threads: int = 1) -> int:
     rclpy.init(args=args)
     try:
         node = factory()
@@ -27,7 +28,12 @@ def run_node(factory: Callable[[], Node], name: str, args=None,
         rclpy.try_shutdown()
         return 2
     try:
-        rclpy.spin(node)
+        if threads > 1:
+            executor = MultiThreadedExecutor(num_threads=threads)
+            executor.add_node(node)
+            executor.spin()
+        else:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         node.get_logger().info("shutting down")
     finally:

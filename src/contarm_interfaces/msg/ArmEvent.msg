@@ -22,6 +22,7 @@ uint8 KIND_PATH_STARTED=15        # a path started being tracked
 uint8 KIND_PATH_FINISHED=16
 uint8 KIND_PATH_CANCELED=17       # tracking was canceled; the last command is held
 uint8 KIND_SHUTDOWN=18            # the node is going home and turning torque off
+uint8 KIND_LOAD_REMOVED=19        # the carried load is gone; the tendon offset dT is cleared
 
 # Severities (the levels of diagnostic_msgs/DiagnosticStatus)
 uint8 SEVERITY_OK=0

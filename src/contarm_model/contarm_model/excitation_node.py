@@ -36,10 +36,10 @@ class ExcitationNode(Node):
             "dt": (0.03, "sample time [s]", (0.001, 10.0)),
             "samples": (6000, "commands to send (0: until shut down)", (0, 10 ** 9)),
             "seed": (0, "seed of the excitation", (0, 2 ** 31 - 1)),
-            "sines": (4, "sines per moment component", (1, 100)),
-            "f_min": (0.01, "lowest frequency [Hz]", (1e-4, 100.0)),
+            "sines": (Excitation.n_sines, "sines per moment component", (1, 100)),
+            "f_min": (Excitation.f_min, "lowest frequency [Hz]", (1e-4, 100.0)),
             "f_max": (0.5, "highest frequency [Hz]", (1e-4, 100.0)),
-            "amplitude": (0.7, "peak moment, fraction of the largest reachable in every direction", (0.01, 1.0)),
+            "amplitude": (Excitation.amplitude, "peak moment, fraction of the largest reachable in every direction", (0.01, 1.0)),
             "start_delay": (0.0, "seconds to wait for subscribers before the first command", (0.0, 60.0)),
         })
         if p["f_min"] > p["f_max"]:

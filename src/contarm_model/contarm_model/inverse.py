@@ -8,6 +8,12 @@
    sum(T)/(n T_max) + w |g(T) - target|^2 / tol^2 over T in [T_min, T_max]
    (L-BFGS-B, gradients by torch autograd), warm-started from step 1 or the
    previous target. Every answer carries its predicted position error.
+3. Sequence form (several targets, `dynamic=True`): the arm does not settle
+   between path points (actuator lag, one sample per point), so the commands
+   after the first are refined together so that the forward model's free run,
+   started settled at the first command, reaches target k one sample after
+   command k is sent: minimise sum_k |y_k(T) - target_k|^2 / tol^2 + the same
+   least-tension term, from the steady-state answers.
 A target far from every position seen in training is refused: the models
 know nothing there.
 """
@@ -42,7 +48,7 @@ def workspace_inputs(inputs: np.ndarray, outputs: np.ndarray, limit: int = 3000)
 @dataclass
 class IkAnswer:
     commands: np.ndarray      # (n, r) within limits
-    predicted: np.ndarray     # (n, 3) forward-model steady state of each command
+    predicted: np.ndarray     # (n, 3) forward-model steady state of each command (dynamic: one sample after it)
     errors: np.ndarray        # (n,) |predicted - target| [m]
     refined: bool
 
@@ -62,7 +68,7 @@ class InverseKinematics:
         self.settle_steps = settle_steps
         self.workspace_tolerance = workspace_tolerance
         if forward.spec.nb == 0:
-            self.settle_steps = forward.spec.max_lag + 1  # no feedback: settles once the window is full
+            self.settle_steps = 1  # no feedback: the first output after a full window is the steady state
 
     # -- forward model pieces ----------------------------------------------------
     def steady_state_torch(self, tensions: torch.Tensor) -> torch.Tensor:
@@ -115,40 +121,121 @@ class InverseKinematics:
             return None
         return self.workspace_tensions[int(np.argmin(np.linalg.norm(self.workspace - target, axis=1)))]
 
-    def refine(self, target: np.ndarray, guess: np.ndarray, tolerance: float, prior=None) -> np.ndarray:
+    def refine(self, targets: np.ndarray, guesses: np.ndarray, tolerance: float, priors=None,
+               max_iterations: int = 300, rounds: int = 4, near=None) -> np.ndarray:
+        """Each target's least-tension input whose steady state matches it.
+
+        The targets are solved together as one L-BFGS-B problem (the objective is a sum over
+        targets, evaluated in one batched pass); a target still missed by more than the
+        tolerance is solved again, warm, with the others fixed, for up to `rounds` rounds."""
+        targets = np.atleast_2d(np.asarray(targets, float))
+        out = np.clip(np.atleast_2d(np.asarray(guesses, float)), self.low, self.high).copy()
+        priors = None if priors is None else np.atleast_2d(np.asarray(priors, float))
+        todo = np.arange(len(targets))
+        for _ in range(rounds):
+            out[todo] = self._refine_batch(targets[todo], out[todo], tolerance,
+                                           None if priors is None else priors[todo], max_iterations,
+                                           None if near is None else np.atleast_2d(near)[todo])
+            errors = np.linalg.norm(self.steady_state(out[todo]) - targets[todo], axis=1)
+            todo = todo[errors > tolerance]
+            if len(todo) == 0:
+                break
+        return out
+
+    def _refine_batch(self, targets, guesses, tolerance, priors, max_iterations, near=None) -> np.ndarray:
         scale = float(np.max(self.high))
-        target_t = torch.as_tensor(target, dtype=DTYPE)
+        target_t = torch.as_tensor(targets, dtype=DTYPE)
         weight = 10.0
-        prior_t = None if prior is None or self.prior_weight == 0 else torch.as_tensor(prior, dtype=DTYPE)
+        prior_t = None if priors is None or self.prior_weight == 0 or near is not None else \
+            torch.as_tensor(priors, dtype=DTYPE)
+        near_t = None if near is None else torch.as_tensor(near, dtype=DTYPE)
+        shape = guesses.shape
 
         def objective(x: np.ndarray):
-            t = torch.as_tensor(x, dtype=DTYPE).requires_grad_(True)
-            position = self.steady_state_torch(t[None])[0]
+            t = torch.as_tensor(x.reshape(shape), dtype=DTYPE).requires_grad_(True)
+            position = self.steady_state_torch(t)
             miss = torch.sum((position - target_t) ** 2) / tolerance ** 2
-            value = torch.sum(t) / (len(x) * scale) + weight * miss
+            cost = torch.sum(t) / (shape[1] * scale) if near_t is None else torch.sum(((t - near_t) / scale) ** 2)
+            value = cost + weight * miss
             if prior_t is not None:
                 value = value + self.prior_weight * torch.sum(((t - prior_t) / scale) ** 2)
             value.backward()
-            return float(value.detach()), t.grad.numpy().astype(float)
+            return float(value.detach()), t.grad.numpy().reshape(-1).astype(float)
 
-        result = minimize(objective, np.clip(guess, self.low, self.high), jac=True, method="L-BFGS-B",
-                          bounds=list(zip(self.low, self.high)), options={"maxiter": 300, "ftol": 1e-12})
-        return np.clip(result.x, self.low, self.high)
+        bounds = list(zip(np.tile(self.low, shape[0]), np.tile(self.high, shape[0])))
+        result = minimize(objective, guesses.reshape(-1), jac=True, method="L-BFGS-B", bounds=bounds,
+                          options={"maxiter": max_iterations, "ftol": 1e-12})
+        return np.clip(result.x.reshape(shape), self.low, self.high)
 
-    def solve(self, targets: np.ndarray, rest: np.ndarray, refine: bool = True, tolerance: float = 0.001) -> IkAnswer:
+    def sequence_after(self, commands: np.ndarray) -> np.ndarray:
+        """Forward free run settled at commands[0]: row k is the position one sample after
+        command k was sent."""
+        with torch.no_grad():
+            return self._sequence_after_torch(torch.as_tensor(commands, dtype=DTYPE)).numpy()
+
+    def _sequence_after_torch(self, commands: torch.Tensor) -> torch.Tensor:
+        model = self.forward
+        lag = model.spec.max_lag
+        mean = torch.as_tensor(model.u_norm.mean, dtype=DTYPE)
+        std = torch.as_tensor(model.u_norm.std, dtype=DTYPE)
+        un = (commands - mean) / std
+        start = self.steady_state_torch(commands[:1])  # (1, m) physical
+        y0 = (start - torch.as_tensor(model.y_norm.mean, dtype=DTYPE)) / torch.as_tensor(model.y_norm.std,
+                                                                                         dtype=DTYPE)
+        U = torch.cat([un[:1].expand(lag, -1), un, un[-1:]], dim=0)
+        Y0 = y0.expand(lag, -1)
+        return model.free_run_torch(U, Y0)[lag + 1:]
+
+    def refine_sequence(self, targets: np.ndarray, commands: np.ndarray, tolerance: float,
+                        max_iterations: int = 200) -> np.ndarray:
+        """Commands 1.. refined together for the free run (see the module doc); command 0 kept."""
+        if len(targets) < 2:
+            return commands
+        scale = float(np.max(self.high))
+        first = torch.as_tensor(commands[:1], dtype=DTYPE)
+        target_t = torch.as_tensor(targets, dtype=DTYPE)
+        weight = 10.0
+        shape = commands[1:].shape
+
+        def objective(x: np.ndarray):
+            rest = torch.as_tensor(x.reshape(shape), dtype=DTYPE).requires_grad_(True)
+            positions = self._sequence_after_torch(torch.cat([first, rest], dim=0))
+            miss = torch.sum((positions[1:] - target_t[1:]) ** 2) / tolerance ** 2
+            value = torch.sum(rest) / (shape[1] * scale) + weight * miss
+            value.backward()
+            return float(value.detach()), rest.grad.numpy().reshape(-1).astype(float)
+
+        bounds = list(zip(np.tile(self.low, shape[0]), np.tile(self.high, shape[0])))
+        result = minimize(objective, np.clip(commands[1:], self.low, self.high).reshape(-1), jac=True,
+                          method="L-BFGS-B", bounds=bounds, options={"maxiter": max_iterations, "ftol": 1e-12})
+        out = commands.copy()
+        out[1:] = np.clip(result.x.reshape(shape), self.low, self.high)
+        return out
+
+    def solve(self, targets: np.ndarray, rest: np.ndarray, refine: bool = True, tolerance: float = 0.001,
+              dynamic: bool = False, near: np.ndarray | None = None) -> IkAnswer:
+        """near: one input per target; the refinement then finds the input nearest to it (e.g. the
+        command that was sent, for an equivalent-input load estimate) instead of the least total
+        tension, starting from it."""
         targets = np.atleast_2d(np.asarray(targets, float))
         self.check_workspace(targets)
         commands = self.learned(targets, rest)
         if refine:
-            previous = None
-            for k, target in enumerate(targets):
-                nearest = self.nearest_trained_inputs(target)
-                if self.inverse is not None:
-                    guess = commands[k]          # the learned inverse's answer
-                elif nearest is not None:
-                    guess = nearest              # the inputs of the nearest trained position
-                else:
-                    guess = commands[k] if previous is None else previous
-                commands[k] = previous = self.refine(target, guess, tolerance, prior=nearest)
+            nearest = [self.nearest_trained_inputs(target) for target in targets]
+            priors = None if nearest[0] is None else np.array(nearest)
+            if near is not None:
+                guesses = np.atleast_2d(np.asarray(near, float))
+            elif self.inverse is not None:
+                guesses = commands               # the learned inverse's answers
+            elif priors is not None:
+                guesses = priors                 # the inputs of the nearest trained positions
+            else:
+                guesses = commands
+            commands = self.refine(targets, guesses, tolerance, priors=priors, near=near)
+        if dynamic and len(targets) > 1:
+            if refine:
+                commands = self.refine_sequence(targets, commands, tolerance)
+            predicted = self.sequence_after(commands)
+            return IkAnswer(commands, predicted, np.linalg.norm(predicted - targets, axis=1), refine)
         predicted = self.steady_state(commands)
         return IkAnswer(commands, predicted, np.linalg.norm(predicted - targets, axis=1), refine)

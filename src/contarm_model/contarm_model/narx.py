@@ -197,6 +197,21 @@ class NarxModel:
         B, N, _ = un.shape
         lag = spec.max_lag
         outputs = [yn_initial[:, k] for k in range(lag)]
+        if spec.nb == 0 and N > lag:
+            # no output feedback: every row's regressor is known up front, one batched pass
+            ks = torch.arange(lag, N)
+            window_u = torch.stack([un[:, ks - spec.input_delay - j] for j in range(spec.na)], dim=2)  # (B,K,na,r)
+            if spec.form == "difference":
+                window_u = torch.einsum("ij,bkjc->bkic", torch.as_tensor(difference_matrix(spec.na), dtype=DTYPE),
+                                        window_u)
+            feats = (window_u.reshape(B * len(ks), -1) - self._f_mean) / self._f_std
+            rows = self.net(feats).reshape(B, len(ks), -1)
+            outputs = torch.cat([torch.stack(outputs, dim=1), rows], dim=1) if lag else rows
+            yn = outputs
+            if physical:
+                yn = yn * torch.as_tensor(self.y_norm.std, dtype=DTYPE) + torch.as_tensor(self.y_norm.mean,
+                                                                                           dtype=DTYPE)
+            return yn if batched else yn[0]
         Du = torch.as_tensor(difference_matrix(spec.na), dtype=DTYPE) if spec.form == "difference" else None
         Dy = torch.as_tensor(difference_matrix(spec.nb), dtype=DTYPE) if spec.form == "difference" and spec.nb else None
         for k in range(lag, N):

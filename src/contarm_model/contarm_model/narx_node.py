@@ -166,7 +166,8 @@ class NarxNode(Node):
             if not (math.isfinite(request.tolerance) and request.tolerance >= 0):
                 raise RequestError("tolerance must be >= 0")
             tolerance = request.tolerance or self.ik_tolerance
-            answer = self.ik.solve(targets, self.rest, refine=request.refine, tolerance=tolerance)
+            answer = self.ik.solve(targets, self.rest, refine=request.refine, tolerance=tolerance,
+                                   dynamic=request.sequence)
         except (RequestError, WorkspaceError) as error:
             response.success, response.message = False, str(error)
             return response

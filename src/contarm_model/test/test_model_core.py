@@ -253,3 +253,44 @@ def test_per_output_networks_train_each_output_and_round_trip(tmp_path):
     loaded, meta_out = load_model(directory)
     assert meta_out["spec"]["per_output"] is True
     assert np.allclose(loaded.free_run(data.u[:50], data.y[:1]), result.model.free_run(data.u[:50], data.y[:1]))
+
+
+# -- feed-forward free run and inverse kinematics on an untrained (but smooth) model ----------------
+def _smooth_model(form="lagged", seed=0):
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(0.05, 2.0, (400, 3))
+    y = np.column_stack([np.sin(u[:, 0]) + u[:, 1], u[:, 1] * u[:, 2], np.cos(u[:, 2]) - u[:, 0]])
+    spec = NarxSpec(3, 3, na=2, nb=0, hidden=(8,), form=form)
+    return NarxModel.for_data(spec, u, y, seed=seed), u
+
+
+@pytest.mark.parametrize("form", ["lagged", "difference"])
+def test_free_run_without_feedback_equals_one_step(form):
+    model, u = _smooth_model(form)
+    y_any = np.zeros((len(u), 3))
+    assert np.allclose(model.free_run(u, y_any[:2])[2:], model.one_step(u, y_any)[2:], atol=1e-12)
+
+
+def test_inverse_kinematics_batch_near_and_sequence_forms():
+    from contarm_model.inverse import InverseKinematics
+
+    model, u = _smooth_model()
+    low, high = np.full(3, 0.05), np.full(3, 2.0)
+    ik = InverseKinematics(model, low, high, workspace=np.zeros((1, 3)), workspace_tolerance=10.0)
+    truth = np.array([[0.5, 1.0, 1.5], [0.6, 1.1, 1.4], [0.7, 1.2, 1.3]])
+    targets = ik.steady_state(truth)
+    answer = ik.solve(targets, np.full(3, 0.05), tolerance=1e-4)
+    assert np.all(answer.errors < 1e-4)
+    assert np.all(answer.commands >= low) and np.all(answer.commands <= high)
+    # the input nearest to a given one: here the truth itself
+    near = ik.solve(targets[:1], np.full(3, 0.05), tolerance=1e-5, near=truth[:1] + 0.01)
+    assert np.allclose(near.commands, truth[:1], atol=0.02) and near.errors[0] < 1e-5
+    # sequence form: the free run, settled at the first command, reaches each target one sample later
+    path = np.linspace(truth[0], truth[-1], 12)
+    sequence_targets = ik.steady_state(path)
+    dynamic = ik.solve(sequence_targets, np.full(3, 0.05), tolerance=1e-4, dynamic=True)
+    assert np.allclose(dynamic.predicted, ik.sequence_after(dynamic.commands))
+    settled = ik.solve(sequence_targets, np.full(3, 0.05), tolerance=1e-4)  # each target on its own
+    lagging = np.linalg.norm(ik.sequence_after(settled.commands) - sequence_targets, axis=1)
+    assert np.sum(dynamic.errors) < 0.5 * np.sum(lagging)  # the free run follows the path much closer
+    assert dynamic.errors[-1] < 1e-4

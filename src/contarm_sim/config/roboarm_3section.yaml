@@ -10,11 +10,12 @@
 # Given by the paper: section lengths, tendon count and 120-degree spacing,
 # backbone diameter, Young's modulus, spacer spacing.
 # ASSUMED (the paper does not give them): steel's shear modulus and density,
-# tendon radial offset 12 mm, spacer mass 0.5 g, gravity along -z (upright arm),
+# tendon radial offset 12 mm, spacer mass 0.5 g, gravity along +z (the arm hangs from its actuation box),
 # the actuation limits and pre-tension, the spool radius and series stiffness,
 # and the actuator time constant.
 name: roboarm_3section
-gravity: [0.0, 0.0, -9.81]          # m/s^2 in contarm_base (assumed: upright arm)
+gravity: [0.0, 0.0, 9.81]           # m/s^2 in contarm_base: z runs down the hanging arm (assumed; an upright
+                                    # 1 mm rod buckles under the paper's 10 g tip load: pi^2 EI / (4 L^2) = 7 g)
 base:
   position: [0.0, 0.0, 0.0]         # m, clamp in contarm_base
   rpy: [0.0, 0.0, 0.0]              # rad, roll-pitch-yaw of the clamp frame

@@ -137,10 +137,14 @@ class Excitation:
     distributed over the tendons with the least total tension.
     """
 
-    n_sines: int = 4
-    f_min: float = 0.01      # Hz
+    # Defaults: 6 sines from 0.05 Hz give the 6000-sample protocol (180 s) at least 9 periods of
+    # every component, so the test block revisits what training saw; amplitude 0.3 keeps the tip of
+    # roboarm.yaml within r <= 0.2 m of the axis (z 0.55..0.59 m), the range paths are tracked in,
+    # and samples it densely (0.5 reaches r = 0.3 m with a sparser, less accurately learnt rim).
+    n_sines: int = 6
+    f_min: float = 0.05      # Hz
     f_max: float = 0.5       # Hz
-    amplitude: float = 0.7   # of the largest moment reachable in every direction
+    amplitude: float = 0.3   # of the largest moment reachable in every direction
 
     def __post_init__(self) -> None:
         if self.n_sines < 1:

@@ -8,7 +8,12 @@ servo-position mode through the config's servo model). At `rate` it advances
 the actuator lag, solves the static shape (warm-started) and publishes
 `ee_position` (geometry_msgs/PointStamped, with optional Gaussian noise),
 `actuator_state` (sensor_msgs/JointState: servo angle [rad], tension [N]) and
-`backbone` (nav_msgs/Path, base, spacers and tip). A bad command is rejected
+`backbone` (nav_msgs/Path, base, spacers and tip). With `lockstep` there is
+no timer: each accepted command advances the arm by one sample (1/rate) and
+publishes at once, stamped with the command's own stamp (the state that command
+produced: a late message is never taken for a newer command's answer), so a run
+is deterministic and goes as fast as the commands come (far faster than real
+time when the sender does not wait). A bad command is rejected
 with a logged reason and an ArmEvent on `events`; a solver failure keeps the
 last good state. `tip_mass`, `tip_force` and `noise_std` can be changed at run
 time (`ros2 param set`).
@@ -97,6 +102,7 @@ class CosseratNode(Node):
             "time_constant": (-1.0, "actuator lag [s]; -1 = the config's, 0 = none", (-1.0, 100.0)),
             "integration_step": (0.015, "largest integration step of the rod solver [m]", (1e-4, 0.1)),
             "seed": (0, "seed of the output noise", (0, 2 ** 31 - 1)),
+            "lockstep": (False, "advance one sample per accepted command instead of on a timer", None),
             "frame_id": ("contarm_base", "frame of the published positions", lambda v: bool(v) or "empty"),
         })
         try:
@@ -126,10 +132,12 @@ class CosseratNode(Node):
         self.backbone_pub = self.create_publisher(Path, "backbone", reliable)
         self.event_pub = self.create_publisher(ArmEvent, "events", reliable)
         self.create_subscription(TendonCommand, "tendon_command", self._on_command, reliable)
-        self.timer = self.create_timer(self.dt, self._tick)
+        self.lockstep = p["lockstep"]
+        self.timer = None if self.lockstep else self.create_timer(self.dt, self._tick)
         self.get_logger().info(
             f"simulating {self.config.name} ({len(self.names)} tendons, L = {self.config.length:.3f} m) "
-            f"at {p['rate']:g} Hz, lag {tc:g} s")
+            f"at {p['rate']:g} Hz" + (" (lockstep: one sample per command)" if self.lockstep else "")
+            + f", lag {tc:g} s")
 
     def _loads(self, tensions) -> Loads:
         return Loads(np.asarray(tensions, float), self.tip_force.copy(), np.zeros(3), self.tip_mass, self.gravity)
@@ -169,8 +177,12 @@ class CosseratNode(Node):
         except CommandError as error:
             self.get_logger().warning(f"rejected tendon_command: {error}")
             self._event(ArmEvent.KIND_COMMAND_REFUSED, ArmEvent.SEVERITY_WARN, f"rejected tendon_command: {error}")
+            return
+        if self.lockstep:
+            stamp = msg.header.stamp
+            self._tick(stamp if (stamp.sec or stamp.nanosec) else None)
 
-    def _tick(self) -> None:
+    def _tick(self, stamp=None) -> None:
         previous = self.lag.state.copy()
         applied = self.lag.step(self.commanded, self.dt)
         try:
@@ -179,10 +191,10 @@ class CosseratNode(Node):
             self.lag.state = previous  # keep the last good state
             self.get_logger().error(f"solver failed, keeping the last shape: {error}")
             self._event(ArmEvent.KIND_INFO, ArmEvent.SEVERITY_ERROR, f"solver failed: {error}")
-        self._publish()
+        self._publish(stamp)
 
-    def _publish(self) -> None:
-        stamp = self.get_clock().now().to_msg()
+    def _publish(self, stamp=None) -> None:
+        stamp = stamp or self.get_clock().now().to_msg()
         tip = self.solution.tip_position
         if self.noise_std > 0:
             tip = tip + self.rng.normal(0.0, self.noise_std, 3)

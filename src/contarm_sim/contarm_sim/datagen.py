@@ -42,10 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="dataset file to write (.npz)")
     p.add_argument("--bag", help="also write the run as a rosbag2 bag (MCAP) into this new directory")
     p.add_argument("--workers", type=int, default=1, help="processes solving in parallel")
-    p.add_argument("--sines", type=int, default=4, help="sines per moment component")
-    p.add_argument("--f-min", type=float, default=0.01, help="lowest excitation frequency [Hz]")
+    p.add_argument("--sines", type=int, default=Excitation.n_sines, help="sines per moment component")
+    p.add_argument("--f-min", type=float, default=Excitation.f_min, help="lowest excitation frequency [Hz]")
     p.add_argument("--f-max", type=float, default=0.5, help="highest excitation frequency [Hz]")
-    p.add_argument("--amplitude", type=float, default=0.7,
+    p.add_argument("--amplitude", type=float, default=Excitation.amplitude,
                    help="peak moment as a fraction of the largest reachable in every direction")
     p.add_argument("--time-constant", type=float, help="actuator lag [s] (default: the config's)")
     p.add_argument("--no-gravity", action="store_true", help="switch gravity off")

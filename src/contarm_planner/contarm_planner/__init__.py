@@ -1,0 +1,1 @@
+"""contarm_planner: paths around obstacles, tracking, load and contact compensation."""

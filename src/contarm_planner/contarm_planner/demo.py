@@ -1,0 +1,395 @@
+"""`make demo`: the main job of contarm, in simulation, through the real ROS 2 graph.
+
+    demo [--config roboarm] [--out runs/<timestamp>] [--models runs/models]
+
+1. Models: identification data from `datagen` and forward + inverse NARX models
+   from `train`, cached under runs/models/<config>-<key>/ (key: the config file,
+   the data and training recipe) and reused while those are unchanged.
+2. The graph: cosserat_node (lockstep: one sample per command), narx_node,
+   planner_node (paced by the measurements) and recorder_node (a bag of every
+   topic), each a process, all stopped on exit and on Ctrl-C.
+3. Runs through the `track_path` action: a circle open loop and closed loop; the
+   paper's obstacle case (plan_path, then tracked); a 10 g tip mass put on
+   cosserat_node mid-circle, with and without load compensation.
+4. runs/<timestamp>/: metrics.json, PNG plots (3D planned vs measured with the
+   obstacle, error over time per axis, backbone snapshots), the bag and the logs;
+   a summary table beside the paper's numbers is printed.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from contarm_bringup.cli import OneLineParser
+from contarm_bringup.executables import find_executable
+from contarm_bringup.graph import ProcessGroup, ros_args
+from contarm_planner.cases import PAPER, circle_case, obstacle_case
+
+DATA_ARGS = ["--samples", "6000", "--seed", "1"]  # datagen's defaults otherwise (the paper's protocol)
+TRAIN_ARGS = ["--na", "2", "--nb", "0", "--hidden", "40", "--per-output", "--max-fail", "25",
+              "--weight-decay", "1e-3"]
+PLANNER_PARAMS = {"pace": "measurement", "ik_sequence": True, "ik_tolerance": 0.0002}
+CIRCLE_RADIUS = 0.1   # [m], the issue's floor; the paper's 300 mm is beyond this arm model's shell
+LOAD_MASS = 0.010     # [kg]
+
+
+def parse_args(argv):
+    p = OneLineParser(prog="demo", description=__doc__.split("\n")[0])
+    p.add_argument("--config", default="roboarm", help="arm YAML file, or a shipped name")
+    p.add_argument("--out", type=Path, help="run directory (default runs/<timestamp>)")
+    p.add_argument("--models", type=Path, default=Path("runs/models"), help="model cache directory")
+    p.add_argument("--samples", type=int, default=6000, help="identification samples")
+    p.add_argument("--quiet", action="store_true", help="no progress bars from datagen and train")
+    return p.parse_args(argv)
+
+
+def step(text: str) -> None:
+    print(f"[demo {time.strftime('%H:%M:%S')}] {text}", flush=True)
+
+
+# -- models ------------------------------------------------------------------------------------
+def model_key(config_text: str, samples: int) -> str:
+    from contarm_sim.actuation import Excitation
+
+    recipe = {"config": config_text, "data": DATA_ARGS, "samples": samples, "train": TRAIN_ARGS,
+              "excitation": [Excitation.n_sines, Excitation.f_min, Excitation.f_max, Excitation.amplitude]}
+    return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def ensure_models(config_path: Path, name: str, cache: Path, samples: int, quiet: bool) -> Path:
+    key = model_key(config_path.read_text(), samples)
+    home = cache / f"{name}-{key}"
+    done = home / "ready.json"
+    if done.exists():
+        step(f"models: reusing {home}")
+        return home
+    home.mkdir(parents=True, exist_ok=True)
+    extra = ["--quiet"] if quiet else []
+    data = home / "data.npz"
+    step(f"models: generating {samples} identification samples -> {data}")
+    args = [a if a != "6000" else str(samples) for a in DATA_ARGS]
+    subprocess.run([find_executable("contarm_sim", "datagen"), "--config", str(config_path), *args,
+                    "--out", str(data), *extra], check=True)
+    timings = {}
+    for direction in ("forward", "inverse"):
+        step(f"models: training the {direction} model")
+        started = time.monotonic()
+        subprocess.run([find_executable("contarm_model", "train"), "--data", str(data), "--direction", direction,
+                        "--out", str(home / direction), *TRAIN_ARGS, *extra], check=True)
+        timings[direction] = round(time.monotonic() - started, 1)
+    done.write_text(json.dumps({"key": key, "train_seconds": timings, "data": DATA_ARGS, "train": TRAIN_ARGS},
+                               indent=2))
+    return home
+
+
+# -- the graph -----------------------------------------------------------------------------------
+class DemoClient:
+    """The demo's own rclpy node: action and service clients, event and backbone listeners."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from contarm_interfaces.action import TrackPath
+        from contarm_interfaces.msg import ArmEvent
+        from contarm_interfaces.srv import PlanPath
+        from nav_msgs.msg import Path as PathMsg
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.action import ActionClient
+        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        rclpy.init()
+        self.node = rclpy.create_node("contarm_demo")
+        self.track = ActionClient(self.node, TrackPath, "track_path")
+        self.plan = self.node.create_client(PlanPath, "plan_path")
+        self.set_params = self.node.create_client(SetParameters, "cosserat/set_parameters")
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.events: list = []
+        self.backbone = None
+        self.node.create_subscription(ArmEvent, "events", self.events.append, reliable)
+        self.node.create_subscription(PathMsg, "backbone", self._on_backbone, reliable)
+        self.executor = MultiThreadedExecutor(num_threads=2)
+        self.executor.add_node(self.node)
+        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
+        self._spin.start()
+
+    def _on_backbone(self, msg) -> None:
+        self.backbone = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in msg.poses])
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+
+    @staticmethod
+    def _wait(future, timeout: float, what: str):
+        done = threading.Event()
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout):
+            raise TimeoutError(f"{what}: no answer within {timeout:g} s")
+        return future.result()
+
+    def wait_ready(self, timeout: float = 60.0) -> None:
+        if not self.track.wait_for_server(timeout_sec=timeout):
+            raise TimeoutError("planner_node's track_path action did not appear")
+        for client in (self.plan, self.set_params):
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise TimeoutError(f"service {client.srv_name} did not appear")
+
+    def request_tip_mass(self, mass: float):
+        """Ask cosserat_node for a tip mass; returns the future (never wait on it in a callback)."""
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+
+        request = SetParameters.Request(parameters=[Parameter(name="tip_mass", value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=float(mass)))])
+        return self.set_params.call_async(request)
+
+    def set_tip_mass(self, mass: float) -> None:
+        result = self._wait(self.request_tip_mass(mass), 10.0, "set tip_mass")
+        if not result.results[0].successful:
+            raise RuntimeError(f"cosserat_node refused tip_mass {mass}: {result.results[0].reason}")
+
+    def plan_path(self, request, timeout: float = 300.0):
+        return self._wait(self.plan.call_async(request), timeout, "plan_path")
+
+    def track_path(self, goal, on_feedback=None, timeout: float = 300.0):
+        sent = self._wait(self.track.send_goal_async(goal, feedback_callback=on_feedback), 60.0, "track_path goal")
+        if not sent.accepted:
+            raise RuntimeError("track_path goal rejected")
+        return self._wait(sent.get_result_async(), timeout, "track_path result").result
+
+
+def _point(v):
+    from geometry_msgs.msg import Point
+
+    return Point(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def _xyz(p) -> list[float]:
+    return [p.x, p.y, p.z]
+
+
+def run_summary(result, L: float) -> dict:
+    return {
+        "success": bool(result.success), "message": result.message, "points": int(result.points_sent),
+        "max_abs_error_m": _xyz(result.max_abs_error), "mae_m": _xyz(result.mean_abs_error),
+        "rmse_m": _xyz(result.rms_error), "max_pct_L": _xyz(result.max_abs_error_percent),
+        "mae_pct_L": _xyz(result.mean_abs_error_percent), "rmse_pct_L": _xyz(result.rms_error_percent),
+        "planned": [_xyz(p) for p in result.planned], "measured": [_xyz(p) for p in result.measured],
+    }
+
+
+def circle_goal(case: dict, closed_loop=False, compensate_load=False):
+    from contarm_interfaces.action import TrackPath
+    from contarm_interfaces.msg import PathSpec
+    from geometry_msgs.msg import Vector3
+
+    goal = TrackPath.Goal(closed_loop=closed_loop, compensate_load=compensate_load)
+    goal.spec.type = PathSpec.TYPE_CIRCLE
+    goal.spec.center = _point(case["center"])
+    goal.spec.radius = case["radius"]
+    goal.spec.normal = Vector3(x=0.0, y=0.0, z=1.0)
+    goal.spec.num_points = case["num_points"]
+    return goal
+
+
+def run_demo(args) -> int:
+    from contarm_sim.config import ConfigError, load_config, resolve_config_path
+
+    try:
+        config_path = resolve_config_path(args.config)
+        config = load_config(config_path)
+    except ConfigError as error:
+        print(f"demo: {error}", file=sys.stderr)
+        return 2
+    L = config.length
+    out = args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=False)
+    started = time.monotonic()
+    models = ensure_models(config_path, config.name, args.models, args.samples, args.quiet)
+    forward_meta = json.loads((models / "forward" / "model.json").read_text())
+    workspace = np.asarray(forward_meta["workspace_points"], float).reshape(-1, 3)
+    circle = circle_case(workspace, CIRCLE_RADIUS)
+    obstacle = obstacle_case(workspace)
+
+    # the demo's graph on this host only, on its own domain unless one is set: two graphs on one
+    # domain would answer each other's goals
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("ROS_DOMAIN_ID", str(50 + os.getpid() % 50))
+    step(f"ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']} (watch with: export ROS_DOMAIN_ID=... ; ros2 topic list)")
+    group = ProcessGroup(out)
+    client = None
+    metrics = {"config": config.name, "arm_length_m": L, "models": str(models),
+               "model_training": json.loads((models / "ready.json").read_text()),
+               "forward_model_test_free_run": forward_meta["metrics"]["test"]["free_run"],
+               "cases": {"circle": circle, "obstacle": obstacle}, "paper": PAPER, "runs": {}}
+    try:
+        step("graph: starting cosserat_node, narx_node, planner_node, recorder_node")
+        cfg = str(config_path)
+        group.start([find_executable("contarm_sim", "cosserat_node"),
+                     *ros_args({"config": cfg, "lockstep": True})], "cosserat")
+        group.start([find_executable("contarm_model", "narx_node"),
+                     *ros_args({"forward_model": str(models / "forward"), "inverse_model": str(models / "inverse"),
+                                "config": cfg})], "narx")
+        group.start([find_executable("contarm_planner", "planner_node"),
+                     *ros_args({"config": cfg, **PLANNER_PARAMS})], "planner")
+        recorder = group.start([find_executable("contarm_bringup", "recorder_node"),
+                                *ros_args({"output": str(out / "bag")})], "recorder")
+        client = DemoClient()
+        client.wait_ready()
+        recorder.wait_for_log("recording", timeout=30.0)
+
+        snapshots: dict[str, list] = {}
+
+        def tracked(name: str, goal, feedback=None) -> dict:
+            step(f"run: {name}")
+            t0 = time.monotonic()
+            shots = snapshots.setdefault(name, [])
+
+            failures = []
+
+            def on_feedback(msg):  # runs in the executor: never raise, never block
+                try:
+                    k = msg.feedback.index
+                    if k % 25 == 0 and client.backbone is not None:
+                        shots.append({"index": int(k), "backbone": client.backbone.tolist()})
+                    if feedback:
+                        feedback(msg.feedback)
+                except Exception as error:  # noqa: BLE001 (reported after the run)
+                    failures.append(repr(error))
+
+            result = client.track_path(goal, on_feedback)
+            if failures:
+                raise RuntimeError(f"{name}: feedback handling failed: {failures[0]}")
+            summary = run_summary(result, L)
+            summary["wall_s"] = round(time.monotonic() - t0, 2)
+            if not result.success:
+                raise RuntimeError(f"{name}: {result.message}")
+            metrics["runs"][name] = summary
+            step(f"      max error {np.round(summary['max_pct_L'], 3).tolist()} % L, "
+                 f"RMSE {np.round(np.array(summary['rmse_m']) * 1000, 3).tolist()} mm")
+            return summary
+
+        tracked("circle_open_loop", circle_goal(circle))
+        tracked("circle_closed_loop", circle_goal(circle, closed_loop=True))
+
+        from contarm_interfaces.msg import Obstacle, PathSpec
+        from contarm_interfaces.srv import PlanPath
+
+        request = PlanPath.Request()
+        request.spec.type = PathSpec.TYPE_LINE
+        request.spec.start, request.spec.target = _point(obstacle["start"]), _point(obstacle["target"])
+        request.spec.num_points = obstacle["num_points"]
+        request.obstacles = [Obstacle(id="paper", center=_point(obstacle["center"]), diameter=obstacle["diameter"],
+                                      safety_width=obstacle["safety_width"])]
+        step("plan: the paper's obstacle case")
+        planned = client.plan_path(request)
+        if not planned.success:
+            raise RuntimeError(f"plan_path: {planned.message}")
+        metrics["obstacle_plan"] = {"control_points_mm": [np.round(np.array(_xyz(c)) * 1000, 2).tolist()
+                                                          for c in planned.control_points],
+                                    "min_clearance_mm": planned.min_clearance * 1000,
+                                    "path_length_mm": planned.path_length * 1000, "message": planned.message}
+        from contarm_interfaces.action import TrackPath
+
+        goal = TrackPath.Goal(path=planned.path, commands=planned.commands, obstacles=request.obstacles)
+        tracked("obstacle", goal)
+
+        def load_run(name: str, compensate: bool) -> None:
+            detections = []
+            state = {"future": None, "on_at": None}
+
+            def feedback(fb):
+                if fb.index == 49 and state["future"] is None:
+                    state["future"] = client.request_tip_mass(LOAD_MASS)
+                elif state["future"] is not None and state["on_at"] is None and state["future"].done():
+                    state["on_at"] = int(fb.index)  # the mass acts from about this point on
+                if fb.load_detected and not detections:
+                    detections.append(int(fb.index))
+
+            client.set_tip_mass(0.0)
+            summary = tracked(name, circle_goal(circle, compensate_load=compensate), feedback)
+            client.set_tip_mass(0.0)
+            planned_pts, measured_pts = np.array(summary["planned"]), np.array(summary["measured"])
+            error = np.abs(measured_pts - planned_pts)
+            on_at = state["on_at"] if state["on_at"] is not None else 50
+            summary["load_on_at_point"] = on_at
+            summary["detected_at_point"] = detections[0] if detections else None
+            summary["detected_after_samples"] = (detections[0] - on_at + 1) if detections else None
+            after = error[on_at + 10:]
+            summary["max_pct_L_after_compensation"] = (100 * np.nanmax(after, axis=0) / L).tolist()
+
+        load_run("load_uncompensated", False)
+        load_run("load_compensated", True)
+        metrics["events"] = [{"kind": int(e.kind), "severity": int(e.severity), "source": e.source,
+                              "message": e.message} for e in client.events]
+        metrics["snapshots"] = snapshots
+    except (RuntimeError, TimeoutError, subprocess.CalledProcessError) as error:
+        print(f"demo: {error}", file=sys.stderr)
+        print(group.logs()[-4000:], file=sys.stderr)
+        return 1
+    finally:
+        if client is not None:
+            client.close()
+        group.stop_all()
+    metrics["wall_s"] = round(time.monotonic() - started, 1)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    from contarm_planner.plots import demo_plots
+
+    figures = demo_plots(metrics, out)
+    print(summary_table(metrics))
+    step(f"wrote {out}/metrics.json, {len(figures)} plots, bag {out / 'bag'} ({metrics['wall_s']} s)")
+    return 0
+
+
+def summary_table(metrics: dict) -> str:
+    L = metrics["arm_length_m"]
+    rows = ["| run | max error x/y/z [% L] | RMSE x/y/z [mm] | paper max [% L] |", "|---|---|---|---|"]
+    paper = {"circle_open_loop": PAPER["circle_max_pct_L"], "circle_closed_loop": "(open loop only)",
+             "obstacle": "-", "load_uncompensated": "-", "load_compensated": PAPER["load_max_pct_L"]}
+    for name, run in metrics["runs"].items():
+        values = run.get("max_pct_L_after_compensation", run["max_pct_L"]) if name == "load_compensated" \
+            else run["max_pct_L"]
+        ref = paper.get(name, "-")
+        ref = " / ".join(f"{v:.2f}" for v in ref) if isinstance(ref, list) else ref
+        rows.append(f"| {name} | {' / '.join(f'{v:.3f}' for v in values)} | "
+                    f"{' / '.join(f'{v * 1000:.3f}' for v in run['rmse_m'])} | {ref} |")
+    lines = ["", f"contarm demo, {metrics['config']} (L = {L * 1000:.0f} mm), circle radius "
+             f"{metrics['cases']['circle']['radius'] * 1000:.0f} mm, 100 points", *rows]
+    plan = metrics.get("obstacle_plan")
+    if plan:
+        lines.append(f"obstacle case: control point {plan['control_points_mm']} mm (paper (42, 72, 500) mm), "
+                     f"least clearance {plan['min_clearance_mm']:.2f} mm")
+    load = metrics["runs"].get("load_compensated")
+    if load:
+        lines.append(f"10 g load at point {load['load_on_at_point']}: detected after {load['detected_after_samples']} samples; "
+                     f"max error after compensation (from 10 points after) "
+                     f"{' / '.join(f'{v:.2f}' for v in load['max_pct_L_after_compensation'])} % L")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    # Ctrl-C: stop the graph through the finally blocks, then exit 130
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        return run_demo(args)
+    except KeyboardInterrupt:
+        print("demo: interrupted; the graph was stopped", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,529 @@
+"""planner_node: plans paths around obstacles and tracks them with the arm.
+
+    ros2 run contarm_planner planner_node --ros-args -p config:=roboarm
+
+Serves `plan_path` (contarm_interfaces/PlanPath) and the `track_path` action
+(contarm_interfaces/TrackPath). Tendon sequences come from narx_node's
+`inverse_kinematics`; closed-loop Jacobians from its `forward_kinematics`.
+Tracking streams `tendon_command` at the sample time, reads `ee_position`
+after each point, and publishes feedback per point, `planned_path` and the
+`obstacles` markers (latched, for RViz) and `events` (path started/finished/
+canceled, load detected/compensated/removed, contact detected). A cancel holds
+the last command. One goal at a time: the arm has one end effector.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from contarm_interfaces.action import TrackPath
+from contarm_interfaces.msg import ArmEvent, TendonCommand
+from contarm_interfaces.srv import ForwardKinematics, InverseKinematics, PlanPath
+from geometry_msgs.msg import Point, PointStamped, PoseStamped, Vector3
+from nav_msgs.msg import Path
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from visualization_msgs.msg import Marker, MarkerArray
+
+from contarm_bringup.node_main import run_node
+from contarm_bringup.params import ParameterError, declare_validated
+from contarm_planner.avoidance import Obstacle, UnreachableError
+from contarm_planner.detection import ContactDetector, LoadCompensator
+from contarm_planner.geometry import PathError
+from contarm_planner.planning import PathSpec, discretise
+from contarm_planner.tracking import (ClosedLoopCorrector, finite_jacobians, perturbation_steps,
+                                      tracking_errors)
+
+PACES = ("clock", "measurement")
+
+
+class PlanError(RuntimeError):
+    """A plan or a tracking step that cannot be done; the message goes to the caller."""
+
+
+@dataclass
+class Plan:
+    points: np.ndarray        # (n, 3) [m]
+    commands: np.ndarray      # (n, r) or (0, r) without tendons
+    predicted: np.ndarray     # (n, 3) forward-model positions of the commands
+    errors: np.ndarray        # (n,) |predicted - planned|
+    control_points: np.ndarray
+    length: float
+    clearance: float
+
+
+def _xyz(p) -> np.ndarray:
+    return np.array([p.x, p.y, p.z], float)
+
+
+def _point(v) -> Point:
+    return Point(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def _vector(v) -> Vector3:
+    return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def spec_from_msg(msg) -> PathSpec:
+    return PathSpec(type=int(msg.type), start=_xyz(msg.start), target=_xyz(msg.target),
+                    waypoints=np.array([_xyz(w) for w in msg.waypoints]).reshape(-1, 3),
+                    center=_xyz(msg.center), normal=_xyz(msg.normal), side_direction=_xyz(msg.side_direction),
+                    radius=float(msg.radius), width=float(msg.width), height=float(msg.height),
+                    num_points=int(msg.num_points))
+
+
+def obstacles_from_msgs(msgs) -> list[Obstacle]:
+    return [Obstacle(m.id or f"obstacle_{k}", _xyz(m.center), float(m.diameter), float(m.safety_width))
+            for k, m in enumerate(msgs)]
+
+
+class PlannerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("planner")
+        p = declare_validated(self, {
+            "config": ("roboarm", "arm configuration: tendons, tension limits, L", None),
+            "sample_time": (0.03, "default time between path points [s]", (0.001, 10.0)),
+            "pace": ("clock", "clock: one point per sample time; measurement: the next point as soon as the "
+                     "point's ee_position arrives (a lockstep simulator runs faster than real time)",
+                     lambda v: v in PACES or f"must be one of {PACES}"),
+            "approach_time": (1.0, "ramp from the last command to the path's first [s]", (0.0, 60.0)),
+            "settle_time": (0.5, "hold at the path's first point before tracking [s]", (0.0, 60.0)),
+            "measurement_timeout": (2.0, "longest wait for a point's ee_position with pace=measurement [s]",
+                                    (0.001, 10.0)),
+            "ik_tolerance": (0.0005, "position tolerance asked of inverse_kinematics [m]", (1e-6, 0.1)),
+            "ik_sequence": (False, "ask inverse_kinematics for the sequence form (commands refined for the "
+                            "model's dynamics between points) instead of settled points", None),
+            "service_timeout": (120.0, "longest wait for a model service [s]", (0.1, 3600.0)),
+            "detour": ("horizontal", "obstacle detours: horizontal (sideways, for a tip on a shell about z) or any "
+                       "(the 3-D perpendicular through the obstacle centre)",
+                       lambda v: v in ("horizontal", "any") or "must be 'horizontal' or 'any'"),
+            "avoidance_margin": (0.1, "control points at (1 + margin) x the safety-zone radius", (0.0, 10.0)),
+            "selection_weights": ([1.0, 1.0, 1.0], "weights of length, energy, smoothness in path selection",
+                                  lambda v: (len(v) == 3 and all(x >= 0 for x in v)) or "needs 3 values >= 0"),
+            "energy_points": (20, "path points whose tensions estimate a candidate's energy", (2, 1000)),
+            "closed_loop_gain": (0.3, "integral gain of the closed-loop correction", (0.01, 1.5)),
+            "jacobian_step": (0.01, "input step of the finite-difference Jacobians [input unit]", (1e-6, 10.0)),
+            "load_allowed_error": (0.004, "|X_real - X_est| above which a load is suspected [m]", (1e-5, 1.0)),
+            "load_consecutive": (3, "samples in a row above the allowed error to detect a load", (1, 1000)),
+            "contact_window": (5, "samples over which contact (no motion) is judged", (1, 1000)),
+            "contact_min_motion": (0.003, "expected motion over the window that makes contact testable [m]",
+                                   (1e-5, 1.0)),
+            "contact_moved_fraction": (0.2, "contact when the tip moves less than this fraction of the "
+                                       "expected motion", (0.01, 0.99)),
+            "frame_id": ("contarm_base", "frame of the published path and markers", lambda v: bool(v) or "empty"),
+        })
+        from contarm_sim.config import ConfigError, load_config
+
+        try:
+            self.config = load_config(p["config"])
+        except ConfigError as error:
+            raise ParameterError(f"parameter 'config': {error}") from None
+        self.p = p
+        self.names = self.config.tendon_names
+        act = self.config.actuation
+        self.low = np.full(len(self.names), act.tension_min)
+        self.high = np.full(len(self.names), act.tension_max)
+        self.last_command = np.full(len(self.names), act.pretension)
+        self.frame_id = p["frame_id"]
+
+        group = ReentrantCallbackGroup()
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.command_pub = self.create_publisher(TendonCommand, "tendon_command", reliable)
+        self.path_pub = self.create_publisher(Path, "planned_path", latched)
+        self.marker_pub = self.create_publisher(MarkerArray, "obstacles", latched)
+        self.event_pub = self.create_publisher(ArmEvent, "events", reliable)
+        self.create_subscription(PointStamped, "ee_position", self._on_position, reliable, callback_group=group)
+        self.fk_client = self.create_client(ForwardKinematics, "forward_kinematics", callback_group=group)
+        self.ik_client = self.create_client(InverseKinematics, "inverse_kinematics", callback_group=group)
+        self.create_service(PlanPath, "plan_path", self._plan_path, callback_group=group)
+        self._tracking = threading.Lock()
+        self._position_cv = threading.Condition()
+        self._position = np.full(3, np.nan)
+        self._position_stamp = -1  # [ns] header stamp of the latest ee_position
+        self._marker_ids: list[str] = []
+        self.action = ActionServer(self, TrackPath, "track_path", execute_callback=self._execute,
+                                   goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
+                                   callback_group=group)
+        self.get_logger().info(f"planning for {self.config.name} ({len(self.names)} tendons, "
+                               f"L = {self.config.length:.3f} m), pace {p['pace']}")
+
+    # -- plumbing ------------------------------------------------------------------
+    def _on_position(self, msg: PointStamped) -> None:
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        with self._position_cv:
+            if stamp >= self._position_stamp:  # a late, older sample never replaces a newer one
+                self._position, self._position_stamp = _xyz(msg.point), stamp
+                self._position_cv.notify_all()
+
+    def _event(self, kind: int, severity: int, message: str, values=()) -> None:
+        event = ArmEvent(kind=kind, severity=severity, source=self.get_fully_qualified_name(), message=message,
+                         tendon_names=self.names if len(values) == len(self.names) else [],
+                         values=[float(v) for v in values])
+        event.header.stamp = self.get_clock().now().to_msg()
+        self.event_pub.publish(event)
+        # rclpy refuses one call site logging at two severities: one call per severity
+        if severity == ArmEvent.SEVERITY_OK:
+            self.get_logger().info(message)
+        elif severity == ArmEvent.SEVERITY_WARN:
+            self.get_logger().warning(message)
+        else:
+            self.get_logger().error(message)
+
+    def _call(self, client, request, what: str):
+        """A model service call from a worker thread; one resend on timeout (the calls are idempotent)."""
+        timeout = self.p["service_timeout"]
+        if not client.wait_for_service(timeout_sec=min(timeout, 10.0)):
+            raise PlanError(f"{what}: service {client.srv_name} is not available (is narx_node running?)")
+        for attempt in range(2):
+            done = threading.Event()
+            future = client.call_async(request)
+            future.add_done_callback(lambda _: done.set())
+            if done.wait(timeout if attempt else min(timeout, max(5.0, timeout / 2))):
+                return future.result()
+            client.remove_pending_request(future)
+        raise PlanError(f"{what}: no answer from {client.srv_name} within {timeout:g} s")
+
+    def _command_msg(self, values: np.ndarray, stamp=None) -> TendonCommand:
+        msg = TendonCommand(mode=TendonCommand.MODE_TENSION, names=self.names, values=[float(v) for v in values])
+        msg.header.stamp = (stamp or self.get_clock().now()).to_msg()
+        return msg
+
+    def _ik(self, targets: np.ndarray, sequence: bool, what: str):
+        request = InverseKinematics.Request(targets=[_point(t) for t in targets], refine=True,
+                                            sequence=bool(sequence), tolerance=self.p["ik_tolerance"])
+        response = self._call(self.ik_client, request, what)
+        if not response.success:
+            raise UnreachableError(response.message)
+        commands = np.array([c.values for c in response.commands], float)
+        if commands.shape != (len(targets), len(self.names)) or response.commands[0].mode != TendonCommand.MODE_TENSION:
+            raise PlanError(f"{what}: inverse_kinematics answered {commands.shape} values in mode "
+                            f"{response.commands[0].mode}; the planner needs tensions for {len(self.names)} tendons")
+        predicted = np.array([_xyz(p) for p in response.predicted_positions], float)
+        return commands, predicted, np.asarray(response.predicted_errors, float)
+
+    # -- planning --------------------------------------------------------------------
+    def plan(self, spec_msg, obstacle_msgs, skip_tendons: bool = False) -> Plan:
+        spec = spec_from_msg(spec_msg)
+        obstacles = obstacles_from_msgs(obstacle_msgs)
+        energy = None
+        if not skip_tendons:
+            def energy(points: np.ndarray) -> float:
+                rows = np.unique(np.linspace(0, len(points) - 1, self.p["energy_points"]).round().astype(int))
+                commands, _, _ = self._ik(points[rows], False, "energy of a candidate path")
+                return float(np.sum(commands) * len(points) / len(rows))
+        geometry = discretise(spec, obstacles, energy=energy, margin=self.p["avoidance_margin"],
+                              weights=tuple(self.p["selection_weights"]), detour=self.p["detour"])
+        points = geometry.points
+        if skip_tendons:
+            commands = np.zeros((0, len(self.names)))
+            predicted, errors = np.zeros((0, 3)), np.zeros(0)
+        else:
+            commands, predicted, errors = self._ik(points, self.p["ik_sequence"], "tendon sequence")
+        return Plan(points, commands, predicted, errors, geometry.control_points, geometry.length,
+                    geometry.clearance)
+
+    def _publish_plan(self, points: np.ndarray, obstacles) -> None:
+        stamp = self.get_clock().now().to_msg()
+        path = Path()
+        path.header.stamp, path.header.frame_id = stamp, self.frame_id
+        for p in points:
+            pose = PoseStamped()
+            pose.header = path.header
+            pose.pose.position = _point(p)
+            pose.pose.orientation.w = 1.0
+            path.poses.append(pose)
+        self.path_pub.publish(path)
+        markers = MarkerArray()
+        clear = Marker(action=Marker.DELETEALL)
+        clear.header.stamp, clear.header.frame_id = stamp, self.frame_id
+        markers.markers.append(clear)
+        for k, o in enumerate(obstacles):
+            for layer, (diameter, alpha) in enumerate(((o.diameter, 0.9), (2 * o.zone_radius, 0.25))):
+                m = Marker(ns="obstacles" if layer == 0 else "safety_zones", id=k, type=Marker.SPHERE,
+                           action=Marker.ADD)
+                m.header.stamp, m.header.frame_id = stamp, self.frame_id
+                m.pose.position = _point(o.center)
+                m.pose.orientation.w = 1.0
+                m.scale = _vector([diameter] * 3)
+                m.color.r, m.color.g, m.color.b, m.color.a = (0.8, 0.1, 0.1, alpha) if layer == 0 else \
+                    (1.0, 0.6, 0.0, alpha)
+                m.text = o.id
+                markers.markers.append(m)
+        self.marker_pub.publish(markers)
+
+    def _plan_path(self, request, response):
+        try:
+            plan = self.plan(request.spec, request.obstacles, request.skip_tendons)
+        except (PathError, UnreachableError, PlanError) as error:
+            response.success, response.message = False, str(error)
+            return response
+        response.path.header.frame_id = self.frame_id
+        response.path.header.stamp = self.get_clock().now().to_msg()
+        for p in plan.points:
+            pose = PoseStamped()
+            pose.header = response.path.header
+            pose.pose.position = _point(p)
+            pose.pose.orientation.w = 1.0
+            response.path.poses.append(pose)
+        response.commands = [self._command_msg(c) for c in plan.commands]
+        response.predicted_positions = [_point(p) for p in plan.predicted]
+        response.predicted_errors = [float(e) for e in plan.errors]
+        response.control_points = [_point(c) for c in plan.control_points]
+        response.path_length, response.min_clearance = plan.length, plan.clearance
+        response.success = True
+        response.message = f"{len(plan.points)} points, {plan.length * 1000:.1f} mm" + (
+            f", largest predicted error {plan.errors.max() * 1000:.3f} mm" if len(plan.errors) else "")
+        return response
+
+    # -- tracking ------------------------------------------------------------------------
+    def _on_goal(self, goal) -> GoalResponse:
+        if self._tracking.locked():
+            self.get_logger().warning("rejected a track_path goal: already tracking")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _goal_plan(self, goal) -> tuple[Plan, list[Obstacle]]:
+        obstacles = obstacles_from_msgs(goal.obstacles)
+        if goal.path.poses:
+            points = np.array([_xyz(p.pose.position) for p in goal.path.poses], float)
+            if not np.all(np.isfinite(points)):
+                raise PathError("the given path has non-finite points")
+            if goal.commands:
+                commands = np.array([c.values for c in goal.commands], float)
+                if commands.shape != (len(points), len(self.names)):
+                    raise PathError(f"{len(goal.commands)} commands of {commands.shape[1:]} values for "
+                                    f"{len(points)} points and {len(self.names)} tendons")
+                if any(c.mode != TendonCommand.MODE_TENSION for c in goal.commands):
+                    raise PathError("the planner tracks tension-mode commands only")
+                if not np.all(np.isfinite(commands)) or np.any(commands < self.low - 1e-9) or \
+                        np.any(commands > self.high + 1e-9):
+                    raise PathError(f"commands outside [{self.low[0]:g}, {self.high[0]:g}] N or not finite")
+                positions = self._call(self.fk_client, ForwardKinematics.Request(
+                    evaluation=ForwardKinematics.Request.EVALUATE_STEADY_STATE,
+                    inputs=[self._command_msg(c) for c in commands]), "predicted positions")
+                if not positions.success:
+                    raise PlanError(f"forward_kinematics: {positions.message}")
+                predicted = np.array([_xyz(q) for q in positions.positions])
+                errors = np.linalg.norm(predicted - points, axis=1)
+            else:
+                commands, predicted, errors = self._ik(points, self.p["ik_sequence"], "tendon sequence")
+            from contarm_planner.avoidance import check_clear, clearance
+            check_clear(points, obstacles)
+            length = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+            return Plan(points, commands, predicted, errors, np.zeros((0, 3)), length,
+                        clearance(points, obstacles)), obstacles
+        return self.plan(goal.spec, goal.obstacles), obstacles
+
+    def _jacobians(self, commands: np.ndarray) -> np.ndarray:
+        steps = perturbation_steps(commands, self.low, self.high, self.p["jacobian_step"])
+        r = len(self.names)
+        inputs = [commands[k] for k in range(len(commands))]
+        for k in range(len(commands)):
+            for i in range(r):
+                moved = commands[k].copy()
+                moved[i] += steps[k, i]
+                inputs.append(moved)
+        response = self._call(self.fk_client, ForwardKinematics.Request(
+            evaluation=ForwardKinematics.Request.EVALUATE_STEADY_STATE,
+            inputs=[self._command_msg(c) for c in inputs]), "closed-loop Jacobians")
+        if not response.success:
+            raise PlanError(f"forward_kinematics: {response.message}")
+        positions = np.array([_xyz(q) for q in response.positions])
+        n = len(commands)
+        return finite_jacobians(positions[:n], positions[n:].reshape(n, r, 3), steps)
+
+    def _send(self, values: np.ndarray) -> int:
+        """Publish a command; returns its stamp [ns]: only an ee_position stamped later measures it."""
+        now = self.get_clock().now()
+        self.command_pub.publish(self._command_msg(values, now))
+        self.last_command = np.asarray(values, float).copy()
+        return now.nanoseconds
+
+    def _measure(self, sent_ns: int, deadline: float, pace: str) -> np.ndarray:
+        """The latest ee_position stamped at or after the command (a lockstep simulator stamps its
+        answer with the command's stamp): wait until the deadline (clock pace) or
+        for the first one (measurement pace). NaN when none came; a late sample of an earlier
+        command is never taken for this one."""
+        with self._position_cv:
+            if pace == "measurement":
+                self._position_cv.wait_for(lambda: self._position_stamp >= sent_ns,
+                                           timeout=max(0.0, deadline - time.monotonic()))
+            else:
+                while time.monotonic() < deadline:
+                    self._position_cv.wait(timeout=max(0.0, deadline - time.monotonic()))
+            fresh = self._position_stamp >= sent_ns
+            return self._position.copy() if fresh else np.full(3, np.nan)
+
+    def _hold(self, start: np.ndarray, end: np.ndarray, steps: int, dt: float, goal_handle) -> bool:
+        """Ramp linearly from start to end over `steps` samples; False when canceled."""
+        t0 = time.monotonic()
+        for k in range(steps):
+            if goal_handle.is_cancel_requested:
+                return False
+            self._send(start + (end - start) * min(1.0, (k + 1) / max(1, steps)))
+            delay = t0 + (k + 1) * dt - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        return True
+
+    def _execute(self, goal_handle):
+        if not self._tracking.acquire(blocking=False):
+            goal_handle.abort()
+            return TrackPath.Result(success=False, message="already tracking")
+        try:
+            return self._track(goal_handle)
+        except Exception as error:  # noqa: BLE001 (a bug must end the goal, not leave the client waiting)
+            self.get_logger().error(f"track_path failed: {error!r}")
+            goal_handle.abort()
+            return TrackPath.Result(success=False, message=f"internal error: {error!r}",
+                                    arm_length=self.config.length)
+        finally:
+            self._tracking.release()
+
+    def _track(self, goal_handle):
+        goal = goal_handle.request
+        L = self.config.length
+        result = TrackPath.Result(arm_length=L)
+        dt = goal.sample_time or self.p["sample_time"]
+        if not (math.isfinite(dt) and 0.001 <= dt <= 10.0):
+            goal_handle.abort()
+            result.message = f"sample_time must be within [0.001, 10] s, got {goal.sample_time}"
+            return result
+        try:
+            plan, obstacles = self._goal_plan(goal)
+            jacobians = self._jacobians(plan.commands) if goal.closed_loop or goal.compensate_load else None
+        except (PathError, UnreachableError, PlanError) as error:
+            goal_handle.abort()
+            result.message = str(error)
+            self.get_logger().warning(f"track_path refused: {error}")
+            return result
+        self._publish_plan(plan.points, obstacles)
+        n = len(plan.points)
+        mode = ("closed" if goal.closed_loop else "open") + " loop" + (", load compensation" if goal.compensate_load
+                                                                          else "")
+        self._event(ArmEvent.KIND_PATH_STARTED, ArmEvent.SEVERITY_OK, f"tracking {n} points ({mode})")
+        pace = self.p["pace"]
+        approach = int(round(self.p["approach_time"] / dt))
+        settle = int(round(self.p["settle_time"] / dt))
+        measured = np.full((n, 3), np.nan)
+        if not (self._hold(self.last_command.copy(), plan.commands[0], approach, dt, goal_handle)
+                and self._hold(plan.commands[0], plan.commands[0], settle, dt, goal_handle)):
+            return self._finish_canceled(goal_handle, result, plan, measured, 0)
+        corrector = ClosedLoopCorrector(self.low, self.high, gain=self.p["closed_loop_gain"])
+        compensator = LoadCompensator(len(self.names), self.p["load_allowed_error"], self.p["load_consecutive"])
+        contact = ContactDetector(self.p["contact_window"], self.p["contact_min_motion"],
+                                  self.p["contact_moved_fraction"])
+        sent = np.zeros((n, len(self.names)))
+        load_seen = contact_seen = False
+        t0 = time.monotonic()
+        for k in range(n):
+            if goal_handle.is_cancel_requested:
+                return self._finish_canceled(goal_handle, result, plan, measured, k)
+            reference = compensator.command(plan.commands[k], self.low, self.high) if goal.compensate_load \
+                else plan.commands[k]
+            command = corrector.command(reference, jacobians[k]) if goal.closed_loop else reference
+            sent_ns = self._send(command)
+            sent[k] = command
+            deadline = t0 + (k + 1) * dt
+            if pace == "measurement":
+                deadline = time.monotonic() + self.p["measurement_timeout"]
+            measured[k] = self._measure(sent_ns, deadline, pace)
+            if goal.closed_loop:
+                corrector.observe(measured[k], plan.points[k])
+            if goal.compensate_load:
+                expected = plan.points[k] if goal.closed_loop else plan.predicted[k]
+                expected_sent = plan.predicted[k] + jacobians[k] @ (command - plan.commands[k])
+                outcome = compensator.observe(measured[k], expected, expected_sent)
+                if outcome == "detected":
+                    load_seen = self._compensate(measured[k], expected, command, compensator)
+                elif outcome == "removed":
+                    load_seen = False
+                    self._event(ArmEvent.KIND_LOAD_REMOVED, ArmEvent.SEVERITY_OK,
+                                f"load removed at point {k}: the tip is back where the model puts the command; "
+                                "tendon offset cleared")
+                if contact.update(measured[k], plan.predicted[k]):
+                    contact_seen = True
+                    hold = sent[max(0, k - self.p["contact_window"])]
+                    self._send(hold)
+                    self._event(ArmEvent.KIND_CONTACT_DETECTED, ArmEvent.SEVERITY_WARN,
+                                f"contact at point {k}: the inputs change but the end effector does not move; "
+                                f"holding the command from {self.p['contact_window']} points before",
+                                values=measured[k])
+                    self._publish_feedback(goal_handle, k, n, plan, measured, command, load_seen, True)
+                    goal_handle.abort()
+                    self._fill_result(result, plan, measured, k + 1)
+                    result.message = f"contact detected at point {k}; stopped pushing"
+                    return result
+            self._publish_feedback(goal_handle, k, n, plan, measured, command, load_seen, contact_seen)
+            if pace == "clock":
+                delay = deadline - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+        goal_handle.succeed()
+        self._fill_result(result, plan, measured, n)
+        result.success = True
+        result.message = f"tracked {n} points ({mode})"
+        self._event(ArmEvent.KIND_PATH_FINISHED, ArmEvent.SEVERITY_OK, result.message,
+                    values=[result.max_abs_error.x, result.max_abs_error.y, result.max_abs_error.z])
+        return result
+
+    def _compensate(self, measured, expected, command, compensator: LoadCompensator) -> bool:
+        error = measured - expected
+        self._event(ArmEvent.KIND_LOAD_DETECTED, ArmEvent.SEVERITY_WARN,
+                    f"end effector {np.linalg.norm(error) * 1000:.1f} mm from the model's position for "
+                    f"{self.p['load_consecutive']} samples", values=error)
+        try:
+            equivalent, _, _ = self._ik(measured[None], False, "load compensation")
+        except (UnreachableError, PlanError) as failure:
+            self._event(ArmEvent.KIND_INFO, ArmEvent.SEVERITY_ERROR, f"no load compensation: {failure}")
+            return True
+        offset = compensator.compensate(command, equivalent[0])
+        self._event(ArmEvent.KIND_LOAD_COMPENSATED, ArmEvent.SEVERITY_OK,
+                    "tendon offset dT = T_sent - IK(X_real) added to every later command", values=offset)
+        return True
+
+    def _publish_feedback(self, goal_handle, k, n, plan, measured, command, load, contact) -> None:
+        error = measured[k] - plan.points[k]
+        feedback = TrackPath.Feedback(index=k, total=n, planned=_point(plan.points[k]), measured=_point(measured[k]),
+                                      error=_vector(error), error_norm=float(np.linalg.norm(error)),
+                                      command=self._command_msg(command), load_detected=load,
+                                      contact_detected=contact)
+        goal_handle.publish_feedback(feedback)
+
+    def _fill_result(self, result, plan: Plan, measured: np.ndarray, count: int) -> None:
+        result.points_sent = count
+        result.planned = [_point(p) for p in plan.points[:count]]
+        result.measured = [_point(m) for m in measured[:count]]
+        try:
+            stats = tracking_errors(plan.points[:count], measured[:count], self.config.length)
+        except ValueError:
+            nan = [math.nan] * 3
+            stats = {a: {"max": nan[0], "mae": nan[0], "rmse": nan[0], "max_pct_L": nan[0], "mae_pct_L": nan[0],
+                         "rmse_pct_L": nan[0]} for a in "xyz"}
+        for field, key in (("max_abs_error", "max"), ("mean_abs_error", "mae"), ("rms_error", "rmse")):
+            setattr(result, field, _vector([stats[a][key] for a in "xyz"]))
+            setattr(result, field + "_percent", _vector([stats[a][key + "_pct_L"] for a in "xyz"]))
+
+    def _finish_canceled(self, goal_handle, result, plan, measured, count):
+        goal_handle.canceled()
+        self._fill_result(result, plan, measured, count)
+        result.canceled = True
+        result.message = f"canceled after {count} points; holding the last command"
+        self._event(ArmEvent.KIND_PATH_CANCELED, ArmEvent.SEVERITY_WARN, result.message)
+        return result
+
+
+def main(args=None) -> int:
+    return run_node(PlannerNode, "planner_node", args, threads=4)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,191 @@
+"""planner_node at the topic level: plan_path and track_path against cosserat_node + narx_node
+(a small model trained in the test), bad requests, cancel."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+
+import numpy as np
+import pytest
+from contarm_interfaces.action import TrackPath
+from contarm_interfaces.msg import ArmEvent, Obstacle, PathSpec, TendonCommand
+from contarm_interfaces.srv import PlanPath
+from geometry_msgs.msg import Point
+from nav_msgs.msg import Path as PathMsg
+from rclpy.action import ActionClient
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from ros_harness import find_executable, reliable
+from visualization_msgs.msg import MarkerArray
+
+from contarm_planner.cases import ring_height, shell_height
+
+pytestmark = pytest.mark.topic
+CONFIG = "roboarm_1section"
+RADIUS = 0.02  # the 1-section arm's training data covers r <= ~30 mm densely
+FAST = {"approach_time": 0.1, "settle_time": 0.1, "ik_tolerance": 0.0005}
+
+
+def run(package, name, *args):
+    result = subprocess.run([str(find_executable(package, name)), *map(str, args)], capture_output=True, text=True,
+                            timeout=600)
+    assert result.returncode == 0, result.stderr
+    return result
+
+
+@pytest.fixture(scope="module")
+def forward_model(tmp_path_factory):
+    base = tmp_path_factory.mktemp("planner_models")
+    data = base / "data.npz"
+    run("contarm_sim", "datagen", "--config", CONFIG, "--samples", 2000, "--seed", 3, "--out", data, "--quiet")
+    run("contarm_model", "train", "--data", data, "--direction", "forward", "--out", base / "forward",
+        "--na", 2, "--nb", 0, "--hidden", 16, "--epochs", 80, "--quiet")
+    meta = json.loads((base / "forward" / "model.json").read_text())
+    return base / "forward", np.asarray(meta["workspace_points"], float).reshape(-1, 3)
+
+
+def start_graph(processes, forward, pace="measurement"):
+    processes.start_node("contarm_sim", "cosserat_node", label="sim",
+                         params={"config": CONFIG, "lockstep": True}).wait_for_log("simulating")
+    processes.start_node("contarm_model", "narx_node", label="narx",
+                         params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
+    return processes.start_node("contarm_planner", "planner_node", label="planner",
+                                params={"config": CONFIG, "pace": pace, "ik_sequence": True, **FAST})
+
+
+@pytest.fixture
+def graph(processes, probe, forward_model):
+    forward, workspace = forward_model
+    planner = start_graph(processes, forward)
+    planner.wait_for_log("planning for")
+    plan = probe.node.create_client(PlanPath, "plan_path")
+    probe.wait_for_service(plan)
+    track = ActionClient(probe.node, TrackPath, "track_path")
+    probe.spin_until(lambda: track.server_is_ready(), 20.0, "track_path server")
+    return plan, track, workspace
+
+
+def point(v):
+    return Point(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def circle_spec(workspace, n=30):
+    spec = PathSpec(type=PathSpec.TYPE_CIRCLE, radius=RADIUS, num_points=n)
+    spec.center = point([0.0, 0.0, ring_height(workspace, RADIUS)])
+    return spec
+
+
+def run_goal(probe, track, goal, timeout=120.0, on_feedback=None, cancel_after=None):
+    feedback = []
+
+    def collect(msg):
+        feedback.append(msg.feedback)
+        if on_feedback:
+            on_feedback(msg.feedback)
+
+    sent = track.send_goal_async(goal, feedback_callback=collect)
+    probe.spin_until(lambda: sent.done(), 20.0, "goal response")
+    handle = sent.result()
+    assert handle.accepted
+    if cancel_after is not None:
+        probe.spin_until(lambda: len(feedback) >= cancel_after, timeout, "feedback before cancel")
+        canceled = handle.cancel_goal_async()
+        probe.spin_until(lambda: canceled.done(), 20.0, "cancel response")
+    result = handle.get_result_async()
+    probe.spin_until(lambda: result.done(), timeout, "track_path result")
+    return result.result().result, feedback
+
+
+def test_plan_path_circle_and_obstacle_line(graph, probe):
+    plan, _, workspace = graph
+    response = probe.call(plan, PlanPath.Request(spec=circle_spec(workspace)), timeout=120.0)
+    assert response.success, response.message
+    assert len(response.path.poses) == 30 and len(response.commands) == 30
+    assert response.path.header.frame_id == "contarm_base"
+    assert max(response.predicted_errors) < 0.002
+    assert math.isinf(response.min_clearance)
+    values = np.array([c.values for c in response.commands])
+    assert np.all(values >= 0.05 - 1e-9) and np.all(values <= 4.0 + 1e-9)
+
+    # a line across the workspace with an obstacle on it: planned around, clear of the zone
+    a, b = np.array([-0.02, -0.01]), np.array([0.02, 0.01])
+    start = [*a, shell_height(workspace, a)]
+    target = [*b, shell_height(workspace, b)]
+    center = [0.0, 0.0005, shell_height(workspace, np.zeros(2))]
+    request = PlanPath.Request(spec=PathSpec(type=PathSpec.TYPE_LINE, start=point(start), target=point(target),
+                                             num_points=40),
+                               obstacles=[Obstacle(id="ball", center=point(center), diameter=0.004,
+                                                   safety_width=0.003)])
+    response = probe.call(plan, request, timeout=120.0)
+    assert response.success, response.message
+    assert len(response.control_points) == 1 and response.min_clearance >= 0
+    pts = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in response.path.poses])
+    assert np.min(np.linalg.norm(pts - center, axis=1)) >= 0.005 - 1e-9
+
+
+@pytest.mark.parametrize("spec, obstacles, words", [
+    (PathSpec(type=PathSpec.TYPE_CIRCLE, radius=0.0), [], "radius"),
+    (PathSpec(type=PathSpec.TYPE_LINE, start=Point(x=math.nan), target=Point(x=0.1)), [], "not finite"),
+    (PathSpec(type=PathSpec.TYPE_LINE, start=Point(x=0.0, z=0.29), target=Point(x=0.01, z=0.29)),
+     [Obstacle(id="o", center=Point(x=0.0, z=0.29), diameter=0.01, safety_width=0.0)], "start lies inside"),
+    (PathSpec(type=PathSpec.TYPE_CIRCLE, radius=0.05, center=Point(z=-0.5)), [], "workspace"),
+    (PathSpec(type=9), [], "unknown path type"),
+])
+def test_plan_path_refuses_bad_requests(graph, probe, spec, obstacles, words):
+    plan, _, _ = graph
+    response = probe.call(plan, PlanPath.Request(spec=spec, obstacles=obstacles), timeout=60.0)
+    assert not response.success and words in response.message, response.message
+
+
+def test_track_path_open_and_closed_loop(graph, probe):
+    _, track, workspace = graph
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    paths = probe.collector(PathMsg, "planned_path", latched)
+    markers = probe.collector(MarkerArray, "obstacles", latched)
+    events = probe.collector(ArmEvent, "events", reliable())
+    commands = probe.collector(TendonCommand, "tendon_command", reliable())
+    for closed in (False, True):
+        result, feedback = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=60),
+                                                                 closed_loop=closed))
+        assert result.success, result.message
+        assert result.points_sent == 60 and len(result.measured) == 60
+        assert [f.index for f in feedback] == list(range(60))
+        assert result.arm_length == pytest.approx(0.295)
+        worst = max(result.max_abs_error_percent.x, result.max_abs_error_percent.y, result.max_abs_error_percent.z)
+        print(f"closed loop {closed}: max error {worst:.3f} % L")
+        assert 0 < worst < 1.0, worst  # a small model, a 20 mm circle: within 1 % of L (3 mm)
+        assert result.rms_error.x <= result.max_abs_error.x
+    probe.spin_until(lambda: paths and markers, 10.0, "planned_path and obstacles")
+    assert len(paths[-1].poses) == 60
+    kinds = [e.kind for e in events]
+    assert kinds.count(ArmEvent.KIND_PATH_STARTED) == 2 and kinds.count(ArmEvent.KIND_PATH_FINISHED) == 2
+    assert all(c.mode == TendonCommand.MODE_TENSION and len(c.values) == 3 for c in commands)
+
+
+def test_track_path_refuses_bad_goals(graph, probe):
+    _, track, workspace = graph
+    result, _ = run_goal(probe, track, TrackPath.Goal(spec=PathSpec(type=PathSpec.TYPE_CIRCLE, radius=-1.0)))
+    assert not result.success and "radius" in result.message
+    goal = TrackPath.Goal(spec=circle_spec(workspace), sample_time=-1.0)
+    result, _ = run_goal(probe, track, goal)
+    assert not result.success and "sample_time" in result.message
+    path = PathMsg()
+    path.poses = [__import__("geometry_msgs.msg", fromlist=["PoseStamped"]).PoseStamped() for _ in range(3)]
+    bad = TrackPath.Goal(path=path, commands=[TendonCommand(values=[99.0, 0.1, 0.1])] * 3)
+    result, _ = run_goal(probe, track, bad)
+    assert not result.success and "outside" in result.message
+
+
+def test_cancel_holds_the_last_command(processes, probe, forward_model):
+    forward, workspace = forward_model
+    start_graph(processes, forward, pace="clock").wait_for_log("planning for")
+    track = ActionClient(probe.node, TrackPath, "track_path")
+    probe.spin_until(lambda: track.server_is_ready(), 20.0, "track_path server")
+    commands = probe.collector(TendonCommand, "tendon_command", reliable())
+    goal = TrackPath.Goal(spec=circle_spec(workspace, n=100), sample_time=0.03)
+    result, feedback = run_goal(probe, track, goal, cancel_after=10)
+    assert result.canceled and not result.success
+    assert 10 <= result.points_sent < 100
+    sent = len(commands)
+    probe.spin_for(0.5)
+    assert len(commands) == sent  # nothing more is sent: the arm holds the last command
