@@ -72,7 +72,8 @@ def test_excitation_is_within_limits_and_deterministic(config):
     assert first.max() <= config.actuation.tension_max + 1e-12
     assert np.array_equal(first, Excitation().tensions(distributor, t, seed=5))
     assert not np.array_equal(first, Excitation().tensions(distributor, t, seed=6))
-    # it moves: every tendon spans much of its range
-    assert np.all(first.max(axis=0) - first.min(axis=0) > 1.0)
+    # it moves: every tendon spans a good part of the range its amplitude allows
+    span = Excitation.amplitude * (config.actuation.tension_max - config.actuation.pretension)
+    assert np.all(first.max(axis=0) - first.min(axis=0) > 0.5 * span)
     with pytest.raises(ValueError):
         Excitation(amplitude=1.5)

@@ -193,7 +193,7 @@ def test_warm_start_gives_the_cold_answer_with_fewer_integrations():
 
 def test_load_stepping_and_clear_failure():
     config = load_config("roboarm")
-    loads = Loads(np.full(6, 0.05), tip_force=np.array([0.02, 0.0, 0.0]))
+    loads = Loads(np.full(6, 0.05), tip_force=np.array([0.05, 0.0, 0.0]))
     reference = StaticSolver(config).solve(loads, warm=False)
     assert reference.load_steps == 1
     # with few Newton iterations allowed, the lateral tip load is too far from straight at once
