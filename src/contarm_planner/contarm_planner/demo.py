@@ -10,7 +10,8 @@
    topic), each a process, all stopped on exit and on Ctrl-C.
 3. Runs through the `track_path` action: a circle open loop and closed loop; the
    paper's obstacle case (plan_path, then tracked); a 10 g tip mass put on
-   cosserat_node mid-circle, with and without load compensation.
+   cosserat_node mid-circle: uncompensated, the paper's tendon offset dT, and
+   contarm's re-planning around the load's displacement.
 4. runs/<timestamp>/: metrics.json, PNG plots (3D planned vs measured with the
    obstacle, error over time per axis, backbone snapshots), the bag and the logs;
    a summary table beside the paper's numbers is printed.
@@ -35,10 +36,15 @@ from contarm_bringup.executables import find_executable
 from contarm_bringup.graph import ProcessGroup, ros_args
 from contarm_planner.cases import PAPER, circle_case, obstacle_case
 
-DATA_ARGS = ["--samples", "6000", "--seed", "1"]  # datagen's defaults otherwise (the paper's protocol)
+# the paper's protocol (6000 samples, 0.03 s, sum of sines), at half the reachable moment: wider than
+# datagen's default amplitude (0.3), because a 10 g load must be compensated with bends the unloaded
+# arm only makes at up to r = 0.3 m
+DATA_ARGS = ["--samples", "6000", "--seed", "1", "--amplitude", "0.5"]
 TRAIN_ARGS = ["--na", "2", "--nb", "0", "--hidden", "40", "--per-output", "--max-fail", "25",
               "--weight-decay", "1e-3"]
-PLANNER_PARAMS = {"pace": "measurement", "ik_sequence": True, "ik_tolerance": 0.0002}
+# a noise-free simulator: a tighter load detector than planner_node's defaults (4 mm, 3 samples, for cameras)
+PLANNER_PARAMS = {"pace": "measurement", "ik_sequence": True, "ik_tolerance": 0.0002, "load_allowed_error": 0.003,
+                  "load_consecutive": 2}
 CIRCLE_RADIUS = 0.1   # [m], the floor; the paper's 300 mm is beyond this arm model's shell
 LOAD_MASS = 0.010     # [kg]
 
@@ -112,6 +118,7 @@ class DemoClient:
         self.track = ActionClient(self.node, TrackPath, "track_path")
         self.plan = self.node.create_client(PlanPath, "plan_path")
         self.set_params = self.node.create_client(SetParameters, "cosserat/set_parameters")
+        self.planner_params = self.node.create_client(SetParameters, "planner/set_parameters")
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.events: list = []
         self.backbone = None
@@ -143,7 +150,7 @@ class DemoClient:
     def wait_ready(self, timeout: float = 60.0) -> None:
         if not self.track.wait_for_server(timeout_sec=timeout):
             raise TimeoutError("planner_node's track_path action did not appear")
-        for client in (self.plan, self.set_params):
+        for client in (self.plan, self.set_params, self.planner_params):
             if not client.wait_for_service(timeout_sec=timeout):
                 raise TimeoutError(f"service {client.srv_name} did not appear")
 
@@ -155,6 +162,16 @@ class DemoClient:
         request = SetParameters.Request(parameters=[Parameter(name="tip_mass", value=ParameterValue(
             type=ParameterType.PARAMETER_DOUBLE, double_value=float(mass)))])
         return self.set_params.call_async(request)
+
+    def set_load_compensation(self, mode: str) -> None:
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+
+        request = SetParameters.Request(parameters=[Parameter(name="load_compensation", value=ParameterValue(
+            type=ParameterType.PARAMETER_STRING, string_value=mode))])
+        result = self._wait(self.planner_params.call_async(request), 10.0, "set load_compensation")
+        if not result.results[0].successful:
+            raise RuntimeError(f"planner_node refused load_compensation {mode}: {result.results[0].reason}")
 
     def set_tip_mass(self, mass: float) -> None:
         result = self._wait(self.request_tip_mass(mass), 10.0, "set tip_mass")
@@ -307,24 +324,30 @@ def run_demo(args) -> int:
         goal = TrackPath.Goal(path=planned.path, commands=planned.commands, obstacles=request.obstacles)
         tracked("obstacle", goal)
 
-        def load_run(name: str, compensate: bool) -> None:
+        def load_run(name: str, compensate: bool, mode: str = "replan") -> None:
             detections = []
-            state = {"future": None, "on_at": None}
+            state = {"future": None}
+            requested_at = 49
 
             def feedback(fb):
-                if fb.index == 49 and state["future"] is None:
-                    state["future"] = client.request_tip_mass(LOAD_MASS)
-                elif state["future"] is not None and state["on_at"] is None and state["future"].done():
-                    state["on_at"] = int(fb.index)  # the mass acts from about this point on
+                if fb.index == requested_at and state["future"] is None:
+                    state["future"] = client.request_tip_mass(LOAD_MASS)  # never wait in a callback
                 if fb.load_detected and not detections:
                     detections.append(int(fb.index))
 
             client.set_tip_mass(0.0)
+            client.set_load_compensation(mode)
             summary = tracked(name, circle_goal(circle, compensate_load=compensate), feedback)
             client.set_tip_mass(0.0)
             planned_pts, measured_pts = np.array(summary["planned"]), np.array(summary["measured"])
             error = np.abs(measured_pts - planned_pts)
-            on_at = state["on_at"] if state["on_at"] is not None else 50
+            # the sample the mass took effect: the first after the request whose error jumps well above
+            # the run's error before it (the simulator applies the parameter between two commands)
+            norms = np.linalg.norm(measured_pts - planned_pts, axis=1)
+            before = float(np.nanmax(norms[:requested_at + 1]))
+            jumped = [k for k in range(requested_at + 1, len(norms)) if norms[k] > max(0.002, 3 * before)]
+            on_at = jumped[0] if jumped else requested_at + 1
+            summary["load_requested_after_point"] = requested_at
             summary["load_on_at_point"] = on_at
             summary["detected_at_point"] = detections[0] if detections else None
             summary["detected_after_samples"] = (detections[0] - on_at + 1) if detections else None
@@ -332,7 +355,8 @@ def run_demo(args) -> int:
             summary["max_pct_L_after_compensation"] = (100 * np.nanmax(after, axis=0) / L).tolist()
 
         load_run("load_uncompensated", False)
-        load_run("load_compensated", True)
+        load_run("load_paper_offset", True, "offset")   # the paper's dT, computed once
+        load_run("load_compensated", True, "replan")     # contarm: re-planned around the displacement
         metrics["events"] = [{"kind": int(e.kind), "severity": int(e.severity), "source": e.source,
                               "message": e.message} for e in client.events]
         metrics["snapshots"] = snapshots
@@ -356,12 +380,13 @@ def run_demo(args) -> int:
 
 def summary_table(metrics: dict) -> str:
     L = metrics["arm_length_m"]
-    rows = ["| run | max error x/y/z [% L] | RMSE x/y/z [mm] | paper max [% L] |", "|---|---|---|---|"]
+    rows = ["| run | max error x/y/z [% L] (load runs: from 10 points after it is put on) | RMSE x/y/z [mm] | "
+            "paper max [% L] |", "|---|---|---|---|"]
     paper = {"circle_open_loop": PAPER["circle_max_pct_L"], "circle_closed_loop": "(open loop only)",
-             "obstacle": "-", "load_uncompensated": "-", "load_compensated": PAPER["load_max_pct_L"]}
+             "obstacle": "-", "load_uncompensated": "-", "load_paper_offset": PAPER["load_max_pct_L"],
+             "load_compensated": PAPER["load_max_pct_L"]}
     for name, run in metrics["runs"].items():
-        values = run.get("max_pct_L_after_compensation", run["max_pct_L"]) if name == "load_compensated" \
-            else run["max_pct_L"]
+        values = run.get("max_pct_L_after_compensation", run["max_pct_L"])
         ref = paper.get(name, "-")
         ref = " / ".join(f"{v:.2f}" for v in ref) if isinstance(ref, list) else ref
         rows.append(f"| {name} | {' / '.join(f'{v:.3f}' for v in values)} | "

@@ -114,3 +114,36 @@ class ContactDetector:
         wanted = float(np.linalg.norm(self._expected[-1] - self._expected[0]))
         moved = float(np.linalg.norm(self._measured[-1] - self._measured[0]))
         return wanted > self.min_expected_motion and moved < self.moved_fraction * wanted
+
+
+def rotate_about_z(vector: np.ndarray, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    v = np.asarray(vector, float)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+
+
+class TargetShift:
+    """Load compensation by re-planning (beyond the paper): the rest of the path is aimed off
+    its points by the displacement the load causes, so that the loaded tip lands on them.
+
+    A carried tip mass displaces the tip of an axisymmetric arm the same way relative to its
+    bending direction (toward the axis and along it), so the displacement measured at one point
+    is turned about the arm's z axis to every later point's azimuth. Each detection adds the
+    error still left at that point; a displacement back to (about) zero is a removed load."""
+
+    def __init__(self, planned: np.ndarray, axis_xy=(0.0, 0.0)) -> None:
+        self.planned = np.asarray(planned, float)
+        self.axis = np.asarray(axis_xy, float)
+        self.shift = np.zeros_like(self.planned)
+
+    def _azimuth(self, k: int) -> float:
+        d = self.planned[k, :2] - self.axis
+        return float(np.arctan2(d[1], d[0]))
+
+    def update(self, k: int, measured: np.ndarray) -> np.ndarray:
+        """The error left at point k -> shifted targets for points k.. (row 0: point k)."""
+        total = self.shift[k] + (np.asarray(measured, float) - self.planned[k])
+        self.shift[k] = total
+        for j in range(k + 1, len(self.planned)):
+            self.shift[j] = rotate_about_z(total, self._azimuth(j) - self._azimuth(k))
+        return self.planned[k:] - self.shift[k:]

@@ -25,6 +25,7 @@ from contarm_interfaces.msg import ArmEvent, TendonCommand
 from contarm_interfaces.srv import ForwardKinematics, InverseKinematics, PlanPath
 from geometry_msgs.msg import Point, PointStamped, PoseStamped, Vector3
 from nav_msgs.msg import Path
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
@@ -32,9 +33,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import Marker, MarkerArray
 
 from contarm_bringup.node_main import run_node
-from contarm_bringup.params import ParameterError, declare_validated
+from contarm_bringup.params import DYNAMIC, ParameterError, declare_validated
 from contarm_planner.avoidance import Obstacle, UnreachableError
-from contarm_planner.detection import ContactDetector, LoadCompensator
+from contarm_planner.detection import ContactDetector, LoadCompensator, LoadDetector, TargetShift
 from contarm_planner.geometry import PathError
 from contarm_planner.planning import PathSpec, discretise
 from contarm_planner.tracking import (ClosedLoopCorrector, finite_jacobians, perturbation_steps,
@@ -110,6 +111,10 @@ class PlannerNode(Node):
             "closed_loop_gain": (0.3, "integral gain of the closed-loop correction", (0.01, 1.5)),
             "jacobian_step": (0.01, "input step of the finite-difference Jacobians [input unit]", (1e-6, 10.0)),
             "load_allowed_error": (0.004, "|X_real - X_est| above which a load is suspected [m]", (1e-5, 1.0)),
+            "load_compensation": ("replan", "replan: aim the rest of the path off by the measured displacement, "
+                                  "turned with the azimuth, and re-plan it (repeated while the error stays); "
+                                  "offset: the paper's dT = T_sent - IK(X_real) added once",
+                                  lambda v: v in ("replan", "offset") or "must be 'replan' or 'offset'", DYNAMIC),
             "load_consecutive": (3, "samples in a row above the allowed error to detect a load", (1, 1000)),
             "contact_window": (5, "samples over which contact (no motion) is judged", (1, 1000)),
             "contact_min_motion": (0.003, "expected motion over the window that makes contact testable [m]",
@@ -149,6 +154,7 @@ class PlannerNode(Node):
         self._position = np.full(3, np.nan)
         self._position_stamp = -1  # [ns] header stamp of the latest ee_position
         self._marker_ids: list[str] = []
+        self.add_on_set_parameters_callback(self._on_parameters)
         self.action = ActionServer(self, TrackPath, "track_path", execute_callback=self._execute,
                                    goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
                                    callback_group=group)
@@ -156,6 +162,16 @@ class PlannerNode(Node):
                                f"L = {self.config.length:.3f} m), pace {p['pace']}")
 
     # -- plumbing ------------------------------------------------------------------
+    def _on_parameters(self, params) -> SetParametersResult:
+        for param in params:
+            if param.name != "load_compensation":
+                return SetParametersResult(successful=False, reason=f"{param.name} is read-only")
+            if param.value not in ("replan", "offset"):
+                return SetParametersResult(successful=False, reason="load_compensation must be 'replan' or 'offset'")
+        for param in params:
+            self.p[param.name] = param.value  # read when the next goal starts
+        return SetParametersResult(successful=True)
+
     def _on_position(self, msg: PointStamped) -> None:
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self._position_cv:
@@ -419,6 +435,11 @@ class PlannerNode(Node):
             return self._finish_canceled(goal_handle, result, plan, measured, 0)
         corrector = ClosedLoopCorrector(self.low, self.high, gain=self.p["closed_loop_gain"])
         compensator = LoadCompensator(len(self.names), self.p["load_allowed_error"], self.p["load_consecutive"])
+        replan = self.p["load_compensation"] == "replan"  # read once: a change applies to the next goal
+        detector = LoadDetector(self.p["load_allowed_error"], self.p["load_consecutive"])
+        shifter = TargetShift(plan.points, self.config.base_position[:2])
+        commands = plan.commands.copy()          # re-planned in place after a load detection
+        expected = plan.predicted.copy()         # where each point's command should take the tip
         contact = ContactDetector(self.p["contact_window"], self.p["contact_min_motion"],
                                   self.p["contact_moved_fraction"])
         sent = np.zeros((n, len(self.names)))
@@ -427,8 +448,8 @@ class PlannerNode(Node):
         for k in range(n):
             if goal_handle.is_cancel_requested:
                 return self._finish_canceled(goal_handle, result, plan, measured, k)
-            reference = compensator.command(plan.commands[k], self.low, self.high) if goal.compensate_load \
-                else plan.commands[k]
+            reference = compensator.command(commands[k], self.low, self.high) if goal.compensate_load \
+                and not replan else commands[k]
             command = corrector.command(reference, jacobians[k]) if goal.closed_loop else reference
             sent_ns = self._send(command)
             sent[k] = command
@@ -438,18 +459,25 @@ class PlannerNode(Node):
             measured[k] = self._measure(sent_ns, deadline, pace)
             if goal.closed_loop:
                 corrector.observe(measured[k], plan.points[k])
-            if goal.compensate_load:
-                expected = plan.points[k] if goal.closed_loop else plan.predicted[k]
+            if goal.compensate_load and replan:
+                target = plan.points[k] if goal.closed_loop else expected[k]
+                if detector.update(measured[k], target) and k + 1 < n:
+                    started = time.monotonic()
+                    load_seen = self._replan_for_load(k, measured[k], target, shifter, commands, expected, plan)
+                    t0 += time.monotonic() - started  # the arm held while re-planning
+            elif goal.compensate_load:
+                target = plan.points[k] if goal.closed_loop else plan.predicted[k]
                 expected_sent = plan.predicted[k] + jacobians[k] @ (command - plan.commands[k])
-                outcome = compensator.observe(measured[k], expected, expected_sent)
+                outcome = compensator.observe(measured[k], target, expected_sent)
                 if outcome == "detected":
-                    load_seen = self._compensate(measured[k], expected, command, compensator)
+                    load_seen = self._compensate(measured[k], target, command, compensator)
                 elif outcome == "removed":
                     load_seen = False
                     self._event(ArmEvent.KIND_LOAD_REMOVED, ArmEvent.SEVERITY_OK,
                                 f"load removed at point {k}: the tip is back where the model puts the command; "
                                 "tendon offset cleared")
-                if contact.update(measured[k], plan.predicted[k]):
+            if goal.compensate_load:
+                if contact.update(measured[k], expected[k]):
                     contact_seen = True
                     hold = sent[max(0, k - self.p["contact_window"])]
                     self._send(hold)
@@ -474,6 +502,31 @@ class PlannerNode(Node):
         self._event(ArmEvent.KIND_PATH_FINISHED, ArmEvent.SEVERITY_OK, result.message,
                     values=[result.max_abs_error.x, result.max_abs_error.y, result.max_abs_error.z])
         return result
+
+    def _replan_for_load(self, k, measured, target, shifter: TargetShift, commands, expected, plan) -> bool:
+        """Re-plan points k+1.. aimed off by the load's displacement; True while a load is carried."""
+        error = measured - target
+        self._event(ArmEvent.KIND_LOAD_DETECTED, ArmEvent.SEVERITY_WARN,
+                    f"end effector {np.linalg.norm(error) * 1000:.1f} mm from the model's position for "
+                    f"{self.p['load_consecutive']} samples at point {k}", values=error)
+        targets = shifter.update(k, measured)
+        try:
+            replanned, _, _ = self._ik(targets, self.p["ik_sequence"], "load re-plan")
+        except (UnreachableError, PlanError) as failure:
+            self._event(ArmEvent.KIND_INFO, ArmEvent.SEVERITY_ERROR, f"no load compensation: {failure}")
+            return True
+        commands[k + 1:] = replanned[1:]
+        expected[k + 1:] = plan.points[k + 1:]   # the shifted commands aim at the planned points
+        displacement = shifter.shift[k]
+        if np.linalg.norm(displacement) < self.p["load_allowed_error"]:
+            self._event(ArmEvent.KIND_LOAD_REMOVED, ArmEvent.SEVERITY_OK,
+                        f"load removed at point {k}: the displacement is back to "
+                        f"{np.linalg.norm(displacement) * 1000:.1f} mm; path re-planned", values=displacement)
+            return False
+        self._event(ArmEvent.KIND_LOAD_COMPENSATED, ArmEvent.SEVERITY_OK,
+                    f"re-planned the last {len(plan.points) - k - 1} points aimed off by the load's displacement "
+                    f"({np.linalg.norm(displacement) * 1000:.1f} mm here)", values=displacement)
+        return True
 
     def _compensate(self, measured, expected, command, compensator: LoadCompensator) -> bool:
         error = measured - expected

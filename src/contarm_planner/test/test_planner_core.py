@@ -255,3 +255,19 @@ def test_tracking_errors_skip_missing_measurements():
     assert stats["y"]["max_pct_L"] == pytest.approx(0.4)
     with pytest.raises(ValueError, match="no point"):
         tracking_errors(planned, np.full((3, 3), np.nan), 0.5)
+
+
+def test_target_shift_turns_the_measured_displacement_with_the_azimuth():
+    from contarm_planner.detection import TargetShift
+
+    planned = geometry.circle([0, 0, 0.5], 0.1, num_points=8)
+    shift = TargetShift(planned)
+    inward = np.array([-0.02, 0.0, 0.005])           # at point 0 (on +x): toward the axis and down
+    targets = shift.update(0, planned[0] + inward)
+    assert np.allclose(targets[0], planned[0] - inward)
+    # a quarter turn later (on +y) the displacement is toward the axis there: -y
+    assert np.allclose(shift.shift[2], [0.0, -0.02, 0.005], atol=1e-12)
+    # a second detection adds the error still left
+    shift.update(2, planned[2] + np.array([0.0, -0.001, 0.0]))
+    assert np.allclose(shift.shift[2], [0.0, -0.021, 0.005], atol=1e-12)
+    assert np.allclose(shift.shift[4], [0.021, 0.0, 0.005], atol=1e-12)
