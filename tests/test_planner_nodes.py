@@ -60,7 +60,7 @@ def graph(processes, probe, forward_model):
     planner.wait_for_log("planning for")
     plan = probe.node.create_client(PlanPath, "plan_path")
     probe.wait_for_service(plan)
-    track = ActionClient(probe.node, TrackPath, "track_path")
+    track = ActionClient(probe.node, TrackPath, "track_path", feedback_sub_qos_profile=reliable())
     probe.spin_until(lambda: track.server_is_ready(), 20.0, "track_path server")
     return plan, track, workspace
 
@@ -179,7 +179,7 @@ def test_track_path_refuses_bad_goals(graph, probe):
 def test_cancel_holds_the_last_command(processes, probe, forward_model):
     forward, workspace = forward_model
     start_graph(processes, forward, pace="clock").wait_for_log("planning for")
-    track = ActionClient(probe.node, TrackPath, "track_path")
+    track = ActionClient(probe.node, TrackPath, "track_path", feedback_sub_qos_profile=reliable())
     probe.spin_until(lambda: track.server_is_ready(), 20.0, "track_path server")
     commands = probe.collector(TendonCommand, "tendon_command", reliable())
     goal = TrackPath.Goal(spec=circle_spec(workspace, n=100), sample_time=0.03)

@@ -115,7 +115,8 @@ class DemoClient:
 
         rclpy.init()
         self.node = rclpy.create_node("contarm_demo")
-        self.track = ActionClient(self.node, TrackPath, "track_path")
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.track = ActionClient(self.node, TrackPath, "track_path", feedback_sub_qos_profile=deep)
         self.plan = self.node.create_client(PlanPath, "plan_path")
         self.set_params = self.node.create_client(SetParameters, "cosserat/set_parameters")
         self.planner_params = self.node.create_client(SetParameters, "planner/set_parameters")
@@ -330,7 +331,7 @@ def run_demo(args) -> int:
             requested_at = 49
 
             def feedback(fb):
-                if fb.index == requested_at and state["future"] is None:
+                if fb.index >= requested_at and state["future"] is None:
                     state["future"] = client.request_tip_mass(LOAD_MASS)  # never wait in a callback
                 if fb.load_detected and not detections:
                     detections.append(int(fb.index))

@@ -155,9 +155,12 @@ class PlannerNode(Node):
         self._position_stamp = -1  # [ns] header stamp of the latest ee_position
         self._marker_ids: list[str] = []
         self.add_on_set_parameters_callback(self._on_parameters)
+        # feedback per point: a history deep enough that a slow client misses none of a path's points
         self.action = ActionServer(self, TrackPath, "track_path", execute_callback=self._execute,
                                    goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
-                                   callback_group=group)
+                                   callback_group=group,
+                                   feedback_pub_qos_profile=QoSProfile(depth=1000,
+                                                                      reliability=ReliabilityPolicy.RELIABLE))
         self.get_logger().info(f"planning for {self.config.name} ({len(self.names)} tendons, "
                                f"L = {self.config.length:.3f} m), pace {p['pace']}")
 

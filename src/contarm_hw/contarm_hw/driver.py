@@ -1,0 +1,150 @@
+"""The RoboArm driver: six AX-12s and the load-cell board behind the PIC32 bridge (no ROS).
+
+start(): ping every configured id (fail with one line naming the missing ones),
+read the present positions and make them the goals (no jump), set a safe moving
+speed, torque on. cycle(): one SYNC_WRITE of the six goals (after the safety
+layer), a READ of position, speed and load per servo (the AX-12 has no sync
+read), a READ of the six tensions. A servo reporting an alarm (overload,
+overheating, input voltage) is stopped (its goal held) until reset_alarm().
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from contarm_hw import control_table as ct
+from contarm_hw import protocol as p
+from contarm_hw.link import SerialLink
+from contarm_hw.safety import Decision, SafetyLimits
+
+
+class HardwareError(RuntimeError):
+    """A device that does not answer at start, or a bus that cannot be used."""
+
+
+@dataclass
+class ServoReading:
+    position: float = float("nan")   # [ticks]
+    speed: float = float("nan")      # [rad/s]
+    load: float = float("nan")       # fraction of max torque, signed
+    error: int = 0
+    answered: bool = False
+
+
+@dataclass
+class CycleResult:
+    decision: Decision | None
+    servos: list[ServoReading]
+    tensions: np.ndarray | None      # [N]
+    write_seconds: float = 0.0
+    new_alarms: list[int] = field(default_factory=list)   # servo indices
+
+
+class RoboArmDriver:
+    def __init__(self, link: SerialLink, servo_ids, loadcell_id: int, safety: SafetyLimits,
+                 home: float = 500.0) -> None:
+        self.link = link
+        self.ids = [int(i) for i in servo_ids]
+        self.loadcell_id = int(loadcell_id)
+        self.safety = safety
+        self.home = float(home)
+        self.goals = np.full(len(self.ids), self.home)
+        self.alarmed: set[int] = set()   # servo indices stopped by an alarm
+        self.tensions: np.ndarray | None = None
+
+    # -- start and stop ----------------------------------------------------------------------
+    def start(self, speed_rad_s: float) -> np.ndarray:
+        missing = [i for i in self.ids + [self.loadcell_id] if self.link.transact(p.ping(i)) is None]
+        if missing:
+            raise HardwareError(f"no answer from ids {missing} on {self.link.port} at {self.link.baud} baud")
+        positions = np.array([self.read_servo(i).position for i in self.ids])
+        if not np.all(np.isfinite(positions)):
+            raise HardwareError(f"could not read the present positions: {positions.tolist()}")
+        self.goals = np.clip(positions, self.safety.position_min, self.safety.position_max)
+        self.set_speed(speed_rad_s)
+        self.write_goals(self.goals)
+        self.torque(True)
+        self.tensions = self.read_tensions()
+        return positions
+
+    def set_speed(self, rad_s: float) -> None:
+        word = ct.moving_speed_word(rad_s)
+        self.link.send(p.sync_write(ct.MOVING_SPEED, 2, {i: p.u16(word) for i in self.ids}))
+
+    def torque(self, on: bool) -> None:
+        self.link.send(p.sync_write(ct.TORQUE_ENABLE, 1, {i: bytes([int(on)]) for i in self.ids}))
+
+    def reset_alarm(self, index: int) -> bool:
+        """Re-arm a servo after an alarm: torque limit back to its maximum, torque on; True if it answered."""
+        ident = self.ids[index]
+        ok = self.link.transact(p.write(ident, ct.TORQUE_LIMIT, p.u16(1023))) is not None
+        ok = ok and self.link.transact(p.write(ident, ct.TORQUE_ENABLE, b"\x01")) is not None
+        reading = self.read_servo(ident)
+        if ok and reading.answered and not reading.error & p.ALARM_ERRORS:
+            self.alarmed.discard(index)
+            self.goals[index] = np.clip(reading.position, self.safety.position_min[index],
+                                        self.safety.position_max[index])
+            return True
+        return False
+
+    def go_home(self, speed_rad_s: float, timeout: float = 10.0, tolerance: float = 3.0) -> bool:
+        """Relax every servo to home at a safe speed; True when all arrived."""
+        self.set_speed(speed_rad_s)
+        self.goals = np.clip(np.full(len(self.ids), self.home), self.safety.position_min, self.safety.position_max)
+        self.write_goals(self.goals)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            positions = np.array([self.read_servo(i).position for i in self.ids])
+            if np.all(np.abs(positions - self.goals) <= tolerance):
+                return True
+            time.sleep(0.02)
+        return False
+
+    # -- bus operations -------------------------------------------------------------------------
+    def write_goals(self, goals: np.ndarray) -> float:
+        rows = {i: p.u16(int(round(g))) for k, (i, g) in enumerate(zip(self.ids, goals)) if k not in self.alarmed}
+        if not rows:
+            return 0.0
+        return self.link.send(p.sync_write(ct.GOAL_POSITION, 2, rows))
+
+    def read_servo(self, ident: int) -> ServoReading:
+        reply = self.link.transact(p.read(ident, ct.PRESENT_POSITION, 6))
+        if reply is None or len(reply.params) != 6:
+            return ServoReading(error=0 if reply is None else reply.code)
+        data = reply.params
+        return ServoReading(float(p.from_u16(data, 0)), ct.speed_rad_s(p.from_u16(data, 2)),
+                            ct.load_fraction(p.from_u16(data, 4)), reply.code, True)
+
+    def read_tensions(self) -> np.ndarray | None:
+        reply = self.link.transact(p.read(self.loadcell_id, ct.LOADCELL_TENSIONS, 2 * ct.LOADCELL_CHANNELS))
+        if reply is None or len(reply.params) != 2 * ct.LOADCELL_CHANNELS:
+            return None
+        return np.array([p.from_u16(reply.params, 2 * k) * ct.TENSION_UNIT_N for k in range(len(self.ids))])
+
+    def command(self, requested: np.ndarray) -> tuple[Decision, float]:
+        """Safety-checked goals out in one SYNC_WRITE; (decision, seconds the write took)."""
+        decision = self.safety.apply(requested, self.goals, self.tensions)
+        if decision.refused:
+            return decision, 0.0
+        goals = decision.goals.copy()
+        for k in self.alarmed:
+            goals[k] = self.goals[k]
+        self.goals = goals
+        return decision, self.write_goals(self.goals)
+
+    def cycle(self, requested: np.ndarray | None) -> CycleResult:
+        """One control cycle: safety-checked goals out (if any), servo states and tensions in."""
+        decision, write_seconds = self.command(requested) if requested is not None else (None, 0.0)
+        servos = [self.read_servo(i) for i in self.ids]
+        tensions = self.read_tensions()
+        if tensions is not None:
+            self.tensions = tensions
+        new_alarms = []
+        for k, reading in enumerate(servos):
+            if reading.answered and reading.error & p.ALARM_ERRORS and k not in self.alarmed:
+                self.alarmed.add(k)
+                self.goals[k] = reading.position if np.isfinite(reading.position) else self.goals[k]
+                new_alarms.append(k)
+        return CycleResult(decision, servos, tensions, write_seconds, new_alarms)

@@ -1,0 +1,290 @@
+"""roboarm_node: the RoboArm driver as a ROS 2 node.
+
+    ros2 run contarm_hw roboarm_node --ros-args -p port:=/dev/ttyUSB0 -p baud:=1000000
+
+Subscribes `tendon_command` (servo-position mode: ticks through the limits;
+tension mode: a PI loop on the load-cell tensions drives the servo goals).
+Publishes at `rate` `actuator_state` (servo angle [rad], speed [rad/s], tension
+[N]), `diagnostics` (per servo and the link) and `events` (clipped or refused
+commands, tension limit, slack, watchdog, alarms, link lost/restored, shutdown).
+Watchdog: no command for `watchdog_hold` s holds, for `watchdog_home` s relaxes
+to home at `home_speed`. On shutdown: home at the safe speed, then torque off.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from collections import deque
+
+import numpy as np
+from contarm_interfaces.msg import ArmEvent, TendonCommand
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from contarm_bringup.node_main import run_node
+from contarm_bringup.params import ParameterError, declare_validated
+from contarm_hw import protocol as p
+from contarm_hw.driver import HardwareError, RoboArmDriver
+from contarm_hw.link import LinkError, SerialLink
+from contarm_hw.safety import SafetyLimits, TensionLoop, Watchdog
+
+
+def _ints(n: int):
+    return lambda v: (len(v) == n and all(0 <= x <= 1023 for x in v)) or f"needs {n} values in 0..1023"
+
+
+class RoboArmNode(Node):
+    def __init__(self) -> None:
+        super().__init__("roboarm")
+        from contarm_sim.actuation import ServoModel
+        from contarm_sim.config import ConfigError, load_config
+
+        p0 = declare_validated(self, {"config": ("roboarm", "arm configuration: tendons and tension limits", None)})
+        try:
+            self.config = load_config(p0["config"])
+        except ConfigError as error:
+            raise ParameterError(f"parameter 'config': {error}") from None
+        n = self.config.n_tendons
+        self.servo_model = ServoModel(self.config)
+        act = self.config.actuation
+        # default position limits: the ticks of zero tension and of the tension maximum (spring model)
+        low = int(max(0, np.floor(self.servo_model.positions(np.array([0.0] * n))[0])))
+        high = int(min(1023, np.ceil(self.servo_model.positions(np.array([act.tension_max] * n))[0])))
+        p = declare_validated(self, {
+            "port": ("", "serial port of the PIC32 bridge (required)", lambda v: bool(v) or "is required"),
+            "baud": (1_000_000, "baud rate", (1200, 4_000_000)),
+            "servo_ids": ([1, 2, 3, 4, 5, 6][:n] + list(range(7, 7 + max(0, n - 6))),
+                          "Dynamixel id per tendon, in the config's tendon order",
+                          lambda v: (len(v) == n and len(set(v)) == n and all(0 <= x <= 253 for x in v))
+                          or f"needs {n} distinct ids in 0..253"),
+            "loadcell_id": (100, "Protocol 1.0 id of the load-cell board", (0, 253)),
+            "position_min": ([low] * n, "lowest goal per servo [ticks]", _ints(n)),
+            "position_max": ([high] * n, "highest goal per servo [ticks]", _ints(n)),
+            "max_step": (30.0, "largest goal change per cycle [ticks]", (0.1, 1023.0)),
+            "limit_mode": ("clip", "a command outside the limits: clip or refuse",
+                           lambda v: v in ("clip", "refuse") or "must be clip or refuse"),
+            "tension_max": (act.tension_max, "no tightening at or above this tension [N]", (0.0, 100.0)),
+            "tension_slack": (0.5 * act.pretension, "a tendon below this tension is slack [N]", (0.0, 100.0)),
+            "watchdog_hold": (0.5, "no command for this long: hold [s]", (0.01, 3600.0)),
+            "watchdog_home": (5.0, "no command for this long: relax to home [s]", (0.01, 3600.0)),
+            "home_speed": (0.5, "servo speed going home [rad/s]", (0.01, 10.0)),
+            "run_speed": (5.0, "servo moving speed while commanded [rad/s]", (0.01, 12.0)),
+            "kp": (20.0, "tension loop proportional gain [ticks/N]", (0.0, 10000.0)),
+            "ki": (40.0, "tension loop integral gain [ticks/(N s)]", (0.0, 10000.0)),
+            "rate": (33.3, "control and publishing rate [Hz]", (0.1, 1000.0)),
+            "timeout": (0.01, "reply timeout per transaction [s]", (0.0005, 1.0)),
+            "retries": (2, "resends after a timeout", (0, 10)),
+        })
+        if p["watchdog_hold"] > p["watchdog_home"]:
+            raise ParameterError("parameter 'watchdog_hold' must not exceed 'watchdog_home'")
+        try:
+            self.safety = SafetyLimits(np.array(p["position_min"], float), np.array(p["position_max"], float),
+                                       p["max_step"], p["tension_max"], p["tension_slack"], p["limit_mode"])
+        except ValueError as error:
+            raise ParameterError(str(error)) from None
+        self.p = p
+        self.names = self.config.tendon_names
+        self.dt = 1.0 / p["rate"]
+        try:
+            self.link = SerialLink(p["port"], p["baud"], p["timeout"], p["retries"])
+            self.driver = RoboArmDriver(self.link, p["servo_ids"], p["loadcell_id"], self.safety)
+            self.driver.start(p["run_speed"])
+        except (LinkError, HardwareError) as error:
+            raise ParameterError(str(error)) from None
+        self.watchdog = Watchdog(p["watchdog_hold"], p["watchdog_home"])
+        self.tension_loop = TensionLoop(n, p["kp"], p["ki"], self.dt)
+        self.mode = None              # TendonCommand mode of the last command
+        self.requested = None         # servo goals [ticks] or target tensions [N]
+        self.link_up = True
+        self.cycles = 0
+        self.command_latency = deque(maxlen=1000)  # [s] message arrival -> its SYNC_WRITE written
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.state_pub = self.create_publisher(JointState, "actuator_state", reliable)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", reliable)
+        self.event_pub = self.create_publisher(ArmEvent, "events", reliable)
+        self.create_subscription(TendonCommand, "tendon_command", self._on_command, reliable)
+        self.timer = self.create_timer(self.dt, self._cycle)
+        self.get_logger().info(f"driving {n} servos {p['servo_ids']} and load cells {p['loadcell_id']} on "
+                               f"{p['port']} at {p['baud']} baud, {p['rate']:g} Hz")
+
+    # -- commands ----------------------------------------------------------------------------
+    def _event(self, kind: int, severity: int, message: str, values=(), indices=()) -> None:
+        event = ArmEvent(kind=kind, severity=severity, source=self.get_fully_qualified_name(), message=message,
+                         tendon_names=[self.names[k] for k in indices],
+                         device_ids=[int(self.p["servo_ids"][k]) for k in indices],
+                         values=[float(v) for v in values])
+        event.header.stamp = self.get_clock().now().to_msg()
+        self.event_pub.publish(event)
+        if severity == ArmEvent.SEVERITY_ERROR:
+            self.get_logger().error(message)
+        elif severity == ArmEvent.SEVERITY_WARN:
+            self.get_logger().warning(message)
+        else:
+            self.get_logger().info(message)
+
+    def _refuse(self, reason: str) -> None:
+        self._event(ArmEvent.KIND_COMMAND_REFUSED, ArmEvent.SEVERITY_WARN, f"refused tendon_command: {reason}")
+
+    def _on_command(self, msg: TendonCommand) -> None:
+        arrived = time.perf_counter()
+        values = np.asarray(msg.values, float)
+        if len(values) != len(self.names):
+            return self._refuse(f"expected {len(self.names)} values, got {len(values)}")
+        if msg.names:
+            if sorted(msg.names) != sorted(self.names) or len(set(msg.names)) != len(msg.names):
+                return self._refuse(f"names {list(msg.names)} are not {self.names}")
+            order = {name: k for k, name in enumerate(msg.names)}
+            values = values[[order[name] for name in self.names]]
+        if not np.all(np.isfinite(values)):
+            return self._refuse("values not finite")
+        if msg.mode == TendonCommand.MODE_SERVO_POSITION:
+            if np.any(values < 0) or np.any(values > 1023):
+                return self._refuse("servo positions outside 0..1023 ticks")
+        elif msg.mode == TendonCommand.MODE_TENSION:
+            if np.any(values < 0) or np.any(values > self.p["tension_max"]):
+                return self._refuse(f"tensions outside [0, {self.p['tension_max']:g}] N")
+            if self.mode != msg.mode:
+                self.tension_loop.reset()
+        else:
+            return self._refuse(f"unknown mode {msg.mode}")
+        self.mode, self.requested = msg.mode, values
+        if self.watchdog.state in ("hold", "home"):
+            self.driver.set_speed(self.p["run_speed"])
+        self.watchdog.command(time.monotonic())
+        if msg.mode == TendonCommand.MODE_SERVO_POSITION and self.link_up:
+            # position mode: the goals go out at once, not at the next cycle
+            try:
+                decision, _ = self.driver.command(values)
+            except LinkError as error:
+                self._event(ArmEvent.KIND_LINK_LOST, ArmEvent.SEVERITY_ERROR, f"serial link lost: {error}")
+                self.link_up = False
+                return
+            self.command_latency.append(time.perf_counter() - arrived)
+            self._report(decision)
+
+    # -- the control cycle -------------------------------------------------------------------------
+    def _goals(self) -> np.ndarray | None:
+        state = self.watchdog.update(time.monotonic())
+        if state == "hold":
+            self._event(ArmEvent.KIND_WATCHDOG_HOLD, ArmEvent.SEVERITY_WARN,
+                        f"no tendon_command for {self.p['watchdog_hold']:g} s: holding")
+        elif state == "home":
+            self._event(ArmEvent.KIND_WATCHDOG_HOME, ArmEvent.SEVERITY_WARN,
+                        f"no tendon_command for {self.p['watchdog_home']:g} s: relaxing to home")
+            self.driver.set_speed(self.p["home_speed"])
+        if self.watchdog.state == "home":
+            return np.full(len(self.names), self.driver.home)
+        if self.watchdog.state != "ok" or self.requested is None:
+            return None  # hold: the goals stay where they are
+        if self.mode == TendonCommand.MODE_SERVO_POSITION:
+            # sent on arrival; again each cycle only while the step limit still holds it back
+            return self.requested if np.any(np.abs(self.driver.goals - self.requested) > 1e-9) else None
+        tensions = self.driver.tensions
+        if tensions is None:
+            return None
+        base = self.servo_model.positions(self.requested)
+        return self.tension_loop.goals(base, self.requested, tensions)
+
+    def _cycle(self) -> None:
+        try:
+            if not self.link_up:
+                self.link.reconnect()
+                self.link_up = True
+                self._event(ArmEvent.KIND_LINK_RESTORED, ArmEvent.SEVERITY_OK, f"{self.link.port} answers again")
+            result = self.driver.cycle(self._goals())
+        except LinkError as error:
+            if self.link_up:
+                self._event(ArmEvent.KIND_LINK_LOST, ArmEvent.SEVERITY_ERROR, f"serial link lost: {error}")
+            self.link_up = False
+            self._publish_diagnostics(None)
+            return
+        self.cycles += 1
+        self._report(result.decision)
+        if not any(r.answered for r in result.servos) and self.link_up:
+            self._event(ArmEvent.KIND_LINK_LOST, ArmEvent.SEVERITY_ERROR, "no servo answered this cycle")
+        for k in result.new_alarms:
+            self._event(ArmEvent.KIND_SERVO_ALARM, ArmEvent.SEVERITY_ERROR,
+                        f"servo {self.p['servo_ids'][k]} ({self.names[k]}) alarm: "
+                        f"{p.error_text(result.servos[k].error)}; stopped until reset", indices=[k])
+        self._publish_state(result)
+        self._publish_diagnostics(result)
+
+    def _report(self, decision) -> None:
+        """Events for what the safety layer changed or refused."""
+        if decision is None:
+            return
+        if decision.refused:
+            self._event(ArmEvent.KIND_COMMAND_REFUSED, ArmEvent.SEVERITY_WARN, "; ".join(decision.reasons),
+                        indices=decision.clipped)
+        elif decision.clipped and self.mode == TendonCommand.MODE_SERVO_POSITION:
+            self._event(ArmEvent.KIND_COMMAND_CLIPPED, ArmEvent.SEVERITY_WARN, "; ".join(decision.reasons),
+                        values=decision.goals, indices=decision.clipped)
+        if decision.tension_limited:
+            self._event(ArmEvent.KIND_TENSION_LIMIT, ArmEvent.SEVERITY_WARN, "; ".join(decision.reasons),
+                        indices=decision.tension_limited)
+
+    def _publish_state(self, result) -> None:
+        positions = np.array([r.position for r in result.servos])
+        state = JointState(name=self.names,
+                           position=[float(v) for v in self.servo_model.ticks_to_rad(positions)],
+                           velocity=[float(r.speed) for r in result.servos],
+                           effort=[float(v) for v in (result.tensions if result.tensions is not None
+                                                      else np.full(len(self.names), np.nan))])
+        state.header.stamp = self.get_clock().now().to_msg()
+        self.state_pub.publish(state)
+
+    def _publish_diagnostics(self, result) -> None:
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        stats, parser = self.link.stats, self.link.parser.stats
+        link = DiagnosticStatus(name="roboarm: link", hardware_id=self.link.port,
+                                level=DiagnosticStatus.OK if self.link_up else DiagnosticStatus.ERROR,
+                                message="ok" if self.link_up else "lost")
+        link.values = [KeyValue(key=k, value=str(v)) for k, v in (
+            ("transactions", stats.transactions), ("timeouts", stats.timeouts), ("retries", stats.retries),
+            ("bad_checksums", parser.bad_checksum), ("garbage_bytes", parser.garbage_bytes),
+            ("reconnects", stats.reconnects), ("cycles", self.cycles),
+            ("command_to_write_p99_ms", f"{np.percentile(self.command_latency, 99) * 1000:.3f}"
+             if self.command_latency else "nan"))]
+        array.status.append(link)
+        if result is not None:
+            for k, reading in enumerate(result.servos):
+                alarmed = k in self.driver.alarmed
+                level = DiagnosticStatus.ERROR if alarmed or not reading.answered else DiagnosticStatus.OK
+                status = DiagnosticStatus(name=f"roboarm: servo {self.p['servo_ids'][k]} ({self.names[k]})",
+                                          hardware_id=str(self.p["servo_ids"][k]), level=level,
+                                          message="alarm: " + p.error_text(reading.error) if alarmed else
+                                          "no answer" if not reading.answered else "ok")
+                status.values = [KeyValue(key="position_ticks", value=f"{reading.position:.0f}"),
+                                 KeyValue(key="goal_ticks", value=f"{self.driver.goals[k]:.0f}"),
+                                 KeyValue(key="load", value=f"{reading.load:.3f}")]
+                array.status.append(status)
+        self.diag_pub.publish(array)
+
+    def destroy_node(self) -> None:
+        """Home at the safe speed, then torque off; then the node goes."""
+        try:
+            try:
+                self._event(ArmEvent.KIND_SHUTDOWN, ArmEvent.SEVERITY_OK, "going home, then torque off")
+            except RCLError:  # SIGINT already shut the context down: the arm still goes home
+                print("roboarm_node: going home, then torque off", file=sys.stderr)
+            self.timer.cancel()
+            arrived = self.driver.go_home(self.p["home_speed"], timeout=10.0)
+            self.driver.torque(False)
+            self.get_logger().info("home reached, torque off" if arrived else "torque off (home not reached)")
+        except (LinkError, AttributeError) as error:
+            self.get_logger().error(f"shutdown on a broken link: {error}")
+        finally:
+            self.link.close()
+            super().destroy_node()
+
+
+def main(args=None) -> int:
+    return run_node(RoboArmNode, "roboarm_node", args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

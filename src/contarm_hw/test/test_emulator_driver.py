@@ -1,0 +1,124 @@
+"""Driver, link and safety against the emulator, through a real pseudo-terminal."""
+import time
+
+import numpy as np
+import pytest
+
+from contarm_hw import control_table as ct
+from contarm_hw import protocol as p
+from contarm_hw.driver import HardwareError, RoboArmDriver
+from contarm_hw.emulator import BusEmulator, Faults, PtyServer
+from contarm_hw.link import LinkError, SerialLink
+from contarm_hw.safety import SafetyLimits
+from contarm_sim.config import load_config
+
+IDS = [1, 2, 3, 4, 5, 6]
+
+
+@pytest.fixture
+def bus(request):
+    faults = getattr(request, "param", None) or Faults()
+    server = PtyServer(BusEmulator(load_config("roboarm"), IDS, 100, faults, baud=1_000_000,
+                                   start_position=510.0)).start()
+    yield server
+    server.close()
+
+
+def driver_for(server, **kw):
+    link = SerialLink(server.port, 1_000_000, timeout=0.02, retries=kw.pop("retries", 2))
+    limits = SafetyLimits(np.full(6, 480.0), np.full(6, 700.0), max_step=kw.pop("max_step", 40.0),
+                          tension_max=4.0, tension_slack=0.02)
+    return RoboArmDriver(link, IDS, 100, limits)
+
+
+def test_start_reads_positions_and_sets_them_as_goals(bus):
+    driver = driver_for(bus)
+    positions = driver.start(speed_rad_s=2.0)
+    assert np.allclose(positions, 510.0)
+    assert np.allclose(driver.goals, 510.0)  # no jump
+    servo = bus.emulator.servos[1]
+    assert servo.table[ct.TORQUE_ENABLE] == 1
+    assert servo.word(ct.GOAL_POSITION) == 510
+    assert servo.word(ct.MOVING_SPEED) == ct.moving_speed_word(2.0)
+    assert driver.tensions is not None and np.all(driver.tensions > 0)
+
+
+@pytest.mark.parametrize("bus", [Faults(silent={3, 100})], indirect=True)
+def test_missing_devices_are_named_at_start(bus):
+    with pytest.raises(HardwareError, match=r"no answer from ids \[3, 100\]"):
+        driver_for(bus, retries=0).start(2.0)
+
+
+def test_one_sync_write_per_cycle_and_the_servos_move(bus):
+    driver = driver_for(bus)
+    driver.start(5.0)
+    before = len(bus.emulator.received)
+    result = driver.cycle(np.array([540.0, 530.0, 520.0, 510.0, 505.0, 600.0]))
+    packets = bus.emulator.received[before:]
+    syncs = [q for q in packets if q.code == p.SYNC_WRITE]
+    assert len(syncs) == 1
+    address, rows = p.parse_sync_write(syncs[0].params)
+    assert address == ct.GOAL_POSITION and sorted(rows) == IDS
+    assert p.from_u16(rows[6]) == 550  # 600 asked, 40 ticks per cycle allowed from 510
+    reads = [q for q in packets if q.code == p.READ]
+    assert sorted({q.ident for q in reads}) == IDS + [100]
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline:
+        result = driver.cycle(np.array([540.0, 530.0, 520.0, 510.0, 505.0, 600.0]))
+        if all(abs(r.position - g) <= 1 for r, g in zip(result.servos, driver.goals)) and driver.goals[5] == 600:
+            break
+    assert [round(r.position) for r in result.servos] == [540, 530, 520, 510, 505, 600]
+    # tension follows the spring model: the tightest tendon is the one wound furthest
+    assert int(np.argmax(result.tensions)) == 5
+
+
+@pytest.mark.parametrize("bus", [Faults(corrupt=0.1, drop=0.01, stalled={2}, seed=4)], indirect=True)
+def test_faults_are_counted_and_goals_stay_within_limits(bus):
+    driver = driver_for(bus, retries=3)
+    driver.start(5.0)
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        result = driver.cycle(rng.uniform(300, 900, 6))
+        assert np.all(driver.goals >= 480) and np.all(driver.goals <= 700)
+    assert bus.emulator.servos[2].position == pytest.approx(510.0)  # stalled: never moved
+    stats = driver.link.stats
+    assert stats.retries > 0 and driver.link.parser.stats.bad_checksum > 0
+    for q in bus.emulator.received:  # nothing outside the limits ever reached the bus
+        if q.code == p.SYNC_WRITE:
+            address, rows = p.parse_sync_write(q.params)
+            if address == ct.GOAL_POSITION:
+                assert all(480 <= p.from_u16(v) <= 700 for v in rows.values())
+    assert sum(r.answered for r in result.servos) >= 4
+
+
+def test_overload_alarm_stops_the_servo_until_reset(bus):
+    driver = driver_for(bus)
+    driver.start(5.0)
+    bus.emulator.faults.overload.add(4)
+    new = []
+    for _ in range(5):
+        new += driver.cycle(np.full(6, 560.0)).new_alarms
+    assert new == [3] and 3 in driver.alarmed
+    servo = bus.emulator.servos[4]
+    assert servo.table[ct.TORQUE_ENABLE] == 0 and servo.word(ct.TORQUE_LIMIT) == 0
+    assert not driver.reset_alarm(3)  # still overloaded: stays stopped
+    bus.emulator.faults.overload.clear()
+    assert driver.reset_alarm(3) and 3 not in driver.alarmed
+    assert servo.table[ct.TORQUE_ENABLE] == 1
+
+
+def test_go_home_then_torque_off(bus):
+    driver = driver_for(bus)
+    driver.start(5.0)
+    for _ in range(20):
+        driver.cycle(np.full(6, 600.0))
+    assert driver.go_home(speed_rad_s=5.0, timeout=5.0)
+    driver.torque(False)
+    time.sleep(0.05)
+    assert all(abs(s.position - 500) <= 3 and s.table[ct.TORQUE_ENABLE] == 0
+               for s in bus.emulator.servos.values())
+
+
+def test_an_unplugged_port_is_reported():
+    with pytest.raises(LinkError, match="cannot open"):
+        SerialLink("/dev/does-not-exist", 115200)

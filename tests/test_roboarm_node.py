@@ -1,0 +1,116 @@
+"""roboarm_node at the topic level against `emulate` on a pseudo-terminal: commands become SYNC_WRITEs
+and positions, the watchdog holds and homes, shutdown goes home with the torque off, faults are
+reported while it keeps publishing, and a missing servo stops it at start with one line."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from contarm_interfaces.msg import ArmEvent, TendonCommand
+from diagnostic_msgs.msg import DiagnosticArray
+from ros_harness import reliable
+from sensor_msgs.msg import JointState
+
+from contarm_hw import control_table as ct
+from contarm_hw import protocol as p
+from contarm_hw.link import SerialLink
+
+pytestmark = pytest.mark.topic
+FAST = {"watchdog_hold": 0.3, "watchdog_home": 1.0, "home_speed": 3.0, "rate": 50.0, "timeout": 0.02}
+
+
+def start_emulator(processes, *args):
+    emulator = processes.start_node("contarm_hw", "emulate", *args, label="emulate")
+    port = emulator.wait_for_log(r"(/dev/\S+)").group(1)
+    return emulator, port
+
+
+def read_positions(port):
+    link = SerialLink(port, 1_000_000, timeout=0.05)
+    try:
+        out = []
+        for ident in range(1, 7):
+            reply = link.transact(p.read(ident, ct.PRESENT_POSITION, 2))
+            torque = link.transact(p.read(ident, ct.TORQUE_ENABLE, 1))
+            out.append((p.from_u16(reply.params), torque.params[0]))
+        return out
+    finally:
+        link.close()
+
+
+def test_commands_watchdog_and_shutdown(processes, probe):
+    _, port = start_emulator(processes, "--start-position", "520")
+    states = probe.collector(JointState, "actuator_state", reliable())
+    events = probe.collector(ArmEvent, "events", reliable())
+    diagnostics = probe.collector(DiagnosticArray, "diagnostics", reliable())
+    node = processes.start_node("contarm_hw", "roboarm_node", label="roboarm", params={"port": port, **FAST})
+    node.wait_for_log("driving 6 servos")
+    probe.spin_until(lambda: len(states) > 3 and diagnostics, 10.0, "actuator_state and diagnostics")
+    # started where the servos were: no jump (520 ticks -> +0.10 rad from home 500)
+    assert np.allclose(states[-1].position, (520 - 500) * np.radians(300) / 1023, atol=0.01)
+    assert all(np.isfinite(states[-1].effort)) and len(states[-1].name) == 6
+
+    pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
+    probe.wait_for_subscribers(pub)
+    goal = [560.0, 540.0, 520.0, 600.0, 530.0, 2000.0]  # the last outside 0..1023: refused
+    pub.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=goal))
+    probe.spin_until(lambda: any(e.kind == ArmEvent.KIND_COMMAND_REFUSED for e in events), 5.0, "refusal")
+    goal[5] = 580.0
+    want = (np.array(goal) - 500) * np.radians(300) / 1023
+    for _ in range(10):  # keep commanding (the watchdog holds after 0.3 s of silence)
+        pub.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=goal))
+        probe.spin_for(0.1)
+    probe.spin_until(lambda: np.allclose(states[-1].position, want, atol=0.01), 5.0, "positions reach the goals")
+    # silence: hold, then home
+    probe.spin_until(lambda: any(e.kind == ArmEvent.KIND_WATCHDOG_HOLD for e in events), 3.0, "watchdog hold")
+    probe.spin_until(lambda: any(e.kind == ArmEvent.KIND_WATCHDOG_HOME for e in events), 3.0, "watchdog home")
+    probe.spin_until(lambda: np.allclose(states[-1].position, 0.0, atol=0.01), 5.0, "relaxed to home")
+    # a new command after home is followed again
+    for _ in range(5):
+        pub.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[530.0] * 6))
+        probe.spin_for(0.1)
+    probe.spin_until(lambda: np.allclose(states[-1].position, 30 * np.radians(300) / 1023, atol=0.01), 5.0,
+                     "following again")
+    assert node.stop() == 0
+    assert all(abs(pos - 500) <= 3 and torque == 0 for pos, torque in read_positions(port))
+
+
+def test_tension_mode_closes_the_loop_on_the_load_cells(processes, probe):
+    _, port = start_emulator(processes)
+    states = probe.collector(JointState, "actuator_state", reliable())
+    processes.start_node("contarm_hw", "roboarm_node", label="roboarm",
+                         params={"port": port, **FAST, "watchdog_hold": 5.0, "watchdog_home": 10.0}
+                         ).wait_for_log("driving")
+    pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
+    probe.wait_for_subscribers(pub)
+    target = [1.0, 0.3, 0.05, 0.5, 0.05, 0.8]
+    pub.publish(TendonCommand(mode=TendonCommand.MODE_TENSION, values=target))
+    probe.spin_until(lambda: states and np.allclose(states[-1].effort, target, atol=0.02), 10.0,
+                     "tensions at their targets")
+
+
+def test_faults_are_reported_and_publishing_goes_on(processes, probe):
+    _, port = start_emulator(processes, "--corrupt", "0.1", "--drop", "0.01", "--stalled", "2", "--seed", "3")
+    states = probe.collector(JointState, "actuator_state", reliable())
+    diagnostics = probe.collector(DiagnosticArray, "diagnostics", reliable())
+    processes.start_node("contarm_hw", "roboarm_node", label="roboarm", params={"port": port, **FAST}
+                         ).wait_for_log("driving")
+    pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
+    probe.wait_for_subscribers(pub)
+    for _ in range(20):
+        pub.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[555.0] * 6))
+        probe.spin_for(0.05)
+    probe.spin_until(lambda: len(states) > 50, 10.0, "publishing under faults")
+    link = [s for d in diagnostics for s in d.status if s.name == "roboarm: link"][-1]
+    counts = {kv.key: float(kv.value) for kv in link.values}
+    assert counts["bad_checksums"] > 0 and counts["retries"] > 0
+    assert counts["command_to_write_p99_ms"] < 50.0  # written on arrival (the bench measures it)
+    stalled = np.array([s.position[1] for s in states[-5:]])
+    assert np.allclose(stalled, (500 - 500) * np.radians(300) / 1023, atol=0.01)  # servo 2 never moved
+
+
+def test_a_missing_servo_stops_the_node_at_start(processes):
+    _, port = start_emulator(processes, "--silent", "3")
+    node = processes.start_node("contarm_hw", "roboarm_node", label="roboarm",
+                                params={"port": port, "timeout": 0.01, "retries": 0})
+    assert node.wait(20.0) == 2
+    assert "no answer from ids [3]" in node.log()
