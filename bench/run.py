@@ -24,6 +24,7 @@ BENCHMARKS = {
     "ros_latency": "ros_latency",
     "sim_speed": "sim_speed",
     "model_speed": "model_speed",
+    "hw_speed": "hw_speed",
 }
 
 

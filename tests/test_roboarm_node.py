@@ -104,8 +104,11 @@ def test_faults_are_reported_and_publishing_goes_on(processes, probe):
     counts = {kv.key: float(kv.value) for kv in link.values}
     assert counts["bad_checksums"] > 0 and counts["retries"] > 0
     assert counts["command_to_write_p99_ms"] < 50.0  # written on arrival (the bench measures it)
-    stalled = np.array([s.position[1] for s in states[-5:]])
-    assert np.allclose(stalled, (500 - 500) * np.radians(300) / 1023, atol=0.01)  # servo 2 never moved
+    stalled = np.array([s.position[1] for s in states[-10:]])
+    stalled = stalled[np.isfinite(stalled)]  # a reply lost after every retry reads as NaN, never as a guess
+    assert len(stalled) > 0 and np.allclose(stalled, 0.0, atol=0.01)  # servo 2 (home, 500) never moved
+    moved = np.array([s.position[0] for s in states[-10:]])
+    assert np.nanmax(moved) > 0.2  # the others followed the command
 
 
 def test_a_missing_servo_stops_the_node_at_start(processes):

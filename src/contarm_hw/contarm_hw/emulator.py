@@ -263,8 +263,15 @@ class PtyServer:
                 data = os.read(self.master, 4096)
             except OSError:
                 continue
-            for reply in self.emulator.feed(data):
-                delay = self.emulator.faults.delay + len(reply) * line_byte_time
+            # a pty moves bytes at once; the wire does not: the request's bytes arrived over
+            # len(data) byte times, and each reply takes its own on the way back
+            incoming = len(data) * line_byte_time
+            replies = self.emulator.feed(data)
+            if not replies and incoming > 0:
+                time.sleep(incoming)
+            for reply in replies:
+                delay = incoming + self.emulator.faults.delay + len(reply) * line_byte_time
+                incoming = 0.0
                 if delay > 0:
                     time.sleep(delay)
                 os.write(self.master, reply)
