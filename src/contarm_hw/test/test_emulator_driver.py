@@ -122,3 +122,32 @@ def test_go_home_then_torque_off(bus):
 def test_an_unplugged_port_is_reported():
     with pytest.raises(LinkError, match="cannot open"):
         SerialLink("/dev/does-not-exist", 115200)
+
+
+def test_a_port_that_fails_mid_run_raises_link_error_and_reconnects(bus):
+    import serial
+
+    state = {"broken": False, "opened": 0}
+
+    def factory(port, baud, **kw):
+        state["opened"] += 1
+        real = serial.Serial(port, baud, **kw)
+        original = real.write
+
+        def write(data):
+            if state["broken"]:
+                raise serial.SerialException("device reports readiness to read but returned no data")
+            return original(data)
+
+        real.write = write
+        return real
+
+    link = SerialLink(bus.port, 1_000_000, timeout=0.02, serial_factory=factory)
+    assert link.transact(p.ping(1)) is not None
+    state["broken"] = True
+    with pytest.raises(LinkError, match="readiness"):
+        link.transact(p.ping(1))
+    assert link.serial is None  # closed: the next use reconnects first
+    state["broken"] = False
+    link.reconnect()
+    assert link.transact(p.ping(1)) is not None and link.stats.reconnects == 1 and state["opened"] == 2
