@@ -7,6 +7,7 @@ a timeout and polls a condition; nothing sleeps a fixed time.
 """
 from __future__ import annotations
 
+import subprocess
 import time
 from collections.abc import Callable
 
@@ -16,6 +17,14 @@ from contarm_bringup.graph import HarnessTimeout, NodeProcess, ProcessGroup, ros
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+
+def run_tool(package: str, name: str, *args, timeout: float = 600.0) -> subprocess.CompletedProcess:
+    """Run an installed command-line tool to completion; fail the test with its stderr."""
+    result = subprocess.run([str(find_executable(package, name)), *map(str, args)], capture_output=True,
+                            text=True, timeout=timeout)
+    assert result.returncode == 0, result.stderr
+    return result
 
 
 class GraphProbe:

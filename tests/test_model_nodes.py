@@ -1,14 +1,13 @@
 """narx_node and excitation_node at the topic level, with small models trained in the test."""
 from __future__ import annotations
 
-import subprocess
 
 import numpy as np
 import pytest
 from contarm_interfaces.msg import TendonCommand
 from contarm_interfaces.srv import ForwardKinematics, InverseKinematics
 from geometry_msgs.msg import Point, PointStamped
-from ros_harness import find_executable, reliable
+from ros_harness import reliable, run_tool
 
 from contarm_model.data import load_npz
 from contarm_model.inverse import InverseKinematics as Ik
@@ -20,20 +19,13 @@ pytestmark = pytest.mark.topic
 CONFIG = "roboarm_1section"
 
 
-def run(package, name, *args):
-    result = subprocess.run([str(find_executable(package, name)), *map(str, args)], capture_output=True, text=True,
-                            timeout=600)
-    assert result.returncode == 0, result.stderr
-    return result
-
-
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     base = tmp_path_factory.mktemp("models")
     data = base / "data.npz"
-    run("contarm_sim", "datagen", "--config", CONFIG, "--samples", 1500, "--seed", 2, "--out", data, "--quiet")
+    run_tool("contarm_sim", "datagen", "--config", CONFIG, "--samples", 1500, "--seed", 2, "--out", data, "--quiet")
     for direction in ("forward", "inverse"):
-        run("contarm_model", "train", "--data", data, "--direction", direction, "--out", base / direction,
+        run_tool("contarm_model", "train", "--data", data, "--direction", direction, "--out", base / direction,
             "--na", 2, "--nb", 0, "--hidden", 12, "--epochs", 60, "--quiet")
     return base / "forward", base / "inverse", data
 

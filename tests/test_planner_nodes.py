@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 
 import numpy as np
 import pytest
@@ -15,7 +14,7 @@ from geometry_msgs.msg import Point
 from nav_msgs.msg import Path as PathMsg
 from rclpy.action import ActionClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_harness import find_executable, reliable
+from ros_harness import reliable, run_tool
 from visualization_msgs.msg import MarkerArray
 
 from contarm_planner.cases import ring_height, shell_height
@@ -26,19 +25,12 @@ RADIUS = 0.02  # the 1-section arm's training data covers r <= ~30 mm densely
 FAST = {"approach_time": 0.1, "settle_time": 0.1, "ik_tolerance": 0.0005}
 
 
-def run(package, name, *args):
-    result = subprocess.run([str(find_executable(package, name)), *map(str, args)], capture_output=True, text=True,
-                            timeout=600)
-    assert result.returncode == 0, result.stderr
-    return result
-
-
 @pytest.fixture(scope="module")
 def forward_model(tmp_path_factory):
     base = tmp_path_factory.mktemp("planner_models")
     data = base / "data.npz"
-    run("contarm_sim", "datagen", "--config", CONFIG, "--samples", 2000, "--seed", 3, "--out", data, "--quiet")
-    run("contarm_model", "train", "--data", data, "--direction", "forward", "--out", base / "forward",
+    run_tool("contarm_sim", "datagen", "--config", CONFIG, "--samples", 2000, "--seed", 3, "--out", data, "--quiet")
+    run_tool("contarm_model", "train", "--data", data, "--direction", "forward", "--out", base / "forward",
         "--na", 2, "--nb", 0, "--hidden", 16, "--epochs", 80, "--quiet")
     meta = json.loads((base / "forward" / "model.json").read_text())
     return base / "forward", np.asarray(meta["workspace_points"], float).reshape(-1, 3)

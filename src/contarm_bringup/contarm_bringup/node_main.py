@@ -18,6 +18,18 @@ from rclpy.node import Node
 from contarm_bringup.params import ParameterError
 
 
+def log_at_severity(logger, severity: int, message: str) -> None:
+    """Log at an ArmEvent severity (0 ok, 1 warn, 2 error). rclpy refuses one call site
+    logging at two severities ("Logger severity cannot be changed between calls"), so each
+    severity has its own call."""
+    if severity <= 0:
+        logger.info(message)
+    elif severity == 1:
+        logger.warning(message)
+    else:
+        logger.error(message)
+
+
 def run_node(factory: Callable[[], Node], name: str, args=None,
              startup_errors: tuple[type[BaseException], ...] = (ParameterError,), threads: int = 1) -> int:
     rclpy.init(args=args)

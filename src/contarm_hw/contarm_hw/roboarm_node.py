@@ -24,7 +24,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from contarm_bringup.node_main import run_node
+from contarm_bringup.node_main import log_at_severity, run_node
 from contarm_bringup.params import ParameterError, declare_validated
 from contarm_hw import protocol as p
 from contarm_hw.driver import HardwareError, RoboArmDriver
@@ -118,12 +118,7 @@ class RoboArmNode(Node):
                          values=[float(v) for v in values])
         event.header.stamp = self.get_clock().now().to_msg()
         self.event_pub.publish(event)
-        if severity == ArmEvent.SEVERITY_ERROR:
-            self.get_logger().error(message)
-        elif severity == ArmEvent.SEVERITY_WARN:
-            self.get_logger().warning(message)
-        else:
-            self.get_logger().info(message)
+        log_at_severity(self.get_logger(), severity, message)
 
     def _refuse(self, reason: str) -> None:
         self._event(ArmEvent.KIND_COMMAND_REFUSED, ArmEvent.SEVERITY_WARN, f"refused tendon_command: {reason}")

@@ -32,9 +32,9 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import Marker, MarkerArray
 
-from contarm_bringup.node_main import run_node
+from contarm_bringup.node_main import log_at_severity, run_node
 from contarm_bringup.params import DYNAMIC, ParameterError, declare_validated
-from contarm_planner.avoidance import Obstacle, UnreachableError
+from contarm_planner.avoidance import Obstacle, UnreachableError, check_clear, clearance
 from contarm_planner.detection import ContactDetector, LoadCompensator, LoadDetector, TargetShift
 from contarm_planner.geometry import PathError
 from contarm_planner.planning import PathSpec, discretise
@@ -188,13 +188,7 @@ class PlannerNode(Node):
                          values=[float(v) for v in values])
         event.header.stamp = self.get_clock().now().to_msg()
         self.event_pub.publish(event)
-        # rclpy refuses one call site logging at two severities: one call per severity
-        if severity == ArmEvent.SEVERITY_OK:
-            self.get_logger().info(message)
-        elif severity == ArmEvent.SEVERITY_WARN:
-            self.get_logger().warning(message)
-        else:
-            self.get_logger().error(message)
+        log_at_severity(self.get_logger(), severity, message)
 
     def _call(self, client, request, what: str):
         """A model service call from a worker thread; one resend on timeout (the calls are idempotent)."""
@@ -325,21 +319,24 @@ class PlannerNode(Node):
                 if not np.all(np.isfinite(commands)) or np.any(commands < self.low - 1e-9) or \
                         np.any(commands > self.high + 1e-9):
                     raise PathError(f"commands outside [{self.low[0]:g}, {self.high[0]:g}] N or not finite")
-                positions = self._call(self.fk_client, ForwardKinematics.Request(
-                    evaluation=ForwardKinematics.Request.EVALUATE_STEADY_STATE,
-                    inputs=[self._command_msg(c) for c in commands]), "predicted positions")
-                if not positions.success:
-                    raise PlanError(f"forward_kinematics: {positions.message}")
-                predicted = np.array([_xyz(q) for q in positions.positions])
+                predicted = self._steady_state(commands, "predicted positions")
                 errors = np.linalg.norm(predicted - points, axis=1)
             else:
                 commands, predicted, errors = self._ik(points, self.p["ik_sequence"], "tendon sequence")
-            from contarm_planner.avoidance import check_clear, clearance
             check_clear(points, obstacles)
             length = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
             return Plan(points, commands, predicted, errors, np.zeros((0, 3)), length,
                         clearance(points, obstacles)), obstacles
         return self.plan(goal.spec, goal.obstacles), obstacles
+
+    def _steady_state(self, commands: np.ndarray, what: str) -> np.ndarray:
+        """(n, 3) forward-model positions of held commands, from narx_node."""
+        response = self._call(self.fk_client, ForwardKinematics.Request(
+            evaluation=ForwardKinematics.Request.EVALUATE_STEADY_STATE,
+            inputs=[self._command_msg(c) for c in commands]), what)
+        if not response.success:
+            raise PlanError(f"forward_kinematics: {response.message}")
+        return np.array([_xyz(q) for q in response.positions])
 
     def _jacobians(self, commands: np.ndarray) -> np.ndarray:
         steps = perturbation_steps(commands, self.low, self.high, self.p["jacobian_step"])
@@ -350,12 +347,7 @@ class PlannerNode(Node):
                 moved = commands[k].copy()
                 moved[i] += steps[k, i]
                 inputs.append(moved)
-        response = self._call(self.fk_client, ForwardKinematics.Request(
-            evaluation=ForwardKinematics.Request.EVALUATE_STEADY_STATE,
-            inputs=[self._command_msg(c) for c in inputs]), "closed-loop Jacobians")
-        if not response.success:
-            raise PlanError(f"forward_kinematics: {response.message}")
-        positions = np.array([_xyz(q) for q in response.positions])
+        positions = self._steady_state(np.array(inputs), "closed-loop Jacobians")
         n = len(commands)
         return finite_jacobians(positions[:n], positions[n:].reshape(n, r, 3), steps)
 
