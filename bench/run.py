@@ -25,6 +25,7 @@ BENCHMARKS = {
     "sim_speed": "sim_speed",
     "model_speed": "model_speed",
     "hw_speed": "hw_speed",
+    "vision_speed": "vision_speed",
 }
 
 

@@ -29,6 +29,7 @@ ROSDEP_KEY_OF_MODULE = {
     "torch": "python3-torch-pip",
     "safetensors": "python3-safetensors-pip",
     "serial": "python3-serial",
+    "cv2": "python3-opencv",
 }
 
 

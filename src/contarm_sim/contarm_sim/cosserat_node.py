@@ -102,6 +102,8 @@ class CosseratNode(Node):
             "time_constant": (-1.0, "actuator lag [s]; -1 = the config's, 0 = none", (-1.0, 100.0)),
             "integration_step": (0.015, "largest integration step of the rod solver [m]", (1e-4, 0.1)),
             "seed": (0, "seed of the output noise", (0, 2 ** 31 - 1)),
+            "cameras": ("", "publish camera/left|right/image_raw of the tip LED: '' off, 'default' the simulated "
+                        "rig of contarm_vision, or a stereo calibration YAML (vision in the loop)", None),
             "lockstep": (False, "advance one sample per accepted command instead of on a timer", None),
             "frame_id": ("contarm_base", "frame of the published positions", lambda v: bool(v) or "empty"),
         })
@@ -132,6 +134,22 @@ class CosseratNode(Node):
         self.backbone_pub = self.create_publisher(Path, "backbone", reliable)
         self.event_pub = self.create_publisher(ArmEvent, "events", reliable)
         self.create_subscription(TendonCommand, "tendon_command", self._on_command, reliable)
+        self.rig = None
+        if p["cameras"]:
+            try:
+                from contarm_vision.camera import CalibrationError, StereoCalibration
+                from contarm_vision.rig import default_rig
+            except ImportError:
+                raise ParameterError("parameter 'cameras' needs contarm_vision installed") from None
+            try:
+                self.rig = default_rig() if p["cameras"] == "default" else StereoCalibration.from_yaml(p["cameras"])
+            except CalibrationError as error:
+                raise ParameterError(f"parameter 'cameras': {error}") from None
+            from rclpy.qos import qos_profile_sensor_data
+            from sensor_msgs.msg import Image
+
+            self.image_pubs = {side: self.create_publisher(Image, f"camera/{side}/image_raw", qos_profile_sensor_data)
+                               for side in ("left", "right")}
         self.lockstep = p["lockstep"]
         self.timer = None if self.lockstep else self.create_timer(self.dt, self._tick)
         self.get_logger().info(
@@ -225,6 +243,20 @@ class CosseratNode(Node):
             pose.pose.orientation.z, pose.pose.orientation.w = qz, qw
             shape.poses.append(pose)
         self.backbone_pub.publish(shape)
+        if self.rig is not None:
+            self._publish_images(stamp, self.solution.tip_position)  # the cameras see the true tip
+
+    def _publish_images(self, stamp, tip) -> None:
+        from contarm_vision.render import render_leds
+        from sensor_msgs.msg import Image
+
+        for side, camera in (("left", self.rig.left), ("right", self.rig.right)):
+            frame = render_leds(camera, np.asarray(tip)[None], rng=self.rng)
+            msg = Image(height=frame.shape[0], width=frame.shape[1], encoding="mono8", step=frame.shape[1],
+                        data=frame.tobytes())
+            msg.header.stamp = stamp
+            msg.header.frame_id = f"camera_{side}"
+            self.image_pubs[side].publish(msg)
 
 
 def main(args=None) -> int:

@@ -1,0 +1,1 @@
+"""contarm_vision: stereo LED tracking of the end effector."""

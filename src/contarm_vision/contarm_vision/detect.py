@@ -1,0 +1,82 @@
+"""LED detection in one frame: blur, threshold, connected components, intensity-weighted
+sub-pixel centroid. No blob, or several plausible ones, is reported, not guessed."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+class DetectionError(ValueError):
+    """No LED, or more than one plausible LED, in the frame."""
+
+
+@dataclass
+class Detection:
+    u: float
+    v: float
+    area: int
+    peak: int
+
+
+@dataclass
+class LedDetector:
+    threshold: int = 100          # grey level after blurring
+    min_area: int = 3             # [px]
+    max_area: int = 5000          # [px]
+    blur_px: float = 1.0
+    roi: int = 64                 # half-size of the window that follows the LED; 0 = whole frame
+
+    def __post_init__(self) -> None:
+        if not 0 < self.threshold < 255 or self.min_area < 1 or self.max_area < self.min_area:
+            raise ValueError("need 0 < threshold < 255 and 1 <= min_area <= max_area")
+        self.last: tuple[float, float] | None = None
+
+    def detect(self, image: np.ndarray) -> Detection:
+        if image.ndim != 2 or image.dtype != np.uint8:
+            raise DetectionError(f"need a mono8 image, got {image.dtype} {image.shape}")
+        x0 = y0 = 0
+        frame = image
+        if self.roi and self.last is not None:
+            h, w = image.shape
+            x0, y0 = max(0, int(self.last[0]) - self.roi), max(0, int(self.last[1]) - self.roi)
+            frame = image[y0:min(h, int(self.last[1]) + self.roi), x0:min(w, int(self.last[0]) + self.roi)]
+        try:
+            found = self._detect(frame, whole=frame is image)
+        except DetectionError:
+            if frame is image:
+                self.last = None
+                raise
+            found = self._detect(image)  # lost in the window: search the whole frame once
+            x0 = y0 = 0
+        found.u += x0
+        found.v += y0
+        self.last = (found.u, found.v)
+        return found
+
+    def _detect(self, image: np.ndarray, whole: bool = True) -> Detection:
+        smooth = cv2.GaussianBlur(image, (0, 0), self.blur_px) if self.blur_px > 0 else image
+        _, mask = cv2.threshold(smooth, self.threshold, 255, cv2.THRESH_BINARY)
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        blobs = [k for k in range(1, count) if self.min_area <= stats[k, cv2.CC_STAT_AREA] <= self.max_area]
+        if not blobs:
+            raise DetectionError("no LED blob above the threshold")
+        if len(blobs) > 1:
+            raise DetectionError(f"{len(blobs)} plausible LED blobs")
+        k = blobs[0]
+        x, y, w, h = (stats[k, c] for c in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
+                                              cv2.CC_STAT_HEIGHT))
+        pad = 3  # the blob's skirt below the threshold carries weight too
+        if not whole and (x < pad or y < pad or x + w > image.shape[1] - pad or y + h > image.shape[0] - pad):
+            raise DetectionError("the LED left the window")  # a cut blob would bias the centroid
+        ys, xs = slice(max(0, y - pad), y + h + pad), slice(max(0, x - pad), x + w + pad)
+        patch = image[ys, xs].astype(float)
+        background = float(np.median(image[ys, xs][labels[ys, xs] == 0])) if np.any(labels[ys, xs] == 0) else 0.0
+        weight = np.clip(patch - background, 0.0, None)
+        total = weight.sum()
+        if total <= 0:
+            raise DetectionError("LED blob without contrast")
+        gy, gx = np.mgrid[ys.start:ys.start + patch.shape[0], xs.start:xs.start + patch.shape[1]]
+        return Detection(float((weight * gx).sum() / total), float((weight * gy).sum() / total),
+                         int(stats[k, cv2.CC_STAT_AREA]), int(image[ys, xs].max()))

@@ -1,0 +1,115 @@
+"""Vision pipeline on rendered images: centroids, calibration, registration, triangulation."""
+import numpy as np
+import pytest
+
+from contarm_vision.calibrate import calibrate_stereo, register_base, rigid_transform
+from contarm_vision.camera import CalibrationError, Camera, StereoCalibration
+from contarm_vision.detect import DetectionError, LedDetector
+from contarm_vision.render import render_checkerboard, render_leds
+from contarm_vision.rig import CALIBRATION_LEDS, board_poses, default_rig
+from contarm_vision.stereo import FramePairer, TriangulationError, triangulate
+
+RIG = default_rig()
+
+
+def workspace_points(n, seed):
+    rng = np.random.default_rng(seed)
+    return np.column_stack([rng.uniform(-0.2, 0.2, n), rng.uniform(-0.2, 0.2, n), rng.uniform(0.5, 0.6, n)])
+
+
+def test_centroid_is_subpixel_on_rendered_blobs():
+    rng = np.random.default_rng(3)
+    errors = []
+    for p in workspace_points(40, 1):
+        image = render_leds(RIG.left, p[None], rng=rng)
+        found = LedDetector(roi=0).detect(image)
+        errors.append(np.hypot(*(np.array([found.u, found.v]) - RIG.left.project(p[None])[0])))
+    assert np.sqrt(np.mean(np.square(errors))) < 0.05 and max(errors) < 0.15  # [px]
+
+
+def test_no_led_and_two_leds_are_reported_not_guessed():
+    dark = render_leds(RIG.left, np.zeros((0, 3)))
+    with pytest.raises(DetectionError, match="no LED"):
+        LedDetector().detect(dark)
+    two = render_leds(RIG.left, np.array([[0.0, 0.0, 0.57], [0.1, 0.0, 0.57]]))
+    with pytest.raises(DetectionError, match="2 plausible"):
+        LedDetector().detect(two)
+    with pytest.raises(DetectionError, match="mono8"):
+        LedDetector().detect(np.zeros((4, 4), np.float32))
+
+
+def test_roi_follows_the_led_and_falls_back_to_the_whole_frame():
+    detector = LedDetector(roi=40)
+    for p in ([0.0, 0.0, 0.57], [0.005, 0.0, 0.57], [0.15, 0.1, 0.55]):  # the last jumps out of the window
+        found = detector.detect(render_leds(RIG.left, np.array([p])))
+        assert np.hypot(*(np.array([found.u, found.v]) - RIG.left.project(np.array([p]))[0])) < 0.2
+
+
+def test_triangulation_with_the_true_calibration_meets_the_error_bound():
+    rng = np.random.default_rng(5)
+    errors = []
+    for p in workspace_points(100, 2):
+        a = LedDetector(roi=0).detect(render_leds(RIG.left, p[None], rng=rng))
+        b = LedDetector(roi=0).detect(render_leds(RIG.right, p[None], rng=rng))
+        errors.append(np.linalg.norm(triangulate(RIG, [a.u, a.v], [b.u, b.v]).point - p))
+    errors = np.array(errors)
+    assert np.sqrt(np.mean(errors ** 2)) < 0.001 and errors.max() < 0.003  # issue #7: 1 mm RMS, 3 mm max
+    p = np.array([[0.0, 0.0, 0.57]])
+    off_epipolar = RIG.right.project(p)[0] + [0.0, 15.0]  # 15 px off the epipolar line
+    with pytest.raises(TriangulationError, match="reprojection"):
+        triangulate(RIG, RIG.left.project(p)[0], off_epipolar)
+
+
+def test_calibration_from_rendered_boards_recovers_the_rig():
+    rng = np.random.default_rng(7)
+    pairs = [(render_checkerboard(RIG.left, R, t, rng=rng), render_checkerboard(RIG.right, R, t, rng=rng))
+             for R, t in board_poses(20, seed=2)]
+    estimated = calibrate_stereo(pairs)
+    assert estimated.rms < 0.5
+    assert np.allclose(estimated.left.K, RIG.left.K, atol=3.0) and np.allclose(estimated.right.K, RIG.right.K, atol=3.0)
+    R_true = RIG.right.R @ RIG.left.R.T
+    T_true = RIG.right.t - R_true @ RIG.left.t
+    assert np.allclose(estimated.right.R, R_true, atol=6e-3) and np.linalg.norm(estimated.right.t - T_true) < 2e-3
+    # registered to contarm_base with the calibration LEDs, then tracking with estimated parameters only
+    frames = [(render_leds(RIG.left, q[None], rng=rng), render_leds(RIG.right, q[None], rng=rng))
+              for q in CALIBRATION_LEDS]
+    registered = register_base(estimated, frames, CALIBRATION_LEDS)
+    assert registered.base_residual < 0.001
+    errors = []
+    for p in workspace_points(60, 3):
+        a = LedDetector(roi=0).detect(render_leds(RIG.left, p[None], rng=rng))
+        b = LedDetector(roi=0).detect(render_leds(RIG.right, p[None], rng=rng))
+        errors.append(np.linalg.norm(triangulate(registered, [a.u, a.v], [b.u, b.v]).point - p))
+    assert np.sqrt(np.mean(np.square(errors))) < 0.002  # issue #7: 2 mm RMS with an estimated calibration
+
+
+def test_rigid_transform_recovers_a_known_motion():
+    rng = np.random.default_rng(0)
+    source = rng.normal(size=(7, 3))
+    angle = 0.7
+    R = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    t = np.array([0.1, -0.2, 0.3])
+    R_est, t_est, rms = rigid_transform(source, source @ R.T + t)
+    assert np.allclose(R_est, R) and np.allclose(t_est, t) and rms < 1e-12
+
+
+def test_calibration_file_round_trip_and_refusal(tmp_path):
+    path = tmp_path / "stereo.yaml"
+    RIG.to_yaml(path)
+    back = StereoCalibration.from_yaml(path)
+    assert np.allclose(back.right.R, RIG.right.R) and np.allclose(back.right.t, RIG.right.t)
+    assert np.allclose(back.left.project(CALIBRATION_LEDS), RIG.left.project(CALIBRATION_LEDS))
+    path.write_text(path.read_text().replace("rms_px", "rms").replace("R_left", "nope"))
+    with pytest.raises(CalibrationError):
+        StereoCalibration.from_yaml(path)
+    with pytest.raises(CalibrationError, match="rotation"):
+        Camera(RIG.left.K, RIG.left.dist, (640, 480), np.eye(3) * 2, np.zeros(3))
+
+
+def test_frame_pairing_by_timestamp():
+    pairer = FramePairer(max_skew=0.01)
+    assert pairer.add("left", 1.000, "L1") is None
+    assert pairer.add("right", 1.030, "R1") is None          # 30 ms apart: no pair
+    assert pairer.add("left", 1.034, "L2") == (1.034, "L2", 1.030, "R1")
+    assert pairer.add("right", 1.064, "R2") is None
+    assert pairer.add("left", 1.060, "L3") == (1.060, "L3", 1.064, "R2")

@@ -1,0 +1,94 @@
+"""stereo_node at the topic level: rendered camera frames in, the LED's position out; nothing out
+when a camera stops, and the loss reported on diagnostics."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PointStamped
+from rclpy.qos import qos_profile_sensor_data
+from ros_harness import reliable
+from sensor_msgs.msg import Image
+
+from contarm_vision.render import render_leds
+from contarm_vision.rig import default_rig
+
+pytestmark = pytest.mark.topic
+
+
+def image_msg(frame: np.ndarray, stamp) -> Image:
+    msg = Image(height=frame.shape[0], width=frame.shape[1], encoding="mono8", step=frame.shape[1],
+                data=frame.tobytes())
+    msg.header.stamp = stamp
+    msg.header.frame_id = "camera"
+    return msg
+
+
+def test_stereo_node_tracks_rendered_frames_and_stops_when_a_camera_does(processes, probe, tmp_path):
+    rig = default_rig()
+    calibration = tmp_path / "stereo.yaml"
+    rig.to_yaml(calibration)
+    node = processes.start_node("contarm_vision", "stereo_node", label="stereo",
+                                params={"calibration": str(calibration), "stale_after": 0.3})
+    node.wait_for_log("tracking the LED")
+    positions = probe.collector(PointStamped, "ee_position", reliable())
+    diagnostics = probe.collector(DiagnosticArray, "diagnostics", reliable())
+    left = probe.node.create_publisher(Image, "camera/left/image_raw", qos_profile_sensor_data)
+    right = probe.node.create_publisher(Image, "camera/right/image_raw", qos_profile_sensor_data)
+    probe.wait_for_subscribers(left)
+    probe.wait_for_subscribers(right)
+    rng = np.random.default_rng(0)
+    truth = []
+    for k in range(30):
+        p = np.array([0.1 * np.cos(0.2 * k), 0.1 * np.sin(0.2 * k), 0.579])
+        truth.append(p)
+        stamp = probe.node.get_clock().now().to_msg()
+        left.publish(image_msg(render_leds(rig.left, p[None], rng=rng), stamp))
+        right.publish(image_msg(render_leds(rig.right, p[None], rng=rng), stamp))
+        probe.spin_for(0.03)
+    probe.spin_until(lambda: len(positions) >= 25, 10.0, "positions for most pairs")
+    got = {(m.header.stamp.sec, m.header.stamp.nanosec): np.array([m.point.x, m.point.y, m.point.z])
+           for m in positions}
+    assert all(m.header.frame_id == "contarm_base" for m in positions)
+    errors = [min(np.linalg.norm(v - t) for t in truth) for v in got.values()]
+    assert max(errors) < 0.003, max(errors)
+    # the right camera stops: no position comes, diagnostics say which camera
+    count = len(positions)
+    for k in range(15):
+        p = np.array([0.0, 0.1, 0.579])
+        left.publish(image_msg(render_leds(rig.left, p[None], rng=rng), probe.node.get_clock().now().to_msg()))
+        probe.spin_for(0.03)
+    probe.spin_until(lambda: any(s.level == DiagnosticStatus.ERROR and "right" in s.message
+                                 for d in diagnostics for s in d.status), 5.0, "right camera reported lost")
+    assert len(positions) == count
+
+
+def test_vision_in_the_loop_with_the_simulator_cameras(processes, probe, tmp_path):
+    calibration = tmp_path / "stereo.yaml"
+    default_rig().to_yaml(calibration)
+    truth = probe.collector(PointStamped, "ee_position", reliable())
+    seen = probe.collector(PointStamped, "vision/ee_position", reliable())
+    processes.start_node("contarm_sim", "cosserat_node", label="sim",
+                         params={"cameras": "default", "rate": 20.0}).wait_for_log("simulating")
+    processes.start_node("contarm_vision", "stereo_node", label="stereo", params={"calibration": str(calibration)},
+                         remaps={"ee_position": "vision/ee_position"}).wait_for_log("tracking the LED")
+    probe.spin_until(lambda: len(seen) >= 10, 20.0, "positions from the simulator's camera images")
+    by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m.point for m in truth}
+    matched = [(m.point, by_stamp[(m.header.stamp.sec, m.header.stamp.nanosec)]) for m in seen
+               if (m.header.stamp.sec, m.header.stamp.nanosec) in by_stamp]
+    assert len(matched) >= 5
+    for a, b in matched:
+        assert np.linalg.norm([a.x - b.x, a.y - b.y, a.z - b.z]) < 0.003
+
+
+def test_bad_parameters_stop_the_node_with_one_line(processes, tmp_path):
+    calibration = tmp_path / "stereo.yaml"
+    default_rig().to_yaml(calibration)
+    node = processes.start_node("contarm_vision", "stereo_node", label="nodevice",
+                                params={"calibration": str(calibration), "devices": ["/dev/no-camera-0", "7"]})
+    assert node.wait(20.0) == 2
+    assert "cannot open the left camera" in node.log()
+    missing = processes.start_node("contarm_vision", "stereo_node", label="nocalib",
+                                   params={"calibration": str(tmp_path / "missing.yaml")})
+    assert missing.wait(20.0) == 2
+    assert "parameter 'calibration'" in missing.log()
