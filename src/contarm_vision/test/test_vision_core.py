@@ -75,6 +75,10 @@ def test_calibration_from_rendered_boards_recovers_the_rig():
               for q in CALIBRATION_LEDS]
     registered = register_base(estimated, frames, CALIBRATION_LEDS)
     assert registered.base_residual < 0.001
+    # the left camera's pose in contarm_base is recovered (the known transform of the rig)
+    assert np.allclose(registered.left.R, RIG.left.R, atol=5e-3)
+    camera_position = -registered.left.R.T @ registered.left.t
+    assert np.linalg.norm(camera_position - (-RIG.left.R.T @ RIG.left.t)) < 0.003
     errors = []
     for p in workspace_points(60, 3):
         a = LedDetector(roi=0).detect(render_leds(RIG.left, p[None], rng=rng))
