@@ -62,7 +62,7 @@ class RoboArmDriver:
         positions = np.array([self.read_servo(i).position for i in self.ids])
         if not np.all(np.isfinite(positions)):
             raise HardwareError(f"could not read the present positions: {positions.tolist()}")
-        self.goals = np.clip(positions, self.safety.position_min, self.safety.position_max)
+        self.goals = positions.copy()  # even outside the limits: the safety layer steps them in
         self.set_speed(speed_rad_s)
         self.write_goals(self.goals)
         self.torque(True)

@@ -71,7 +71,9 @@ class SafetyLimits:
                 decision.tension_limited = tight
                 decision.reasons.append(f"servos {tight} at the tension limit {self.tension_max:g} N: not tightened")
             decision.slack = np.flatnonzero(tensions < self.tension_slack).tolist()
-        decision.goals = np.clip(goals, self.position_min, self.position_max)
+        # every goal lies between the present goal and the clipped request: inside the limits, or,
+        # for a servo that started outside them, on its way in at no more than max_step per cycle
+        decision.goals = goals
         return decision
 
 

@@ -67,3 +67,12 @@ def test_tension_loop_integrates_the_error():
     assert np.allclose(goals, [500 + 5 + 1.0, 500.0])
     goals = loop.goals(np.array([500.0, 500.0]), np.array([1.0, 1.0]), np.array([0.5, 1.0]))
     assert goals[0] == pytest.approx(500 + 5 + 2.0)
+
+
+def test_a_servo_outside_its_limits_is_stepped_in_not_jumped():
+    lim, goals = limits(), np.array([40.0, 500.0, 950.0])
+    for _ in range(3):
+        d = lim.apply(np.array([500.0, 500.0, 500.0]), goals, None)
+        assert np.all(np.abs(d.goals - goals) <= 20 + 1e-9)
+        goals = d.goals
+    assert np.allclose(goals, [100.0, 500.0, 890.0])  # 40 -> 60 -> 80 -> 100 (in range), 950 -> 890
