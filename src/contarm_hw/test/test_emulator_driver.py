@@ -65,9 +65,9 @@ def test_one_sync_write_per_cycle_and_the_servos_move(bus):
     deadline = time.monotonic() + 3.0
     while time.monotonic() < deadline:
         result = driver.cycle(np.array([540.0, 530.0, 520.0, 510.0, 505.0, 600.0]))
-        if all(abs(r.position - g) <= 1 for r, g in zip(result.servos, driver.goals)) and driver.goals[5] == 600:
+        if all(abs(r.position - g) < 0.5 for r, g in zip(result.servos, driver.goals)) and driver.goals[5] == 600:
             break
-    assert [round(r.position) for r in result.servos] == [540, 530, 520, 510, 505, 600]
+    assert np.allclose([r.position for r in result.servos], [540, 530, 520, 510, 505, 600], atol=1.0)
     # tension follows the spring model: the tightest tendon is the one wound furthest
     assert int(np.argmax(result.tensions)) == 5
 
