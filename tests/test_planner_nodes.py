@@ -10,7 +10,7 @@ import pytest
 from contarm_interfaces.action import TrackPath
 from contarm_interfaces.msg import ArmEvent, Obstacle, PathSpec, TendonCommand
 from contarm_interfaces.srv import PlanPath
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.action import ActionClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -162,7 +162,7 @@ def test_track_path_refuses_bad_goals(graph, probe):
     result, _ = run_goal(probe, track, goal)
     assert not result.success and "sample_time" in result.message
     path = PathMsg()
-    path.poses = [__import__("geometry_msgs.msg", fromlist=["PoseStamped"]).PoseStamped() for _ in range(3)]
+    path.poses = [PoseStamped() for _ in range(3)]
     bad = TrackPath.Goal(path=path, commands=[TendonCommand(values=[99.0, 0.1, 0.1])] * 3)
     result, _ = run_goal(probe, track, bad)
     assert not result.success and "outside" in result.message

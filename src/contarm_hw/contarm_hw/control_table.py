@@ -47,6 +47,9 @@ AX12_MODEL = 12
 POSITION_MAX = 1023
 POSITION_RANGE_DEG = 300.0          # 0..1023 spans 300 degrees
 SPEED_UNIT_RPM = 0.111              # per unit of MOVING_SPEED / PRESENT_SPEED
+MAX_SPEED_RPM = 114.0               # no load, MOVING_SPEED 0 (no speed control)
+# position ticks per second that one speed unit turns (1 rpm = 360 deg/min, 1023 ticks per 300 deg)
+TICKS_PER_S_PER_SPEED_UNIT = SPEED_UNIT_RPM * 360.0 / 60.0 * 1023.0 / POSITION_RANGE_DEG
 DIRECTION_BIT = 1 << 10
 
 

@@ -13,6 +13,7 @@ stop answering, stalled servos (they do not move), and overload.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import select
@@ -26,7 +27,7 @@ import numpy as np
 from contarm_hw import control_table as ct
 from contarm_hw import protocol as p
 
-MAX_SPEED_TICKS_S = 114.0 / 60.0 * 360.0 * 1023.0 / 300.0  # 114 rpm, no load
+MAX_SPEED_TICKS_S = ct.MAX_SPEED_RPM / ct.SPEED_UNIT_RPM * ct.TICKS_PER_S_PER_SPEED_UNIT
 # model number, firmware, the reserved gaps and the present-state registers cannot be written
 READ_ONLY = {0, 1, 2, 10, 15, 19, 20, 21, 22, 23, *range(ct.PRESENT_POSITION, ct.LOCK)}
 
@@ -65,6 +66,7 @@ class EmulatedServo:
         self.speed = 0.0          # ticks/s, signed
         self.alarm = 0            # error bits of an active alarm
         self.writes: list[tuple[int, bytes]] = []  # (address, data) received, for tests
+        self.registered: tuple[int, bytes] | None = None  # a REG_WRITE waiting for ACTION
 
     def word(self, address: int) -> int:
         return p.from_u16(self.table, address)
@@ -80,21 +82,42 @@ class EmulatedServo:
         if moving:
             goal = float(self.word(ct.GOAL_POSITION))
             speed_word = self.word(ct.MOVING_SPEED)
-            rate = MAX_SPEED_TICKS_S if speed_word == 0 else speed_word * ct.SPEED_UNIT_RPM / 60.0 * 360.0 * 1023.0 / 300.0
+            rate = MAX_SPEED_TICKS_S if speed_word == 0 else speed_word * ct.TICKS_PER_S_PER_SPEED_UNIT
             delta = np.clip(goal - self.position, -rate * dt, rate * dt)
             self.position += float(delta)
         self.speed = (self.position - previous) / dt if dt > 0 else 0.0
         self.table[ct.PRESENT_POSITION:ct.PRESENT_POSITION + 2] = p.u16(int(round(self.position)))
-        speed_units = self.speed * 300.0 / 1023.0 / 360.0 * 60.0 / ct.SPEED_UNIT_RPM
+        speed_units = self.speed / ct.TICKS_PER_S_PER_SPEED_UNIT
         self.table[ct.PRESENT_SPEED:ct.PRESENT_SPEED + 2] = p.u16(ct.to_signed_magnitude(round(speed_units)))
         self.table[ct.PRESENT_LOAD:ct.PRESENT_LOAD + 2] = p.u16(ct.to_signed_magnitude(round(load * 1023)))
         self.table[ct.MOVING] = int(abs(self.word(ct.GOAL_POSITION) - self.position) > 1 and moving)
 
+    @staticmethod
+    def _writable(address: int, data: bytes) -> bool:
+        end = address + len(data)
+        return end <= ct.TABLE_SIZE and not any(k in READ_ONLY for k in range(address, end))
+
     def write(self, address: int, data: bytes) -> int:
         """Apply a WRITE; returns the status error bits."""
-        end = address + len(data)
-        if end > ct.TABLE_SIZE or any(k in READ_ONLY for k in range(address, end)):
+        return self._apply(address, data) if self._writable(address, data) else p.ERROR_RANGE
+
+    def register(self, address: int, data: bytes) -> int:
+        """REG_WRITE: checked now, applied by ACTION (REGISTERED reads 1 meanwhile)."""
+        if not self._writable(address, data):
             return p.ERROR_RANGE
+        self.registered = (address, bytes(data))
+        self.table[ct.REGISTERED] = 1
+        return 0
+
+    def action(self) -> None:
+        if self.registered is not None:
+            address, data = self.registered
+            self.registered = None
+            self.table[ct.REGISTERED] = 0
+            self._apply(address, data)
+
+    def _apply(self, address: int, data: bytes) -> int:
+        end = address + len(data)
         if address <= ct.GOAL_POSITION + 1 and end > ct.GOAL_POSITION:
             goal = bytearray(self.table[ct.GOAL_POSITION:ct.GOAL_POSITION + 2])
             for k, value in enumerate(data):
@@ -176,7 +199,8 @@ class BusEmulator:
                     if ident in self.servos:
                         self.servos[ident].write(address, data)
             elif packet.code == p.ACTION:
-                pass  # REG_WRITE is applied at once by this emulator
+                for servo in self.servos.values():
+                    servo.action()
             return None
         if packet.ident in self.faults.silent:
             return None
@@ -197,9 +221,14 @@ class BusEmulator:
         if packet.code in (p.WRITE, p.REG_WRITE):
             if not packet.params:
                 error = p.ERROR_INSTRUCTION
-            else:
+            elif packet.code == p.WRITE:
                 error = servo.write(packet.params[0], packet.params[1:])
+            else:
+                error = servo.register(packet.params[0], packet.params[1:])
             return p.status(packet.ident, alarm | error) if level >= 2 else None
+        if packet.code == p.ACTION:
+            servo.action()
+            return p.status(packet.ident, alarm) if level >= 2 else None
         if packet.code == p.RESET:
             servo.__init__(packet.ident, servo.position)
             return p.status(packet.ident, 0)
@@ -280,7 +309,5 @@ class PtyServer:
         self._stop.set()
         self.thread.join(timeout=2.0)
         for fd in (self.master, self._slave):
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass

@@ -56,7 +56,7 @@ class RoboArmNode(Node):
         p = declare_validated(self, {
             "port": ("", "serial port of the PIC32 bridge (required)", lambda v: bool(v) or "is required"),
             "baud": (1_000_000, "baud rate", (1200, 4_000_000)),
-            "servo_ids": ([1, 2, 3, 4, 5, 6][:n] + list(range(7, 7 + max(0, n - 6))),
+            "servo_ids": (list(range(1, n + 1)),
                           "Dynamixel id per tendon, in the config's tendon order",
                           lambda v: (len(v) == n and len(set(v)) == n and all(0 <= x <= 253 for x in v))
                           or f"needs {n} distinct ids in 0..253"),

@@ -151,3 +151,18 @@ def test_a_port_that_fails_mid_run_raises_link_error_and_reconnects(bus):
     state["broken"] = False
     link.reconnect()
     assert link.transact(p.ping(1)) is not None and link.stats.reconnects == 1 and state["opened"] == 2
+
+
+def test_reg_write_waits_for_action(bus):
+    link = SerialLink(bus.port, 1_000_000, timeout=0.02)
+    servo = bus.emulator.servos[2]
+    assert link.transact(p.instruction(2, p.REG_WRITE, bytes([ct.GOAL_POSITION]) + p.u16(600))).code == 0
+    assert servo.word(ct.GOAL_POSITION) == 510 and servo.table[ct.REGISTERED] == 1
+    link.send(p.instruction(p.BROADCAST_ID, p.ACTION))
+    deadline = time.monotonic() + 1.0
+    while servo.word(ct.GOAL_POSITION) != 600 and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert servo.word(ct.GOAL_POSITION) == 600 and servo.table[ct.REGISTERED] == 0
+    # a register that cannot be written is refused at REG_WRITE, nothing waits
+    assert link.transact(p.instruction(2, p.REG_WRITE, bytes([ct.PRESENT_POSITION, 0, 0]))).code == p.ERROR_RANGE
+    link.close()

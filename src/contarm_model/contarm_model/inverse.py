@@ -151,21 +151,16 @@ class InverseKinematics:
         near_t = None if near is None else torch.as_tensor(near, dtype=DTYPE)
         shape = guesses.shape
 
-        def objective(x: np.ndarray):
-            t = torch.as_tensor(x.reshape(shape), dtype=DTYPE).requires_grad_(True)
+        def objective(t: torch.Tensor) -> torch.Tensor:
             position = self.steady_state_torch(t)
             miss = torch.sum((position - target_t) ** 2) / tolerance ** 2
             cost = torch.sum(t) / (shape[1] * scale) if near_t is None else torch.sum(((t - near_t) / scale) ** 2)
             value = cost + weight * miss
             if prior_t is not None:
                 value = value + self.prior_weight * torch.sum(((t - prior_t) / scale) ** 2)
-            value.backward()
-            return float(value.detach()), t.grad.numpy().reshape(-1).astype(float)
+            return value
 
-        bounds = list(zip(np.tile(self.low, shape[0]), np.tile(self.high, shape[0])))
-        result = minimize(objective, guesses.reshape(-1), jac=True, method="L-BFGS-B", bounds=bounds,
-                          options={"maxiter": max_iterations, "ftol": 1e-12})
-        return np.clip(result.x.reshape(shape), self.low, self.high)
+        return self._minimise(objective, guesses, max_iterations)
 
     def sequence_after(self, commands: np.ndarray) -> np.ndarray:
         """Forward free run settled at commands[0]: row k is the position one sample after
@@ -197,20 +192,30 @@ class InverseKinematics:
         weight = 10.0
         shape = commands[1:].shape
 
-        def objective(x: np.ndarray):
-            rest = torch.as_tensor(x.reshape(shape), dtype=DTYPE).requires_grad_(True)
+        def objective(rest: torch.Tensor) -> torch.Tensor:
             positions = self._sequence_after_torch(torch.cat([first, rest], dim=0))
             miss = torch.sum((positions[1:] - target_t[1:]) ** 2) / tolerance ** 2
-            value = torch.sum(rest) / (shape[1] * scale) + weight * miss
+            return torch.sum(rest) / (shape[1] * scale) + weight * miss
+
+        out = commands.copy()
+        out[1:] = self._minimise(objective, commands[1:], max_iterations)
+        return out
+
+    def _minimise(self, objective, start: np.ndarray, max_iterations: int) -> np.ndarray:
+        """L-BFGS-B over inputs of start's shape within the tension limits; objective maps a
+        tensor of that shape to a scalar tensor, its gradient comes from autograd."""
+        shape = start.shape
+
+        def value_and_gradient(x: np.ndarray):
+            t = torch.as_tensor(x.reshape(shape), dtype=DTYPE).requires_grad_(True)
+            value = objective(t)
             value.backward()
-            return float(value.detach()), rest.grad.numpy().reshape(-1).astype(float)
+            return float(value.detach()), t.grad.numpy().reshape(-1).astype(float)
 
         bounds = list(zip(np.tile(self.low, shape[0]), np.tile(self.high, shape[0])))
-        result = minimize(objective, np.clip(commands[1:], self.low, self.high).reshape(-1), jac=True,
+        result = minimize(value_and_gradient, np.clip(start, self.low, self.high).reshape(-1), jac=True,
                           method="L-BFGS-B", bounds=bounds, options={"maxiter": max_iterations, "ftol": 1e-12})
-        out = commands.copy()
-        out[1:] = np.clip(result.x.reshape(shape), self.low, self.high)
-        return out
+        return np.clip(result.x.reshape(shape), self.low, self.high)
 
     def solve(self, targets: np.ndarray, rest: np.ndarray, refine: bool = True, tolerance: float = 0.001,
               dynamic: bool = False, near: np.ndarray | None = None) -> IkAnswer:

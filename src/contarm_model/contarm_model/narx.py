@@ -206,12 +206,8 @@ class NarxModel:
                                         window_u)
             feats = (window_u.reshape(B * len(ks), -1) - self._f_mean) / self._f_std
             rows = self.net(feats).reshape(B, len(ks), -1)
-            outputs = torch.cat([torch.stack(outputs, dim=1), rows], dim=1) if lag else rows
-            yn = outputs
-            if physical:
-                yn = yn * torch.as_tensor(self.y_norm.std, dtype=DTYPE) + torch.as_tensor(self.y_norm.mean,
-                                                                                           dtype=DTYPE)
-            return yn if batched else yn[0]
+            yn = torch.cat([torch.stack(outputs, dim=1), rows], dim=1) if lag else rows
+            return self._physical(yn, physical, batched)
         Du = torch.as_tensor(difference_matrix(spec.na), dtype=DTYPE) if spec.form == "difference" else None
         Dy = torch.as_tensor(difference_matrix(spec.nb), dtype=DTYPE) if spec.form == "difference" and spec.nb else None
         for k in range(lag, N):
@@ -226,7 +222,9 @@ class NarxModel:
                 parts.append(window_y.reshape(B, -1))
             feats = (torch.cat(parts, dim=1) - self._f_mean) / self._f_std
             outputs.append(self.net(feats))
-        yn = torch.stack(outputs, dim=1)
+        return self._physical(torch.stack(outputs, dim=1), physical, batched)
+
+    def _physical(self, yn: torch.Tensor, physical: bool, batched: bool) -> torch.Tensor:
         if physical:
             yn = yn * torch.as_tensor(self.y_norm.std, dtype=DTYPE) + torch.as_tensor(self.y_norm.mean, dtype=DTYPE)
         return yn if batched else yn[0]

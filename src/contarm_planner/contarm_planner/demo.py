@@ -155,22 +155,22 @@ class DemoClient:
             if not client.wait_for_service(timeout_sec=timeout):
                 raise TimeoutError(f"service {client.srv_name} did not appear")
 
+    @staticmethod
+    def _parameter_request(name: str, value):
+        from rcl_interfaces.msg import Parameter
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter as Value
+
+        return SetParameters.Request(parameters=[Parameter(name=name, value=Value(name, value=value)
+                                                           .get_parameter_value())])
+
     def request_tip_mass(self, mass: float):
         """Ask cosserat_node for a tip mass; returns the future (never wait on it in a callback)."""
-        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-        from rcl_interfaces.srv import SetParameters
-
-        request = SetParameters.Request(parameters=[Parameter(name="tip_mass", value=ParameterValue(
-            type=ParameterType.PARAMETER_DOUBLE, double_value=float(mass)))])
-        return self.set_params.call_async(request)
+        return self.set_params.call_async(self._parameter_request("tip_mass", float(mass)))
 
     def set_load_compensation(self, mode: str) -> None:
-        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-        from rcl_interfaces.srv import SetParameters
-
-        request = SetParameters.Request(parameters=[Parameter(name="load_compensation", value=ParameterValue(
-            type=ParameterType.PARAMETER_STRING, string_value=mode))])
-        result = self._wait(self.planner_params.call_async(request), 10.0, "set load_compensation")
+        result = self._wait(self.planner_params.call_async(self._parameter_request("load_compensation", mode)),
+                            10.0, "set load_compensation")
         if not result.results[0].successful:
             raise RuntimeError(f"planner_node refused load_compensation {mode}: {result.results[0].reason}")
 
@@ -199,7 +199,7 @@ def _xyz(p) -> list[float]:
     return [p.x, p.y, p.z]
 
 
-def run_summary(result, L: float) -> dict:
+def run_summary(result) -> dict:
     return {
         "success": bool(result.success), "message": result.message, "points": int(result.points_sent),
         "max_abs_error_m": _xyz(result.max_abs_error), "mae_m": _xyz(result.mean_abs_error),
@@ -291,7 +291,7 @@ def run_demo(args) -> int:
             result = client.track_path(goal, on_feedback)
             if failures:
                 raise RuntimeError(f"{name}: feedback handling failed: {failures[0]}")
-            summary = run_summary(result, L)
+            summary = run_summary(result)
             summary["wall_s"] = round(time.monotonic() - t0, 2)
             if not result.success:
                 raise RuntimeError(f"{name}: {result.message}")

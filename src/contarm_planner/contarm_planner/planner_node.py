@@ -243,8 +243,7 @@ class PlannerNode(Node):
         return Plan(points, commands, predicted, errors, geometry.control_points, geometry.length,
                     geometry.clearance)
 
-    def _publish_plan(self, points: np.ndarray, obstacles) -> None:
-        stamp = self.get_clock().now().to_msg()
+    def _path_msg(self, points: np.ndarray, stamp) -> Path:
         path = Path()
         path.header.stamp, path.header.frame_id = stamp, self.frame_id
         for p in points:
@@ -253,7 +252,11 @@ class PlannerNode(Node):
             pose.pose.position = _point(p)
             pose.pose.orientation.w = 1.0
             path.poses.append(pose)
-        self.path_pub.publish(path)
+        return path
+
+    def _publish_plan(self, points: np.ndarray, obstacles) -> None:
+        stamp = self.get_clock().now().to_msg()
+        self.path_pub.publish(self._path_msg(points, stamp))
         markers = MarkerArray()
         clear = Marker(action=Marker.DELETEALL)
         clear.header.stamp, clear.header.frame_id = stamp, self.frame_id
@@ -278,14 +281,7 @@ class PlannerNode(Node):
         except (PathError, UnreachableError, PlanError) as error:
             response.success, response.message = False, str(error)
             return response
-        response.path.header.frame_id = self.frame_id
-        response.path.header.stamp = self.get_clock().now().to_msg()
-        for p in plan.points:
-            pose = PoseStamped()
-            pose.header = response.path.header
-            pose.pose.position = _point(p)
-            pose.pose.orientation.w = 1.0
-            response.path.poses.append(pose)
+        response.path = self._path_msg(plan.points, self.get_clock().now().to_msg())
         response.commands = [self._command_msg(c) for c in plan.commands]
         response.predicted_positions = [_point(p) for p in plan.predicted]
         response.predicted_errors = [float(e) for e in plan.errors]
@@ -552,10 +548,9 @@ class PlannerNode(Node):
         result.measured = [_point(m) for m in measured[:count]]
         try:
             stats = tracking_errors(plan.points[:count], measured[:count], self.config.length)
-        except ValueError:
-            nan = [math.nan] * 3
-            stats = {a: {"max": nan[0], "mae": nan[0], "rmse": nan[0], "max_pct_L": nan[0], "mae_pct_L": nan[0],
-                         "rmse_pct_L": nan[0]} for a in "xyz"}
+        except ValueError:  # no point was measured
+            keys = ("max", "mae", "rmse", "max_pct_L", "mae_pct_L", "rmse_pct_L")
+            stats = {a: dict.fromkeys(keys, math.nan) for a in "xyz"}
         for field, key in (("max_abs_error", "max"), ("mean_abs_error", "mae"), ("rms_error", "rmse")):
             setattr(result, field, _vector([stats[a][key] for a in "xyz"]))
             setattr(result, field + "_percent", _vector([stats[a][key + "_pct_L"] for a in "xyz"]))

@@ -61,9 +61,7 @@ def discretise(spec: PathSpec, obstacles: list[Obstacle] = (), energy: Callable 
                                weights=weights, detour=detour)
             plans.append(plan)
             pieces.append(plan.points if not pieces else plan.points[1:])
-        points = resample(np.vstack(pieces), n) if len(pieces) > 1 else plans[0].points
-        if len(pieces) == 1 and len(points) != n:
-            points = resample(points, n)
+        points = resample(np.vstack(pieces), n)
         control = np.vstack([p.control_points for p in plans]) if plans else np.zeros((0, 3))
     elif spec.type == CIRCLE:
         points = geometry.circle(spec.center, spec.radius, spec.normal, spec.num_points)

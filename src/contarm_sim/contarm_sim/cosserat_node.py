@@ -30,7 +30,7 @@ from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Image, JointState
 
 from contarm_bringup.node_main import run_node
 from contarm_bringup.params import DYNAMIC, ParameterError, declare_validated
@@ -138,6 +138,7 @@ class CosseratNode(Node):
         if p["cameras"]:
             try:
                 from contarm_vision.camera import CalibrationError, StereoCalibration
+                from contarm_vision.render import render_leds
                 from contarm_vision.rig import default_rig
             except ImportError:
                 raise ParameterError("parameter 'cameras' needs contarm_vision installed") from None
@@ -146,8 +147,8 @@ class CosseratNode(Node):
             except CalibrationError as error:
                 raise ParameterError(f"parameter 'cameras': {error}") from None
             from rclpy.qos import qos_profile_sensor_data
-            from sensor_msgs.msg import Image
 
+            self.render_leds = render_leds
             self.image_pubs = {side: self.create_publisher(Image, f"camera/{side}/image_raw", qos_profile_sensor_data)
                                for side in ("left", "right")}
         self.lockstep = p["lockstep"]
@@ -247,11 +248,8 @@ class CosseratNode(Node):
             self._publish_images(stamp, self.solution.tip_position)  # the cameras see the true tip
 
     def _publish_images(self, stamp, tip) -> None:
-        from contarm_vision.render import render_leds
-        from sensor_msgs.msg import Image
-
         for side, camera in (("left", self.rig.left), ("right", self.rig.right)):
-            frame = render_leds(camera, np.asarray(tip)[None], rng=self.rng)
+            frame = self.render_leds(camera, np.asarray(tip)[None], rng=self.rng)
             msg = Image(height=frame.shape[0], width=frame.shape[1], encoding="mono8", step=frame.shape[1],
                         data=frame.tobytes())
             msg.header.stamp = stamp

@@ -22,7 +22,6 @@ def render_leds(camera: Camera, points: np.ndarray, led_radius: float = 0.0025, 
     points = np.asarray(points, float).reshape(-1, 3)
     uv = camera.project(points)
     depth = camera.depth(points)
-    ys, xs = np.mgrid[0:height, 0:width]
     for (u, v), z in zip(uv, depth):
         if z <= 0:
             continue
@@ -34,7 +33,8 @@ def render_leds(camera: Camera, points: np.ndarray, led_radius: float = 0.0025, 
         y0, y1 = max(0, v0 - half), min(height, v0 + half + 1)
         if x0 >= x1 or y0 >= y1:
             continue
-        dx, dy = xs[y0:y1, x0:x1] - u, ys[y0:y1, x0:x1] - v
+        dx = np.arange(x0, x1)[None, :] - u  # only the blob's window, not the whole frame
+        dy = np.arange(y0, y1)[:, None] - v
         image[y0:y1, x0:x1] += (peak - background) * np.exp(-(dx ** 2 + dy ** 2) / (2 * sigma ** 2))
     image += rng.normal(0.0, noise_std, image.shape)
     return np.clip(np.round(image), 0, 255).astype(np.uint8)

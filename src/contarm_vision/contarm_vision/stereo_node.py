@@ -123,7 +123,8 @@ class StereoNode(Node):
         if pair is None:
             return
         self.counts["pairs"] += 1
-        left_stamp, (left, header), right_stamp, (right, _) = pair
+        left_stamp, (left, left_header), right_stamp, (right, right_header) = pair
+        header = left_header if left_stamp >= right_stamp else right_header  # the later frame
         try:
             a = self.detectors["left"].detect(left)
             b = self.detectors["right"].detect(right)
@@ -138,7 +139,7 @@ class StereoNode(Node):
             self.problem = f"no position: {error}"
             return
         point = PointStamped()
-        point.header.stamp = header.stamp if left_stamp >= right_stamp else pair[3][1].stamp
+        point.header.stamp = header.stamp
         point.header.frame_id = self.p["frame_id"]
         point.point.x, point.point.y, point.point.z = (float(v) for v in found.point)
         self.position_pub.publish(point)
@@ -149,7 +150,7 @@ class StereoNode(Node):
             cv2.drawMarker(debug, (int(round(a.u)), int(round(a.v))), (0, 0, 255), cv2.MARKER_CROSS, 20, 1)
             out = Image(height=debug.shape[0], width=debug.shape[1], encoding="bgr8", step=debug.shape[1] * 3,
                         data=debug.tobytes())
-            out.header = header
+            out.header = left_header
             self.debug_pub.publish(out)
 
     def _diagnostics(self) -> None:
