@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from contarm_interfaces.msg import ArmEvent, TendonCommand
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ros_harness import reliable
 from sensor_msgs.msg import JointState
 
@@ -117,3 +117,25 @@ def test_a_missing_servo_stops_the_node_at_start(processes):
                                 params={"port": port, "timeout": 0.01, "retries": 0})
     assert node.wait(20.0) == 2
     assert "no answer from ids [3]" in node.log()
+
+
+def test_an_alarm_stops_the_servo_until_an_explicit_reset(processes, probe):
+    from std_srvs.srv import Trigger
+
+    _, port = start_emulator(processes, "--overload", "4")
+    diagnostics = probe.collector(DiagnosticArray, "diagnostics", reliable())
+    processes.start_node("contarm_hw", "roboarm_node", label="roboarm", params={"port": port, **FAST}
+                         ).wait_for_log("servo 4 .* alarm: overload; stopped until reset")
+
+    def servo_4():
+        return [s for d in diagnostics for s in d.status if s.name.startswith("roboarm: servo 4 ")]
+
+    probe.spin_until(lambda: servo_4() and servo_4()[-1].level == DiagnosticStatus.ERROR, 10.0,
+                     "servo 4 in alarm on diagnostics")
+    assert "overload" in servo_4()[-1].message
+    reset = probe.node.create_client(Trigger, "roboarm/reset_alarms")
+    probe.wait_for_service(reset)
+    response = probe.call(reset, Trigger.Request())
+    assert not response.success and "[4] still report an alarm" in response.message
+    probe.spin_for(0.3)
+    assert servo_4()[-1].level == DiagnosticStatus.ERROR  # still stopped: the overload has not gone

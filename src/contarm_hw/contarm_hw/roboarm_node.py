@@ -7,6 +7,7 @@ tension mode: a PI loop on the load-cell tensions drives the servo goals).
 Publishes at `rate` `actuator_state` (servo angle [rad], speed [rad/s], tension
 [N]), `diagnostics` (per servo and the link) and `events` (clipped or refused
 commands, tension limit, slack, watchdog, alarms, link lost/restored, shutdown).
+An alarmed servo stays stopped until `~/reset_alarms` (std_srvs/Trigger) succeeds.
 Watchdog: no command for `watchdog_hold` s holds, for `watchdog_home` s relaxes
 to home at `home_speed`. On shutdown: home at the safe speed, then torque off.
 """
@@ -23,6 +24,7 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
 from contarm_bringup.node_main import log_at_severity, run_node
 from contarm_bringup.params import ParameterError, declare_validated
@@ -101,11 +103,14 @@ class RoboArmNode(Node):
         self.link_up = True
         self.cycles = 0
         self.command_latency = deque(maxlen=1000)  # [s] message arrival -> its SYNC_WRITE written
+        self.tight: set[int] = set()   # servos held at the tension limit (events on change only)
+        self.slack: set[int] = set()
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.state_pub = self.create_publisher(JointState, "actuator_state", reliable)
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", reliable)
         self.event_pub = self.create_publisher(ArmEvent, "events", reliable)
         self.create_subscription(TendonCommand, "tendon_command", self._on_command, reliable)
+        self.create_service(Trigger, "~/reset_alarms", self._reset_alarms)
         self.timer = self.create_timer(self.dt, self._cycle)
         self.get_logger().info(f"driving {n} servos {p['servo_ids']} and load cells {p['loadcell_id']} on "
                                f"{p['port']} at {p['baud']} baud, {p['rate']:g} Hz")
@@ -197,7 +202,9 @@ class RoboArmNode(Node):
             self._publish_diagnostics(None)
             return
         self.cycles += 1
-        self._report(result.decision)
+        if result.decision is not None and result.decision.refused:
+            self._report(result.decision)
+        self._report_tensions(result.decision)
         if not any(r.answered for r in result.servos) and self.link_up:
             self._event(ArmEvent.KIND_LINK_LOST, ArmEvent.SEVERITY_ERROR, "no servo answered this cycle")
         for k in result.new_alarms:
@@ -207,8 +214,28 @@ class RoboArmNode(Node):
         self._publish_state(result)
         self._publish_diagnostics(result)
 
+    def _reset_alarms(self, request, response):
+        """The explicit reset an alarmed servo needs: torque limit back, torque on, if the fault is gone."""
+        alarmed = sorted(self.driver.alarmed)
+        if not alarmed:
+            response.success, response.message = True, "no servo is in alarm"
+            return response
+        try:
+            cleared = [k for k in alarmed if self.driver.reset_alarm(k)]
+        except LinkError as error:
+            response.success, response.message = False, f"serial link lost: {error}"
+            return response
+        for k in cleared:
+            self._event(ArmEvent.KIND_ALARM_RESET, ArmEvent.SEVERITY_OK,
+                        f"servo {self.p['servo_ids'][k]} ({self.names[k]}) alarm reset", indices=[k])
+        still = [self.p["servo_ids"][k] for k in alarmed if k not in cleared]
+        response.success = not still
+        response.message = (f"reset servos {[self.p['servo_ids'][k] for k in cleared]}"
+                            + (f"; servos {still} still report an alarm and stay stopped" if still else ""))
+        return response
+
     def _report(self, decision) -> None:
-        """Events for what the safety layer changed or refused."""
+        """Events for a command the safety layer changed or refused (once per command)."""
         if decision is None:
             return
         if decision.refused:
@@ -217,9 +244,23 @@ class RoboArmNode(Node):
         elif decision.clipped and self.mode == TendonCommand.MODE_SERVO_POSITION:
             self._event(ArmEvent.KIND_COMMAND_CLIPPED, ArmEvent.SEVERITY_WARN, "; ".join(decision.reasons),
                         values=decision.goals, indices=decision.clipped)
-        if decision.tension_limited:
-            self._event(ArmEvent.KIND_TENSION_LIMIT, ArmEvent.SEVERITY_WARN, "; ".join(decision.reasons),
-                        indices=decision.tension_limited)
+
+    def _report_tensions(self, decision) -> None:
+        """TENSION_LIMIT and TENDON_SLACK when a tendon reaches the state, not every cycle it stays."""
+        tight = set(decision.tension_limited) if decision is not None else self.tight
+        tensions = self.driver.tensions
+        slack = set() if tensions is None else set(np.flatnonzero(tensions < self.p["tension_slack"]).tolist())
+        if tight - self.tight:
+            new = sorted(tight - self.tight)
+            self._event(ArmEvent.KIND_TENSION_LIMIT, ArmEvent.SEVERITY_WARN,
+                        f"tendons {[self.names[k] for k in new]} at the tension limit {self.p['tension_max']:g} N: "
+                        "not tightened further", indices=new)
+        if slack - self.slack:
+            new = sorted(slack - self.slack)
+            self._event(ArmEvent.KIND_TENDON_SLACK, ArmEvent.SEVERITY_WARN,
+                        f"tendons {[self.names[k] for k in new]} below {self.p['tension_slack']:g} N: slack",
+                        values=[tensions[k] for k in new], indices=new)
+        self.tight, self.slack = tight, slack
 
     def _publish_state(self, result) -> None:
         positions = np.array([r.position for r in result.servos])

@@ -271,3 +271,19 @@ def test_target_shift_turns_the_measured_displacement_with_the_azimuth():
     shift.update(2, planned[2] + np.array([0.0, -0.001, 0.0]))
     assert np.allclose(shift.shift[2], [0.0, -0.021, 0.005], atol=1e-12)
     assert np.allclose(shift.shift[4], [0.021, 0.0, 0.005], atol=1e-12)
+
+
+def test_plan_command_line(tmp_path, capsys):
+    import json
+
+    from contarm_planner.plan_cli import main
+
+    args = ["line", "--start", "0.012", "0.017", "0.5", "--target", "0.082", "0.085", "0.5",
+            "--obstacle", "paper", "0.045", "0.05", "0.5", "0.01", "0.012"]
+    assert main(args + ["--json", "--plot", str(tmp_path / "plan.png")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["path_m"]) == 100 and len(out["control_points_m"]) == 1 and out["min_clearance_m"] >= 0
+    assert (tmp_path / "plan.png").stat().st_size > 0
+    assert main(["circle", "--center", "0.045", "0.03", "0.5", "--radius", "0.02",
+                 "--obstacle", "paper", "0.045", "0.05", "0.5", "0.01", "0.012"]) == 1
+    assert "safety zone of obstacle 'paper'" in capsys.readouterr().err

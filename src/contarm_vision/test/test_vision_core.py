@@ -117,3 +117,23 @@ def test_frame_pairing_by_timestamp():
     assert pairer.add("left", 1.034, "L2") == (1.034, "L2", 1.030, "R1")
     assert pairer.add("right", 1.064, "R2") is None
     assert pairer.add("left", 1.060, "L3") == (1.060, "L3", 1.064, "R2")
+
+
+def test_render_and_calibrate_command_lines(tmp_path):
+    from contarm_vision.vision_cli import calibrate_main, render_main
+
+    assert render_main(["boards", "--count", "20", "--seed", "1", "--out", str(tmp_path / "boards")]) == 0
+    assert len(list((tmp_path / "boards").glob("left_*.png"))) == 20
+    stereo = tmp_path / "stereo.yaml"
+    assert calibrate_main(["stereo", "--images", str(tmp_path / "boards"), "--out", str(stereo)]) == 0
+    assert render_main(["leds", "--calibration-leds", "--out", str(tmp_path / "leds")]) == 0
+    assert calibrate_main(["base", "--calibration", str(stereo), "--images", str(tmp_path / "leds"),
+                           "--out", str(stereo)]) == 0
+    registered = StereoCalibration.from_yaml(stereo)
+    assert registered.rms < 0.5 and registered.base_residual < 0.001
+    point = np.array([[0.05, -0.02, 0.57]])
+    assert np.allclose(registered.left.project(point), RIG.left.project(point), atol=1.0)
+    # a directory without pairs, and a pair count that does not match the LEDs
+    assert calibrate_main(["stereo", "--images", str(tmp_path), "--out", str(stereo)]) == 2
+    assert calibrate_main(["base", "--calibration", str(stereo), "--images", str(tmp_path / "boards"),
+                           "--out", str(stereo)]) == 2
