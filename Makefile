@@ -3,11 +3,12 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 RUN := scripts/with_env.sh
 
-.PHONY: help setup demo test test-unit test-topic bench lock clean
+.PHONY: help setup demo report test test-unit test-topic bench lock clean
 
 help:
 	@echo "make setup   install pinned dependencies into .venv and build src/ into install/"
 	@echo "make demo    set up if needed, then the main job: track a circle, the obstacle case and a load (runs/)"
+	@echo "make report  set up if needed, then the paper's results through the graph (runs/report-*/; STEPS=data,models,...)"
 	@echo "make test    set up if needed, then run every test (unit and topic-level)"
 	@echo "make bench   set up if needed, then run the benchmarks (JSON in bench/results/)"
 	@echo "make clean   remove build/, install/, log/ (keeps .venv)"
@@ -17,6 +18,9 @@ setup:
 
 demo: setup
 	@$(RUN) demo $(DEMO_ARGS)
+
+report: setup
+	@$(RUN) report --steps $(or $(STEPS),all) $(REPORT_ARGS)
 
 test: setup
 	@$(RUN) python -m pytest $(PYTEST_ARGS)

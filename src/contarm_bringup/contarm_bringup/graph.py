@@ -118,7 +118,8 @@ class ProcessGroup:
     """The processes one owner started; stop_all() stops them, last started first."""
 
     def __init__(self, log_dir: Path) -> None:
-        self.log_dir = log_dir
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
         self.processes: list[NodeProcess] = []
 
     def start_node(self, package: str, executable: str, *args: str, params=None, remaps=None,

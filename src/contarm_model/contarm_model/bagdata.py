@@ -9,6 +9,12 @@ or the bag's receive time when a stamp is zero): the output at t_k is the
 before t_k (zero-order hold, as a servo holds it). Duplicate stamps keep the
 last message; a gap of up to `max_gap` missing outputs is interpolated
 linearly, a longer one is an error naming where it is.
+
+`lockstep=True` reads a bag of a lockstep simulator (cosserat_node
+lockstep:=true), which stamps its answer to each command with that command's own
+stamp although it is the state the command produced, one sample later: commands
+and answers are paired by stamp and y(k) = the answer to u(k-1), the state before
+u(k) acts, as in `datagen` files and on a real arm.
 """
 from __future__ import annotations
 
@@ -57,7 +63,8 @@ def _dedupe(stamps: list[int], rows: list) -> tuple[np.ndarray, np.ndarray]:
 
 
 def dataset_from_bag(path: str | Path, input_topic: str | None = None, output_topic: str = "/ee_position",
-                     dt: float | None = None, max_gap: int = 5, arm_length: float | None = None) -> Dataset:
+                     dt: float | None = None, max_gap: int = 5, arm_length: float | None = None,
+                     lockstep: bool = False) -> Dataset:
     path = Path(path)
     if not path.exists():
         raise DataError(f"no bag at {path}")
@@ -114,6 +121,19 @@ def dataset_from_bag(path: str | Path, input_topic: str | None = None, output_to
         raise DataError(f"{path}: too few messages ({len(in_rows)} on {chosen}, {len(out_rows)} on {output_topic})")
     t_in, u_in = _dedupe(in_stamps, in_rows)
     t_out, y_out = _dedupe(out_stamps, out_rows)
+    if arm_length is None or not arm_length > 0:
+        raise DataError(f"{path}: a bag does not say the arm length L; give it (--config ARM or --arm-length)")
+    n_inputs = u_in.shape[1]
+    names = names if names and len(names) == n_inputs else [f"u{k + 1}" for k in range(n_inputs)]
+    meta = {
+        "actuation_mode": "tension" if mode == TENSION else "servo_position",
+        "input_names": names,
+        "output_names": ["x", "y", "z"],
+        "arm_length": arm_length,
+        "source": f"bag {path} ({chosen}, {output_topic})",
+    }
+    if lockstep:
+        return _paired_by_stamp(path, t_in, u_in, t_out, y_out, meta)
     step_ns = int(round(dt * 1e9)) if dt else int(np.median(np.diff(t_out)))
     if step_ns <= 0:
         raise DataError(f"{path}: cannot infer the sample time from {output_topic}")
@@ -143,18 +163,25 @@ def dataset_from_bag(path: str | Path, input_topic: str | None = None, output_to
         first = np.argmax(valid)
         grid, y, last = grid[first:], y[first:], last[first:]
     u = u_in[last]
-    n_inputs = u.shape[1]
-    names = names if names and len(names) == n_inputs else [f"u{k + 1}" for k in range(n_inputs)]
-    if arm_length is None or not arm_length > 0:
-        raise DataError(f"{path}: a bag does not say the arm length L; give it (--config ARM or --arm-length)")
-    meta = {
-        "dt": step_ns / 1e9,
-        "actuation_mode": "tension" if mode == TENSION else "servo_position",
-        "input_names": names,
-        "output_names": ["x", "y", "z"],
-        "arm_length": arm_length,
-        "source": f"bag {path} ({chosen}, {output_topic})",
-        "interpolated_outputs": int(len(missing)),
-    }
+    meta.update(dt=step_ns / 1e9, interpolated_outputs=int(len(missing)))
     return Dataset((grid - grid[0]) / 1e9, u, y, meta)
+
+
+def _paired_by_stamp(path, t_in, u_in, t_out, y_out, meta) -> Dataset:
+    """A lockstep bag: the answer to command k carries its stamp; sample k is (u(k), answer to u(k-1))."""
+    answered = np.isin(t_in, t_out)
+    if not answered.any():
+        raise DataError(f"{path}: no ee_position carries a command's stamp: not a lockstep simulator's bag")
+    first, last = int(np.argmax(answered)), len(answered) - 1 - int(np.argmax(answered[::-1]))
+    unanswered = np.flatnonzero(~answered[first:last + 1])
+    if len(unanswered):
+        raise DataError(f"{path}: command {first + unanswered[0]} of {len(t_in)} has no answer in the lockstep bag")
+    if last - first < 2:
+        raise DataError(f"{path}: too few answered commands ({last - first + 1})")
+    answers = y_out[np.searchsorted(t_out, t_in[first:last + 1])]
+    t, u, y = t_in[first + 1:last + 1], u_in[first + 1:last + 1], answers[:-1]
+    dt = float(np.median(np.diff(t))) / 1e9
+    meta.update(dt=dt, interpolated_outputs=0, lockstep=True)
+    return Dataset(np.arange(len(t)) * dt, u, y, meta)  # one sample per command: on the sample clock
+
 

@@ -117,6 +117,13 @@ def load_npz(path: str | Path) -> Dataset:
         raise DataError(f"{path}: {error}") from None
 
 
+def save_npz(data: Dataset, path: str | Path) -> Path:
+    """Write the dataset file of DESIGN.md (t, u, y, meta JSON); no pickle."""
+    path = Path(path)
+    np.savez(path, t=data.t, u=data.u, y=data.y, meta=np.array(json.dumps(data.meta)))
+    return path
+
+
 def load_dataset(path: str | Path, **bag_options) -> Dataset:
     """A dataset file (.npz) or a rosbag2 bag directory."""
     path = Path(path)

@@ -14,7 +14,7 @@ from rclpy.serialization import serialize_message
 from contarm_bringup.executables import find_executable
 from contarm_bringup.recording import BagRecorder
 from contarm_model.bagdata import dataset_from_bag
-from contarm_model.data import DataError, load_npz
+from contarm_model.data import DataError, load_npz, save_npz
 
 
 def run(package, name, *args, timeout=600):
@@ -80,6 +80,27 @@ def test_bag_alignment_handles_duplicates_and_gaps(tmp_path):
         dataset_from_bag(tmp_path / "ok", output_topic="/nope", arm_length=0.3)
     with pytest.raises(DataError, match="arm length"):
         dataset_from_bag(tmp_path / "ok")
+
+
+def test_lockstep_bag_pairs_each_answer_with_the_next_command(tmp_path):
+    dt = 30_000_000
+    stamps = [2_000_000_000 + k * dt + (k % 3) * 700_000 for k in range(30)]   # a jittery sender
+    commands = [(s, [float(k), 0.0, 1.0]) for k, s in enumerate(stamps)]
+    answers = [(s, (k * 0.001, 0.0, 0.5)) for k, s in enumerate(stamps)]     # the state command k produced
+    _write_bag(tmp_path / "lockstep", commands, answers)
+    data = dataset_from_bag(tmp_path / "lockstep", arm_length=0.3, lockstep=True)
+    assert len(data) == 29 and data.meta["lockstep"]
+    assert np.array_equal(data.u[:, 0], np.arange(1.0, 30.0))              # u(k) ...
+    assert np.allclose(data.y[:, 0], np.arange(29) * 0.001)                 # ... y(k): the answer to u(k-1)
+    assert data.dt == pytest.approx(0.03, abs=1e-3)
+    saved = load_npz(save_npz(data, tmp_path / "lockstep.npz"))
+    assert np.array_equal(saved.u, data.u) and np.array_equal(saved.y, data.y) and saved.meta["lockstep"]
+    _write_bag(tmp_path / "missing", commands, answers[:10] + answers[11:])
+    with pytest.raises(DataError, match="command 10 of 30 has no answer"):
+        dataset_from_bag(tmp_path / "missing", arm_length=0.3, lockstep=True)
+    _write_bag(tmp_path / "real", commands, [(s + 4_000_000, xyz) for s, xyz in answers])
+    with pytest.raises(DataError, match="not a lockstep"):
+        dataset_from_bag(tmp_path / "real", arm_length=0.3, lockstep=True)
 
 
 def test_train_and_evaluate(tmp_path, small_data):

@@ -64,16 +64,17 @@ def step(text: str) -> None:
 
 
 # -- models ------------------------------------------------------------------------------------
-def model_key(config_text: str, samples: int) -> str:
+def model_key(config_text: str, samples: int, train_args=TRAIN_ARGS) -> str:
     from contarm_sim.actuation import Excitation
 
-    recipe = {"config": config_text, "data": DATA_ARGS, "samples": samples, "train": TRAIN_ARGS,
+    recipe = {"config": config_text, "data": DATA_ARGS, "samples": samples, "train": list(train_args),
               "excitation": [Excitation.n_sines, Excitation.f_min, Excitation.f_max, Excitation.amplitude]}
     return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:12]
 
 
-def ensure_models(config_path: Path, name: str, cache: Path, samples: int, quiet: bool) -> Path:
-    key = model_key(config_path.read_text(), samples)
+def ensure_models(config_path: Path, name: str, cache: Path, samples: int, quiet: bool,
+                  train_args=TRAIN_ARGS) -> Path:
+    key = model_key(config_path.read_text(), samples, train_args)
     home = cache / f"{name}-{key}"
     done = home / "ready.json"
     if done.exists():
@@ -91,9 +92,9 @@ def ensure_models(config_path: Path, name: str, cache: Path, samples: int, quiet
         step(f"models: training the {direction} model")
         started = time.monotonic()
         subprocess.run([find_executable("contarm_model", "train"), "--data", str(data), "--direction", direction,
-                        "--out", str(home / direction), *TRAIN_ARGS, *extra], check=True)
+                        "--out", str(home / direction), *train_args, *extra], check=True)
         timings[direction] = round(time.monotonic() - started, 1)
-    done.write_text(json.dumps({"key": key, "train_seconds": timings, "data": DATA_ARGS, "train": TRAIN_ARGS},
+    done.write_text(json.dumps({"key": key, "train_seconds": timings, "data": DATA_ARGS, "train": list(train_args)},
                                indent=2))
     return home
 
@@ -169,15 +170,20 @@ class DemoClient:
         return self.set_params.call_async(self._parameter_request("tip_mass", float(mass)))
 
     def set_load_compensation(self, mode: str) -> None:
-        result = self._wait(self.planner_params.call_async(self._parameter_request("load_compensation", mode)),
-                            10.0, "set load_compensation")
+        self.set_parameter("planner", "load_compensation", mode)
+
+    def set_parameter(self, node: str, name: str, value) -> None:
+        """Set one parameter of another node (a node of this graph, by name)."""
+        from rcl_interfaces.srv import SetParameters
+
+        client = self.set_params if node == "cosserat" else self.planner_params if node == "planner" else \
+            self.node.create_client(SetParameters, f"{node}/set_parameters")
+        result = self._wait(client.call_async(self._parameter_request(name, value)), 10.0, f"set {node} {name}")
         if not result.results[0].successful:
-            raise RuntimeError(f"planner_node refused load_compensation {mode}: {result.results[0].reason}")
+            raise RuntimeError(f"{node} refused {name} = {value}: {result.results[0].reason}")
 
     def set_tip_mass(self, mass: float) -> None:
-        result = self._wait(self.request_tip_mass(mass), 10.0, "set tip_mass")
-        if not result.results[0].successful:
-            raise RuntimeError(f"cosserat_node refused tip_mass {mass}: {result.results[0].reason}")
+        self.set_parameter("cosserat", "tip_mass", float(mass))
 
     def plan_path(self, request, timeout: float = 300.0):
         return self._wait(self.plan.call_async(request), timeout, "plan_path")
@@ -223,6 +229,120 @@ def circle_goal(case: dict, closed_loop=False, compensate_load=False):
     return goal
 
 
+def start_graph(group: ProcessGroup, config_path: Path, models: Path, out: Path, *, cosserat: dict | None = None,
+                cosserat_remaps: dict | None = None, planner: dict | None = None, record: bool = True):
+    """cosserat_node (lockstep), narx_node, planner_node and (with `record`) recorder_node, each a process."""
+    cfg = str(config_path)
+    group.start([find_executable("contarm_sim", "cosserat_node"),
+                 *ros_args({"config": cfg, "lockstep": True, **(cosserat or {})}, cosserat_remaps)], "cosserat")
+    group.start([find_executable("contarm_model", "narx_node"),
+                 *ros_args({"forward_model": str(models / "forward"), "inverse_model": str(models / "inverse"),
+                            "config": cfg})], "narx")
+    group.start([find_executable("contarm_planner", "planner_node"),
+                 *ros_args({"config": cfg, **(planner or PLANNER_PARAMS)})], "planner")
+    if record:
+        return group.start([find_executable("contarm_bringup", "recorder_node"),
+                            *ros_args({"output": str(out / "bag")})], "recorder")
+    return None
+
+
+class Runs:
+    """The tracked runs of one graph: each a track_path goal, its summary kept in `metrics['runs']`."""
+
+    def __init__(self, client: DemoClient, metrics: dict, arm_length: float) -> None:
+        self.client, self.metrics, self.L = client, metrics, arm_length
+        self.snapshots: dict[str, list] = {}
+        metrics.setdefault("runs", {})
+
+    def tracked(self, name: str, goal, feedback=None, require_success: bool = True) -> dict:
+        step(f"run: {name}")
+        t0 = time.monotonic()
+        shots = self.snapshots.setdefault(name, [])
+        failures = []
+        client = self.client
+
+        def on_feedback(msg):  # runs in the executor: never raise, never block
+            try:
+                k = msg.feedback.index
+                if k % 25 == 0 and client.backbone is not None:
+                    shots.append({"index": int(k), "backbone": client.backbone.tolist()})
+                if feedback:
+                    feedback(msg.feedback)
+            except Exception as error:  # noqa: BLE001 (reported after the run)
+                failures.append(repr(error))
+
+        result = client.track_path(goal, on_feedback)
+        if failures:
+            raise RuntimeError(f"{name}: feedback handling failed: {failures[0]}")
+        summary = run_summary(result)
+        summary["wall_s"] = round(time.monotonic() - t0, 2)
+        if require_success and not result.success:
+            raise RuntimeError(f"{name}: {result.message}")
+        self.metrics["runs"][name] = summary
+        step(f"      max error {np.round(summary['max_pct_L'], 3).tolist()} % L, "
+             f"RMSE {np.round(np.array(summary['rmse_m']) * 1000, 3).tolist()} mm")
+        return summary
+
+    def obstacle(self, obstacle: dict) -> dict:
+        """The paper's obstacle case: plan_path around it, then track the plan."""
+        from contarm_interfaces.action import TrackPath
+        from contarm_interfaces.msg import Obstacle, PathSpec
+        from contarm_interfaces.srv import PlanPath
+
+        request = PlanPath.Request()
+        request.spec.type = PathSpec.TYPE_LINE
+        request.spec.start, request.spec.target = _point(obstacle["start"]), _point(obstacle["target"])
+        request.spec.num_points = obstacle["num_points"]
+        request.obstacles = [Obstacle(id="paper", center=_point(obstacle["center"]), diameter=obstacle["diameter"],
+                                      safety_width=obstacle["safety_width"])]
+        step("plan: the paper's obstacle case")
+        planned = self.client.plan_path(request)
+        if not planned.success:
+            raise RuntimeError(f"plan_path: {planned.message}")
+        self.metrics["obstacle_plan"] = {
+            "control_points_mm": [np.round(np.array(_xyz(c)) * 1000, 2).tolist() for c in planned.control_points],
+            "min_clearance_mm": planned.min_clearance * 1000, "path_length_mm": planned.path_length * 1000,
+            "message": planned.message}
+        goal = TrackPath.Goal(path=planned.path, commands=planned.commands, obstacles=request.obstacles)
+        return self.tracked("obstacle", goal)
+
+    def load(self, name: str, circle: dict, compensate: bool, mode: str = "replan", mass: float = LOAD_MASS,
+             requested_at: int | None = None) -> dict:
+        """The circle with `mass` put on the tip after point `requested_at` (default: half way)."""
+        client = self.client
+        detections = []
+        state = {"future": None}
+        requested_at = circle["num_points"] // 2 - 1 if requested_at is None else requested_at
+
+        def feedback(fb):
+            if fb.index >= requested_at and state["future"] is None:
+                state["future"] = client.request_tip_mass(mass)  # never wait in a callback
+            if fb.load_detected and not detections:
+                detections.append(int(fb.index))
+
+        client.set_tip_mass(0.0)
+        client.set_load_compensation(mode)
+        summary = self.tracked(name, circle_goal(circle, compensate_load=compensate), feedback)
+        client.set_tip_mass(0.0)
+        planned_pts, measured_pts = np.array(summary["planned"]), np.array(summary["measured"])
+        error = np.abs(measured_pts - planned_pts)
+        # the sample the mass took effect: the first after the request whose error jumps well above
+        # the run's error before it (the simulator applies the parameter between two commands)
+        norms = np.linalg.norm(measured_pts - planned_pts, axis=1)
+        before = float(np.nanmax(norms[:requested_at + 1]))
+        jumped = [k for k in range(requested_at + 1, len(norms)) if norms[k] > max(0.002, 3 * before)]
+        on_at = jumped[0] if jumped else requested_at + 1
+        summary["load_mass_kg"] = mass
+        summary["load_requested_after_point"] = requested_at
+        summary["load_on_at_point"] = on_at
+        summary["detected_at_point"] = detections[0] if detections else None
+        summary["detected_after_samples"] = (detections[0] - on_at + 1) if detections else None
+        after = error[on_at + 10:]
+        summary["max_pct_L_after_compensation"] = (100 * np.nanmax(after, axis=0) / self.L).tolist() \
+            if len(after) else [float("nan")] * 3
+        return summary
+
+
 def run_demo(args) -> int:
     from contarm_sim.config import ConfigError, load_config, resolve_config_path
 
@@ -242,11 +362,7 @@ def run_demo(args) -> int:
     circle = circle_case(workspace, CIRCLE_RADIUS)
     obstacle = obstacle_case(workspace)
 
-    # the demo's graph on this host only, on its own domain unless one is set: two graphs on one
-    # domain would answer each other's goals
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("ROS_DOMAIN_ID", str(50 + os.getpid() % 50))
-    step(f"ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']} (watch with: export ROS_DOMAIN_ID=... ; ros2 topic list)")
+    use_own_domain()
     group = ProcessGroup(out)
     client = None
     metrics = {"config": config.name, "arm_length_m": L, "models": str(models),
@@ -255,112 +371,20 @@ def run_demo(args) -> int:
                "cases": {"circle": circle, "obstacle": obstacle}, "paper": PAPER, "runs": {}}
     try:
         step("graph: starting cosserat_node, narx_node, planner_node, recorder_node")
-        cfg = str(config_path)
-        group.start([find_executable("contarm_sim", "cosserat_node"),
-                     *ros_args({"config": cfg, "lockstep": True})], "cosserat")
-        group.start([find_executable("contarm_model", "narx_node"),
-                     *ros_args({"forward_model": str(models / "forward"), "inverse_model": str(models / "inverse"),
-                                "config": cfg})], "narx")
-        group.start([find_executable("contarm_planner", "planner_node"),
-                     *ros_args({"config": cfg, **PLANNER_PARAMS})], "planner")
-        recorder = group.start([find_executable("contarm_bringup", "recorder_node"),
-                                *ros_args({"output": str(out / "bag")})], "recorder")
+        recorder = start_graph(group, config_path, models, out)
         client = DemoClient()
         client.wait_ready()
         recorder.wait_for_log("recording", timeout=30.0)
-
-        snapshots: dict[str, list] = {}
-
-        def tracked(name: str, goal, feedback=None) -> dict:
-            step(f"run: {name}")
-            t0 = time.monotonic()
-            shots = snapshots.setdefault(name, [])
-
-            failures = []
-
-            def on_feedback(msg):  # runs in the executor: never raise, never block
-                try:
-                    k = msg.feedback.index
-                    if k % 25 == 0 and client.backbone is not None:
-                        shots.append({"index": int(k), "backbone": client.backbone.tolist()})
-                    if feedback:
-                        feedback(msg.feedback)
-                except Exception as error:  # noqa: BLE001 (reported after the run)
-                    failures.append(repr(error))
-
-            result = client.track_path(goal, on_feedback)
-            if failures:
-                raise RuntimeError(f"{name}: feedback handling failed: {failures[0]}")
-            summary = run_summary(result)
-            summary["wall_s"] = round(time.monotonic() - t0, 2)
-            if not result.success:
-                raise RuntimeError(f"{name}: {result.message}")
-            metrics["runs"][name] = summary
-            step(f"      max error {np.round(summary['max_pct_L'], 3).tolist()} % L, "
-                 f"RMSE {np.round(np.array(summary['rmse_m']) * 1000, 3).tolist()} mm")
-            return summary
-
-        tracked("circle_open_loop", circle_goal(circle))
-        tracked("circle_closed_loop", circle_goal(circle, closed_loop=True))
-
-        from contarm_interfaces.msg import Obstacle, PathSpec
-        from contarm_interfaces.srv import PlanPath
-
-        request = PlanPath.Request()
-        request.spec.type = PathSpec.TYPE_LINE
-        request.spec.start, request.spec.target = _point(obstacle["start"]), _point(obstacle["target"])
-        request.spec.num_points = obstacle["num_points"]
-        request.obstacles = [Obstacle(id="paper", center=_point(obstacle["center"]), diameter=obstacle["diameter"],
-                                      safety_width=obstacle["safety_width"])]
-        step("plan: the paper's obstacle case")
-        planned = client.plan_path(request)
-        if not planned.success:
-            raise RuntimeError(f"plan_path: {planned.message}")
-        metrics["obstacle_plan"] = {"control_points_mm": [np.round(np.array(_xyz(c)) * 1000, 2).tolist()
-                                                          for c in planned.control_points],
-                                    "min_clearance_mm": planned.min_clearance * 1000,
-                                    "path_length_mm": planned.path_length * 1000, "message": planned.message}
-        from contarm_interfaces.action import TrackPath
-
-        goal = TrackPath.Goal(path=planned.path, commands=planned.commands, obstacles=request.obstacles)
-        tracked("obstacle", goal)
-
-        def load_run(name: str, compensate: bool, mode: str = "replan") -> None:
-            detections = []
-            state = {"future": None}
-            requested_at = 49
-
-            def feedback(fb):
-                if fb.index >= requested_at and state["future"] is None:
-                    state["future"] = client.request_tip_mass(LOAD_MASS)  # never wait in a callback
-                if fb.load_detected and not detections:
-                    detections.append(int(fb.index))
-
-            client.set_tip_mass(0.0)
-            client.set_load_compensation(mode)
-            summary = tracked(name, circle_goal(circle, compensate_load=compensate), feedback)
-            client.set_tip_mass(0.0)
-            planned_pts, measured_pts = np.array(summary["planned"]), np.array(summary["measured"])
-            error = np.abs(measured_pts - planned_pts)
-            # the sample the mass took effect: the first after the request whose error jumps well above
-            # the run's error before it (the simulator applies the parameter between two commands)
-            norms = np.linalg.norm(measured_pts - planned_pts, axis=1)
-            before = float(np.nanmax(norms[:requested_at + 1]))
-            jumped = [k for k in range(requested_at + 1, len(norms)) if norms[k] > max(0.002, 3 * before)]
-            on_at = jumped[0] if jumped else requested_at + 1
-            summary["load_requested_after_point"] = requested_at
-            summary["load_on_at_point"] = on_at
-            summary["detected_at_point"] = detections[0] if detections else None
-            summary["detected_after_samples"] = (detections[0] - on_at + 1) if detections else None
-            after = error[on_at + 10:]
-            summary["max_pct_L_after_compensation"] = (100 * np.nanmax(after, axis=0) / L).tolist()
-
-        load_run("load_uncompensated", False)
-        load_run("load_paper_offset", True, "offset")   # the paper's dT, computed once
-        load_run("load_compensated", True, "replan")     # contarm: re-planned around the displacement
+        runs = Runs(client, metrics, L)
+        runs.tracked("circle_open_loop", circle_goal(circle))
+        runs.tracked("circle_closed_loop", circle_goal(circle, closed_loop=True))
+        runs.obstacle(obstacle)
+        runs.load("load_uncompensated", circle, False)
+        runs.load("load_paper_offset", circle, True, "offset")   # the paper's dT, computed once
+        runs.load("load_compensated", circle, True, "replan")     # contarm: re-planned around the displacement
         metrics["events"] = [{"kind": int(e.kind), "severity": int(e.severity), "source": e.source,
                               "message": e.message} for e in client.events]
-        metrics["snapshots"] = snapshots
+        metrics["snapshots"] = runs.snapshots
     except (RuntimeError, TimeoutError, subprocess.CalledProcessError) as error:
         print(f"demo: {error}", file=sys.stderr)
         print(group.logs()[-4000:], file=sys.stderr)
@@ -377,6 +401,14 @@ def run_demo(args) -> int:
     print(summary_table(metrics))
     step(f"wrote {out}/metrics.json, {len(figures)} plots, bag {out / 'bag'} ({metrics['wall_s']} s)")
     return 0
+
+
+def use_own_domain() -> None:
+    """This graph on this host only, on its own domain unless one is set: two graphs on one domain
+    would answer each other's goals."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("ROS_DOMAIN_ID", str(50 + os.getpid() % 50))
+    step(f"ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']} (watch with: export ROS_DOMAIN_ID=... ; ros2 topic list)")
 
 
 def summary_table(metrics: dict) -> str:

@@ -9,7 +9,8 @@ in simulation (the load's effect turns with the pose, a tendon offset does not).
 
 Contact with an unknown rigid obstacle: over the last `window` samples the model
 expects the tip to move by more than `min_expected_motion`, yet it moved by less
-than `moved_fraction` of that: the inputs change, the end effector does not.
+than `moved_fraction` of that: the inputs change, the end effector does not. While
+the last sample alone looks so (`stalled`), a growing error is not taken for a load.
 """
 from __future__ import annotations
 
@@ -114,6 +115,17 @@ class ContactDetector:
         wanted = float(np.linalg.norm(self._expected[-1] - self._expected[0]))
         moved = float(np.linalg.norm(self._measured[-1] - self._measured[0]))
         return wanted > self.min_expected_motion and moved < self.moved_fraction * wanted
+
+    @property
+    def stalled(self) -> bool:
+        """The last sample alone already looks like contact (the tip stood while the model moved it by
+        more than min_expected_motion / window): a growing error now is no load, and must not be
+        compensated as one before the window can tell."""
+        if len(self._measured) < 2:
+            return False
+        wanted = float(np.linalg.norm(self._expected[-1] - self._expected[-2]))
+        moved = float(np.linalg.norm(self._measured[-1] - self._measured[-2]))
+        return wanted > self.min_expected_motion / self.window and moved < self.moved_fraction * wanted
 
 
 def rotate_about_z(vector: np.ndarray, angle: float) -> np.ndarray:

@@ -450,13 +450,27 @@ class PlannerNode(Node):
             measured[k] = self._measure(sent_ns, deadline, pace)
             if goal.closed_loop:
                 corrector.observe(measured[k], plan.points[k])
-            if goal.compensate_load and replan:
+            if goal.compensate_load and contact.update(measured[k], expected[k]):
+                contact_seen = True
+                hold = sent[max(0, k - self.p["contact_window"])]
+                self._send(hold)
+                self._event(ArmEvent.KIND_CONTACT_DETECTED, ArmEvent.SEVERITY_WARN,
+                            f"contact at point {k}: the inputs change but the end effector does not move; "
+                            f"holding the command from {self.p['contact_window']} points before",
+                            values=measured[k])
+                self._publish_feedback(goal_handle, k, n, plan, measured, command, load_seen, True)
+                goal_handle.abort()
+                self._fill_result(result, plan, measured, k + 1)
+                result.message = f"contact detected at point {k}; stopped pushing"
+                return result
+            stalled = goal.compensate_load and contact.stalled  # contact, not a load: no compensation
+            if goal.compensate_load and replan and not stalled:
                 target = plan.points[k] if goal.closed_loop else expected[k]
                 if detector.update(measured[k], target) and k + 1 < n:
                     started = time.monotonic()
                     load_seen = self._replan_for_load(k, measured[k], target, shifter, commands, expected, plan)
                     t0 += time.monotonic() - started  # the arm held while re-planning
-            elif goal.compensate_load:
+            elif goal.compensate_load and not stalled:
                 target = plan.points[k] if goal.closed_loop else plan.predicted[k]
                 expected_sent = plan.predicted[k] + jacobians[k] @ (command - plan.commands[k])
                 outcome = compensator.observe(measured[k], target, expected_sent)
@@ -467,20 +481,6 @@ class PlannerNode(Node):
                     self._event(ArmEvent.KIND_LOAD_REMOVED, ArmEvent.SEVERITY_OK,
                                 f"load removed at point {k}: the tip is back where the model puts the command; "
                                 "tendon offset cleared")
-            if goal.compensate_load:
-                if contact.update(measured[k], expected[k]):
-                    contact_seen = True
-                    hold = sent[max(0, k - self.p["contact_window"])]
-                    self._send(hold)
-                    self._event(ArmEvent.KIND_CONTACT_DETECTED, ArmEvent.SEVERITY_WARN,
-                                f"contact at point {k}: the inputs change but the end effector does not move; "
-                                f"holding the command from {self.p['contact_window']} points before",
-                                values=measured[k])
-                    self._publish_feedback(goal_handle, k, n, plan, measured, command, load_seen, True)
-                    goal_handle.abort()
-                    self._fill_result(result, plan, measured, k + 1)
-                    result.message = f"contact detected at point {k}; stopped pushing"
-                    return result
             self._publish_feedback(goal_handle, k, n, plan, measured, command, load_seen, contact_seen)
             if pace == "clock":
                 delay = deadline - time.monotonic()

@@ -223,6 +223,23 @@ def test_contact_detector_fires_when_inputs_move_the_model_but_not_the_tip():
     assert not any(free.update(np.array([0.002 * k, 0, 0]), np.array([0.002 * k, 0, 0])) for k in range(10))
 
 
+def test_contact_stalls_at_once_but_a_load_does_not():
+    """`stalled` on the first sample the tip stands still (before the window can tell a contact), so
+    the error a contact grows is not compensated as a load; a load's jump is motion, not a stall."""
+    contact = ContactDetector(window=5, min_expected_motion=0.003, moved_fraction=0.2)
+    stalls = []
+    for k in range(8):
+        expected = np.array([0.006 * k, 0, 0])
+        contact.update(expected if k < 4 else np.array([0.018, 0, 0]), expected)
+        stalls.append(contact.stalled)
+    assert stalls == [False] * 4 + [True] * 4
+    load = ContactDetector(window=5, min_expected_motion=0.003, moved_fraction=0.2)
+    for k in range(8):
+        expected = np.array([0.006 * k, 0, 0])
+        load.update(expected + (np.array([0, 0, -0.02]) if k >= 4 else 0), expected)  # drops, then moves on
+        assert not load.stalled
+
+
 # -- tracking ---------------------------------------------------------------------------------
 def test_finite_jacobians_of_a_linear_map():
     A = np.array([[1.0, 2.0], [0.0, -1.0], [3.0, 0.5]])

@@ -15,8 +15,12 @@ produced: a late message is never taken for a newer command's answer), so a run
 is deterministic and goes as fast as the commands come (far faster than real
 time when the sender does not wait). A bad command is rejected
 with a logged reason and an ArmEvent on `events`; a solver failure keeps the
-last good state. `tip_mass`, `tip_force` and `noise_std` can be changed at run
-time (`ros2 param set`).
+last good state. `tip_mass`, `tip_force`, `noise_std` and `obstacle` (a rigid
+sphere the tip sticks to on contact, contarm_sim/contact.py) can be changed at
+run time (`ros2 param set`). With `tension_source:=measured` the rod follows the
+tensions measured on `measured_tensions` (JointState effort) instead of
+`tendon_command`: remapped to roboarm_node's actuator_state against the
+emulator, the hardware graph drives the simulated arm.
 """
 from __future__ import annotations
 
@@ -36,6 +40,7 @@ from contarm_bringup.node_main import run_node
 from contarm_bringup.params import DYNAMIC, ParameterError, declare_validated
 from contarm_sim.actuation import ActuatorLag, ServoModel
 from contarm_sim.config import ConfigError, load_config
+from contarm_sim.contact import SphereObstacle, StickingContact
 from contarm_sim.solver import ConvergenceError, Loads, StaticSolver
 
 
@@ -105,6 +110,14 @@ class CosseratNode(Node):
             "cameras": ("", "publish camera/left|right/image_raw of the tip LED: '' off, 'default' the simulated "
                         "rig of contarm_vision, or a stereo calibration YAML (vision in the loop)", None),
             "lockstep": (False, "advance one sample per accepted command instead of on a timer", None),
+            "tension_source": ("command", "what drives the rod: 'command' (tendon_command) or 'measured' (the effort "
+                               "[N] of sensor_msgs/JointState on measured_tensions, e.g. roboarm_node's "
+                               "actuator_state against the emulator: the hardware path)",
+                               lambda v: v in ("command", "measured") or "must be command or measured"),
+            "obstacle": ([0.0, 0.0, 0.0, 0.0], "rigid sphere the tip sticks to on contact: centre x, y, z and "
+                         "radius [m] in contarm_base; radius 0: none",
+                         lambda v: (len(v) == 4 and all(math.isfinite(x) for x in v) and 0.0 <= v[3] <= 1.0)
+                         or "needs x, y, z, radius with 0 <= radius <= 1 m", DYNAMIC),
             "frame_id": ("contarm_base", "frame of the published positions", lambda v: bool(v) or "empty"),
         })
         try:
@@ -125,7 +138,8 @@ class CosseratNode(Node):
         self.tip_mass = p["tip_mass"]
         self.tip_force = np.array(p["tip_force"], float)
         self.rng = np.random.default_rng(p["seed"])
-        self.solution = self.solver.solve(self._loads(self.lag.state))
+        self.contact = self._contact_for(p["obstacle"])
+        self.solution = self._solve(self._loads(self.lag.state))
         self.add_on_set_parameters_callback(self._on_parameters)
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -133,7 +147,10 @@ class CosseratNode(Node):
         self.state_pub = self.create_publisher(JointState, "actuator_state", reliable)
         self.backbone_pub = self.create_publisher(Path, "backbone", reliable)
         self.event_pub = self.create_publisher(ArmEvent, "events", reliable)
-        self.create_subscription(TendonCommand, "tendon_command", self._on_command, reliable)
+        if p["tension_source"] == "measured":
+            self.create_subscription(JointState, "measured_tensions", self._on_measured, reliable)
+        else:
+            self.create_subscription(TendonCommand, "tendon_command", self._on_command, reliable)
         self.rig = None
         if p["cameras"]:
             try:
@@ -158,6 +175,14 @@ class CosseratNode(Node):
             f"at {p['rate']:g} Hz" + (" (lockstep: one sample per command)" if self.lockstep else "")
             + f", lag {tc:g} s")
 
+    def _contact_for(self, obstacle) -> StickingContact | None:
+        if obstacle[3] <= 0:
+            return None
+        return StickingContact(self.solver, SphereObstacle(tuple(float(v) for v in obstacle[:3]), float(obstacle[3])))
+
+    def _solve(self, loads: Loads):
+        return self.contact.solve(loads) if self.contact is not None else self.solver.solve(loads)
+
     def _loads(self, tensions) -> Loads:
         return Loads(np.asarray(tensions, float), self.tip_force.copy(), np.zeros(3), self.tip_mass, self.gravity)
 
@@ -172,6 +197,13 @@ class CosseratNode(Node):
                 if not (isinstance(param.value, float) and 0.0 <= param.value <= 0.1):
                     return SetParametersResult(successful=False, reason="noise_std must be within [0, 0.1] m")
                 updates["noise_std"] = param.value
+            elif param.name == "obstacle":
+                value = list(param.value) if param.value is not None else []
+                if len(value) != 4 or not all(isinstance(v, float) and math.isfinite(v) for v in value) \
+                        or not 0.0 <= value[3] <= 1.0:
+                    return SetParametersResult(successful=False,
+                                               reason="obstacle needs x, y, z, radius [m] with 0 <= radius <= 1")
+                updates["contact"] = self._contact_for(value)
             elif param.name == "tip_force":
                 value = list(param.value) if param.value is not None else []
                 if len(value) != 3 or not all(isinstance(v, float) and math.isfinite(v) for v in value):
@@ -201,11 +233,32 @@ class CosseratNode(Node):
             stamp = msg.header.stamp
             self._tick(stamp if (stamp.sec or stamp.nanosec) else None)
 
+    def _on_measured(self, msg: JointState) -> None:
+        """Measured tendon tensions (JointState effort [N], by name) drive the rod."""
+        try:
+            if len(msg.effort) != len(msg.name) or sorted(msg.name) != sorted(self.names):
+                raise CommandError(f"needs effort for each of {self.names}, got names {list(msg.name)} and "
+                                   f"{len(msg.effort)} efforts")
+            order = {name: k for k, name in enumerate(msg.name)}
+            tensions = np.array([msg.effort[order[name]] for name in self.names], float)
+            if not np.all(np.isfinite(tensions)):
+                raise CommandError(f"efforts not finite: {tensions.tolist()}")
+            # a measured tension may sit a little outside the command limits (load-cell noise, slack)
+            act = self.config.actuation
+            self.commanded = np.clip(tensions, 0.0, act.tension_max)
+        except CommandError as error:
+            self.get_logger().warning(f"rejected measured_tensions: {error}")
+            self._event(ArmEvent.KIND_COMMAND_REFUSED, ArmEvent.SEVERITY_WARN, f"rejected measured_tensions: {error}")
+            return
+        if self.lockstep:
+            stamp = msg.header.stamp
+            self._tick(stamp if (stamp.sec or stamp.nanosec) else None)
+
     def _tick(self, stamp=None) -> None:
         previous = self.lag.state.copy()
         applied = self.lag.step(self.commanded, self.dt)
         try:
-            self.solution = self.solver.solve(self._loads(applied))
+            self.solution = self._solve(self._loads(applied))
         except (ConvergenceError, ValueError) as error:
             self.lag.state = previous  # keep the last good state
             self.get_logger().error(f"solver failed, keeping the last shape: {error}")

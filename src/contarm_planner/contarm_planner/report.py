@@ -1,0 +1,825 @@
+"""`make report`: the paper's results reproduced end to end through the ROS 2 graph, beside its numbers.
+
+    report [--steps data,models,...] [--out runs/report-<timestamp>] [--fast] [--config roboarm]
+
+Steps (each can run alone; one that needs another's result runs that one first;
+a failed step is reported and the rest still run):
+
+  data         the paper's protocol through the graph: excitation_node -> cosserat_node (lockstep),
+               recorded by recorder_node; the bag is the dataset (checked against `datagen`)
+  models       forward (model selection grid) and inverse NARX models from that bag (Table II, Fig. 14/15)
+  disturbance  the forward model under 11 % random input disturbance (Table V)
+  scalability  one, two and three sections, same protocol and recipe (Table VI)
+  tracking     planner_node: a circle open and closed loop (Table III, Fig. 16), the obstacle case (Fig. 17)
+  load         a 10 g tip mass mid-circle: uncompensated, the paper's dT, re-planned (Fig. 21); contact
+               with a rigid obstacle put on the circle (cosserat_node `obstacle`, a sticking contact)
+  vision       the circle with ee_position from stereo_node on the simulator's camera images, the
+               rig calibrated from rendered checkerboards first
+  hardware     the circle through roboarm_node against `emulate` on a pty, the simulated rod driven
+               by the load cells' tensions (cosserat_node tension_source:=measured)
+
+Writes runs/report-<timestamp>/: report.md and report.html (one table per paper table: ours, the
+paper's, the ratio), figures/*.png, metrics.json (every number), logs/ and the bags. --fast runs
+small data and small models (the test of this command); its numbers mean nothing.
+"""
+from __future__ import annotations
+
+import html
+import json
+import math
+import os
+import platform
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from contarm_bringup.cli import OneLineParser
+from contarm_bringup.executables import find_executable
+from contarm_bringup.graph import ProcessGroup, ros_args
+from contarm_planner import demo
+from contarm_planner.cases import PAPER, circle_case, obstacle_case
+
+STEPS = ("data", "models", "disturbance", "scalability", "tracking", "load", "vision", "hardware")
+SEED = 1
+# the paper's numbers (paper-notes.md), [x, y, z] unless said
+PAPER_TABLES = {
+    "fk_max_pct_L": [0.67, 0.30, 0.88],
+    "fk_rmse_mm": [1.48, 1.54, 2.30],
+    "fk_mae_mm": [5.4, 4.1, 3.0],          # as printed (above the RMSE: one of the two is mislabelled)
+    "ik_max_N": {"s2_t1": 0.012, "s2_t2": 0.018, "s2_t3": 0.004},   # RoboArm tendons 2, 4, 6
+    "circle_max_pct_L": PAPER["circle_max_pct_L"],
+    "circle_mae_pct_L": PAPER["circle_mae_pct_L"],
+    "disturbance_max_pct_L": [3.55, 2.19, 1.69],
+    "mae_1section_pct_L": [0.33, 0.15, 0.28],
+    "mae_3section_pct_L": [2.50, 2.40, 1.78],
+    "load_max_pct_L": PAPER["load_max_pct_L"],
+    "roboarm_circle_max_pct_L": [8.3, 7.1, 1.5],
+    "roboarm_fd_max_pct_L": [3.72, 3.55, 3.04],
+    "obstacle_control_point_mm": PAPER["obstacle_control_point_mm"],
+}
+AXES = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class Profile:
+    samples: int
+    forward: list
+    grid: list
+    inverse: list
+    scalability_samples: int
+    circle_points: int
+    obstacle_points: int
+    demo_samples: int
+    demo_train: tuple = tuple(demo.TRAIN_ARGS)
+
+
+FULL = Profile(
+    samples=6000,
+    forward=["--na", "2", "--nb", "0", "--per-output", "--max-fail", "25", "--weight-decay", "1e-3"],
+    grid=["hidden=20,40"],
+    # past tensions as regressors (paper Sec. 3.1, T(k) = f'(X.., T(k-1..k-na))); ReLU for the
+    # least-tension distribution's kinks (a tendon at the pretension)
+    inverse=["--na", "2", "--nb", "3", "--hidden", "20", "--activation", "relu", "--per-output", "--max-fail", "25",
+             "--weight-decay", "1e-5"],
+    scalability_samples=6000, circle_points=100, obstacle_points=100, demo_samples=6000)
+FAST = Profile(
+    samples=400, forward=["--na", "2", "--nb", "0", "--max-fail", "4", "--epochs", "40"], grid=["hidden=4,6"],
+    inverse=["--na", "2", "--nb", "1", "--hidden", "4", "--max-fail", "4", "--epochs", "40"],
+    scalability_samples=400, circle_points=50, obstacle_points=30, demo_samples=3000,
+    demo_train=("--na", "2", "--nb", "0", "--hidden", "8", "--max-fail", "6", "--epochs", "60"))
+
+
+class StepFailed(RuntimeError):
+    pass
+
+
+def say(text: str) -> None:
+    print(f"[report {time.strftime('%H:%M:%S')}] {text}", flush=True)
+
+
+def finite(values) -> bool:
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in np.ravel(values))
+
+
+@dataclass
+class Table:
+    title: str
+    columns: list
+    rows: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+
+    def add(self, *cells) -> None:
+        self.rows.append(list(cells))
+
+    def to_json(self) -> dict:
+        return {"title": self.title, "columns": self.columns, "rows": self.rows, "notes": self.notes}
+
+
+def fmt(value, digits=3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (list, tuple)):
+        return " / ".join(fmt(v, digits) for v in value)
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return str(value)
+    return f"{value:.{digits}f}" if abs(value) >= 10 ** -digits or value == 0 else f"{value:.2e}"
+
+
+def ratio(ours, paper):
+    """ours / paper per axis (None where the paper has no number)."""
+    if paper is None:
+        return None
+    return [float(o) / float(p) if p else None for o, p in zip(ours, paper)]
+
+
+class Report:
+    def __init__(self, out: Path, profile: Profile, config: str, fast: bool, quiet: bool,
+                 models: Path = Path("runs/models")) -> None:
+        from contarm_sim.config import load_config, resolve_config_path
+
+        self.out, self.profile, self.fast, self.quiet, self.model_cache = out, profile, fast, quiet, models
+        self.config_path = resolve_config_path(config)
+        self.config = load_config(self.config_path)
+        self.L = self.config.length
+        self.figures_dir = out / "figures"
+        self.logs_dir = out / "logs"
+        for d in (self.figures_dir, self.logs_dir):
+            d.mkdir(parents=True, exist_ok=True)
+        self.metrics: dict = {"config": self.config.name, "arm_length_m": self.L, "fast": fast, "seed": SEED,
+                              "machine": machine(), "steps": {}, "tables": {}, "paper": PAPER_TABLES}
+        self.commands: list[dict] = []
+        self.tables: dict[str, Table] = {}
+        self.figures: list[tuple[str, str]] = []   # (caption, path relative to out)
+        self.results: dict = {}
+        self.current = ""
+
+    # -- plumbing ---------------------------------------------------------------------------------
+    def run(self, package: str, executable: str, *args: str, capture: bool = False) -> str:
+        """Run one command line tool of the project; its stdout is returned (capture) or logged."""
+        command = [find_executable(package, executable), *map(str, args)]
+        shown = f"{executable} " + " ".join(shlex.quote(str(a)) for a in args)
+        self.commands.append({"step": self.current, "command": shown})
+        log = self.logs_dir / f"{self.current}.log"
+        with log.open("a") as handle:
+            handle.write(f"$ {shown}\n")
+            handle.flush()
+            started = time.monotonic()
+            result = subprocess.run(command, stdout=subprocess.PIPE if capture else handle,
+                                    stderr=subprocess.DEVNULL if self.quiet else None, text=True)
+            handle.write(f"(exit {result.returncode}, {time.monotonic() - started:.1f} s)\n")
+        if result.returncode != 0:
+            raise StepFailed(f"`{shown}` exited with {result.returncode} (log: {log})")
+        return result.stdout if capture else ""
+
+    def figure(self, caption: str, path: Path) -> None:
+        self.figures.append((caption, str(path.relative_to(self.out))))
+
+    def table(self, key: str, table: Table) -> Table:
+        self.tables[key] = table
+        return table
+
+    def need(self, name: str):
+        if name not in self.results:
+            self.step(name)
+        if self.results.get(name) is None:
+            raise StepFailed(f"needs the {name} step, which failed")
+        return self.results[name]
+
+    def step(self, name: str) -> None:
+        if name in self.metrics["steps"]:
+            return
+        outer = self.current
+        self.current = name
+        say(f"step {name}: started")
+        started = time.monotonic()
+        entry = {"status": "running"}
+        self.metrics["steps"][name] = entry
+        try:
+            self.results[name] = getattr(self, f"step_{name}")()
+            entry["status"] = "ok"
+        except Exception as error:  # noqa: BLE001 (any failure of one step is reported; the rest still run)
+            self.results[name] = None
+            entry["status"] = "failed"
+            entry["error"] = str(error)
+            (self.logs_dir / f"{name}.traceback").write_text(traceback.format_exc())
+            say(f"step {name}: FAILED: {error}")
+        entry["wall_s"] = round(time.monotonic() - started, 1)
+        say(f"step {name}: {entry['status']} in {entry['wall_s']} s")
+        self.current = outer
+
+    def train(self, data, direction: str, out: Path, recipe: list, grid: list | None = None, config=None) -> dict:
+        args = ["--data", data, "--direction", direction, "--out", out, *recipe, "--seed", "0"]
+        if grid:
+            args += ["--grid", *grid]
+        if config:
+            args += ["--config", config]
+        if self.quiet:
+            args.append("--quiet")
+        started = time.monotonic()
+        self.run("contarm_model", "train", *args)
+        meta = json.loads((Path(out) / "model.json").read_text())
+        return {"dir": str(out), "seconds": round(time.monotonic() - started, 1), "meta": meta}
+
+    def evaluate(self, model: Path, data, *extra, plots: Path | None = None, config=None) -> dict:
+        args = ["--model", model, "--data", data, "--json", *extra]
+        if plots:
+            args += ["--plots", plots]
+        if config:
+            args += ["--config", config]
+        return json.loads(self.run("contarm_model", "evaluate", *args, capture=True))
+
+    # -- 1. data through the graph ------------------------------------------------------------------
+    def step_data(self) -> dict:
+        bag = self.out / "data_bag"
+        n = self.profile.samples
+        group = ProcessGroup(self.logs_dir / "data_graph")
+        cfg = str(self.config_path)
+        try:
+            sim = group.start([find_executable("contarm_sim", "cosserat_node"),
+                               *ros_args({"config": cfg, "lockstep": True, "rate": 1.0 / 0.03})], "cosserat")
+            sim.wait_for_log("simulating", 30)
+            recorder = group.start([find_executable("contarm_bringup", "recorder_node"),
+                                    *ros_args({"output": str(bag), "topics": ["/tendon_command", "/ee_position",
+                                                                               "/actuator_state"],
+                                                         "discovery_period": 0.2})], "recorder")
+            recorder.wait_for_log("recording", 30)
+            self.commands.append({"step": "data", "command": f"cosserat_node lockstep:=true; recorder_node; "
+                                  f"excitation_node samples:={n} seed:={SEED}"})
+            excitation = group.start([find_executable("contarm_model", "excitation_node"),
+                                      *ros_args({"config": cfg, "samples": n, "seed": SEED, "start_delay": 1.0,
+                                                 "min_subscribers": 2})],
+                                     "excitation")
+            say(f"data: {n} samples at 0.03 s through the graph (about {n * 0.03 + 3:.0f} s)")
+            t0 = time.monotonic()
+            deadline = t0 + n * 0.03 * 3 + 60
+            while excitation.running:
+                if time.monotonic() > deadline:
+                    raise StepFailed("excitation_node did not finish")
+                time.sleep(2.0)
+                if not self.quiet:
+                    elapsed = time.monotonic() - t0
+                    print(f"\r  data: {min(n, int(max(0.0, elapsed - 2.0) / 0.03))} / {n} samples sent "
+                          f"({elapsed:.0f} s)", end="", flush=True)
+            if not self.quiet:
+                print()
+            if excitation.returncode != 0:
+                raise StepFailed(f"excitation_node exited with {excitation.returncode}")
+            time.sleep(1.0)  # the last answers reach the recorder
+            recorder.send_signal(signal.SIGINT)
+            recorder.wait(30)
+        finally:
+            group.stop_all()
+        from contarm_model.data import load_dataset, save_npz
+
+        # lockstep answers carry their command's stamp: paired by stamp, y(k) the state before u(k) acts
+        data = load_dataset(str(bag), arm_length=self.L, lockstep=True)
+        dataset = save_npz(data, self.out / "data_from_bag.npz")
+        # the same protocol through `datagen` (no graph): the bag must hold the same arm
+        reference = self.out / "datagen_reference.npz"
+        self.run("contarm_sim", "datagen", "--config", cfg, "--samples", n, "--seed", SEED, "--out", reference,
+                 *(["--quiet"] if self.quiet else []))
+        ref = load_dataset(str(reference))
+        # the dataset's first command is datagen's sample `first` (the bag's first command has no earlier
+        # answer, and one sent before the recorder subscribed would be missing): compare from there
+        first = int(np.argmin(np.linalg.norm(ref.u - data.u[0], axis=1)))
+        m = min(len(ref) - first, len(data))
+        difference = float(np.max(np.abs(ref.y[first:first + m] - data.y[:m]))) if m > 0 else float("nan")
+        info = {"bag": str(bag), "dataset": str(dataset), "samples": len(data),
+                "dt": data.dt, "first_command": first, "max_difference_to_datagen_m": difference}
+        table = self.table("data", Table("Identification data (paper Sec. 2): through the graph",
+                                         ["quantity", "ours", "paper"]))
+        table.add("commands sent", n, 6000)
+        table.add("samples from the bag (90 % train incl. validation / 10 % test)", len(data), 6000)
+        table.add("sample time [s]", data.dt, 0.03)
+        table.add("largest difference of the recorded positions to `datagen` [mm]", difference * 1000, None)
+        self.metrics["data"] = info
+        return info
+
+    def dataset(self) -> str:
+        return self.need("data")["dataset"]
+
+    # -- 2. models -------------------------------------------------------------------------------------
+    def step_models(self) -> dict:
+        data, cfg = self.dataset(), str(self.config_path)
+        home = self.out / "models"
+        forward = self.train(data, "forward", home / "forward", self.profile.forward, self.profile.grid, cfg)
+        grid_md = home / "forward" / "grid.md"
+        fk = self.evaluate(home / "forward", data, plots=self.figures_dir / "forward", config=cfg)
+        inverse = self.train(data, "inverse", home / "inverse", self.profile.inverse, config=cfg)
+        ik = self.evaluate(home / "inverse", data, "--forward", home / "forward", plots=self.figures_dir / "inverse",
+                           config=cfg)
+        for path in sorted((self.figures_dir / "forward").glob("*.png")):
+            self.figure(f"Forward model (Fig. 14/15): {path.stem}", path)
+        for path in sorted((self.figures_dir / "inverse").glob("*.png")):
+            self.figure(f"Inverse model: {path.stem}", path)
+        free, one = fk["free_run"], fk["one_step"]
+        ours_max = [free[a]["max_pct_L"] for a in AXES]
+        ours_rmse = [free[a]["rmse"] * 1000 for a in AXES]
+        ours_mae = [free[a]["mae"] * 1000 for a in AXES]
+        t = self.table("fk", Table("Table II: forward kinematics on the test block (free run), x / y / z",
+                                   ["metric", "ours", "paper", "ours / paper"]))
+        t.add("max error [% L]", ours_max, PAPER_TABLES["fk_max_pct_L"], ratio(ours_max, PAPER_TABLES["fk_max_pct_L"]))
+        t.add("RMSE [mm]", ours_rmse, PAPER_TABLES["fk_rmse_mm"], ratio(ours_rmse, PAPER_TABLES["fk_rmse_mm"]))
+        t.add("MAE [mm] (paper as printed)", ours_mae, PAPER_TABLES["fk_mae_mm"],
+              ratio(ours_mae, PAPER_TABLES["fk_mae_mm"]))
+        t.add("one-step max error [% L]", [one[a]["max_pct_L"] for a in AXES], None, None)
+        spec = forward["meta"]["spec"]
+        t.notes.append(f"chosen by validation from the grid {self.profile.grid} on {' '.join(self.profile.forward)}; "
+                       f"{spec}; trained in {forward['seconds']} s (wall, incl. the grid)")
+        if grid_md.exists():
+            self.metrics["model_selection_markdown"] = grid_md.read_text()
+        names = list(ik["one_step"].keys())
+        t2 = self.table("ik", Table("Inverse model: max tension error on the test block [N]",
+                                    ["tendon", "one step", "free run", "paper", "one step / paper"]))
+        for name in names:
+            paper = PAPER_TABLES["ik_max_N"].get(name)
+            one_max, free_max = ik["one_step"][name]["max"], ik["free_run"][name]["max"]
+            t2.add(name, one_max, free_max, paper, one_max / paper if paper else None)
+        check = ik.get("forward_check", {})
+        if check:
+            t2.notes.append("forward model's position for the inverse model's tensions (free run), max error "
+                            + fmt([check[a]["max"] * 1000 for a in AXES if a in check]) + " mm")
+        t2.notes.append("paper: tendons 2, 4, 6 of RoboArm (section 2 here); one step = series-parallel, past "
+                        "tensions measured. Six tensions for a 3-D position are not unique, so the free run drifts "
+                        "along the redundant direction; the IK service refines through the forward model instead.")
+        info = {"forward": str(home / "forward"), "inverse": str(home / "inverse"), "fk": fk, "ik": ik,
+                "train_seconds": {"forward": forward["seconds"], "inverse": inverse["seconds"]}}
+        self.metrics["models"] = info
+        return info
+
+    # -- 3. disturbance ------------------------------------------------------------------------------------
+    def step_disturbance(self) -> dict:
+        models = self.need("models")
+        metrics = self.evaluate(Path(models["forward"]), self.dataset(), "--input-disturbance", "0.11",
+                                "--disturbance-seed", str(SEED), plots=self.figures_dir / "disturbance",
+                                config=str(self.config_path))
+        for path in sorted((self.figures_dir / "disturbance").glob("*.png")):
+            self.figure(f"Forward model with 11 % input disturbance: {path.stem}", path)
+        ours = [metrics["free_run"][a]["max_pct_L"] for a in AXES]
+        t = self.table("disturbance", Table("Table V: forward model with 11 % random input disturbance, x / y / z",
+                                            ["metric", "ours", "paper", "ours / paper"]))
+        t.add("free-run max error [% L]", ours, PAPER_TABLES["disturbance_max_pct_L"],
+              ratio(ours, PAPER_TABLES["disturbance_max_pct_L"]))
+        t.add("free-run RMSE [mm]", [metrics["free_run"][a]["rmse"] * 1000 for a in AXES], None, None)
+        t.notes.append("uniform noise of +-11 % of each tendon's amplitude on the model's inputs (test block); "
+                       "the positions are the arm's for the undisturbed inputs")
+        self.metrics["disturbance"] = metrics
+        return metrics
+
+    # -- 4. scalability --------------------------------------------------------------------------------------
+    def step_scalability(self) -> dict:
+        out = {}
+        t = self.table("scalability", Table("Table VI: one, two and three sections (free-run MAE on the test "
+                                            "block, x / y / z)", ["arm", "MAE [% L]", "max [% L]", "paper MAE [% L]",
+                                                                   "MAE ours / paper"]))
+        for name, paper in (("roboarm_1section", PAPER_TABLES["mae_1section_pct_L"]), ("roboarm", None),
+                            ("roboarm_3section", PAPER_TABLES["mae_3section_pct_L"])):
+            data = self.out / "scalability" / f"{name}.npz"
+            data.parent.mkdir(exist_ok=True)
+            self.run("contarm_sim", "datagen", "--config", name, "--samples", self.profile.scalability_samples,
+                     "--seed", SEED, "--out", data, *(["--quiet"] if self.quiet else []))
+            model = self.train(data, "forward", self.out / "scalability" / f"{name}-forward",
+                               [*self.profile.forward, "--hidden", "40" if not self.fast else "6"])
+            metrics = self.evaluate(Path(model["dir"]), data)
+            mae = [metrics["free_run"][a]["mae_pct_L"] for a in AXES]
+            mx = [metrics["free_run"][a]["max_pct_L"] for a in AXES]
+            t.add(name, mae, mx, paper, ratio(mae, paper))
+            out[name] = {"free_run": metrics["free_run"], "train_seconds": model["seconds"]}
+        t.notes.append("datagen, same excitation and seed, same recipe (hidden 40); the paper's two-section MAE is "
+                       "Table II's")
+        self.metrics["scalability"] = out
+        return out
+
+    # -- 5./6. tracking graphs -------------------------------------------------------------------------------
+    def tracking_models(self) -> Path:
+        """The planner's models: demo's recipe (identified at amplitude 0.5, cached under runs/models)."""
+        if "tracking_models" not in self.results:
+            self.commands.append({"step": self.current, "command": "datagen " + " ".join(demo.DATA_ARGS) +
+                                  "; train " + " ".join(self.profile.demo_train) + " (forward and inverse)"})
+            self.results["tracking_models"] = demo.ensure_models(
+                self.config_path, self.config.name, self.model_cache, self.profile.demo_samples, self.quiet,
+                list(self.profile.demo_train))
+        return self.results["tracking_models"]
+
+    def cases(self, models: Path) -> dict:
+        meta = json.loads((models / "forward" / "model.json").read_text())
+        workspace = np.asarray(meta["workspace_points"], float).reshape(-1, 3)
+        circle = circle_case(workspace, demo.CIRCLE_RADIUS)
+        circle["num_points"] = self.profile.circle_points
+        obstacle = obstacle_case(workspace)
+        obstacle["num_points"] = self.profile.obstacle_points
+        return {"circle": circle, "obstacle": obstacle}
+
+    def graph_session(self, name: str, body, *, cosserat=None, cosserat_remaps=None, planner=None, extra=None):
+        """Start the tracking graph (plus `extra(group)` nodes), run body(runs, cases), stop it all."""
+        models = self.tracking_models()
+        cases = self.cases(models)
+        group = ProcessGroup(self.logs_dir / f"{name}_graph")
+        client = None
+        sub = {"cases": cases, "runs": {}}
+        try:
+            if extra:
+                extra(group)
+            demo.start_graph(group, self.config_path, models, self.out / name, cosserat=cosserat,
+                             cosserat_remaps=cosserat_remaps, planner=planner, record=False)
+            client = demo.DemoClient()
+            client.wait_ready()
+            runs = demo.Runs(client, sub, self.L)
+            body(runs, cases)
+            sub["snapshots"] = runs.snapshots
+            sub["events"] = [{"kind": int(e.kind), "source": e.source, "message": e.message} for e in client.events]
+        except (RuntimeError, TimeoutError) as error:
+            (self.logs_dir / f"{name}_graph.log").write_text(group.logs())
+            raise StepFailed(f"{error}") from None
+        finally:
+            if client is not None:
+                client.close()
+            group.stop_all()
+        from contarm_planner.plots import demo_plots
+
+        for path in demo_plots(sub, self.figures_dir):
+            self.figure(f"{name}: {path.stem}", path)
+        return sub
+
+    def step_tracking(self) -> dict:
+        def body(runs, cases):
+            runs.tracked("circle_open_loop", demo.circle_goal(cases["circle"]))
+            runs.tracked("circle_closed_loop", demo.circle_goal(cases["circle"], closed_loop=True))
+            runs.obstacle(cases["obstacle"])
+
+        sub = self.graph_session("tracking", body)
+        open_, closed = sub["runs"]["circle_open_loop"], sub["runs"]["circle_closed_loop"]
+        t = self.table("circle", Table(f"Table III: circle r = {demo.CIRCLE_RADIUS * 1000:.0f} mm, "
+                                       f"{self.profile.circle_points} points, x / y / z [% L]",
+                                       ["run", "max error", "MAE", "paper max (open loop)", "paper MAE",
+                                        "max ours / paper"]))
+        for label, run in (("open loop", open_), ("closed loop", closed)):
+            t.add(label, run["max_pct_L"], run["mae_pct_L"], PAPER_TABLES["circle_max_pct_L"],
+                  PAPER_TABLES["circle_mae_pct_L"], ratio(run["max_pct_L"], PAPER_TABLES["circle_max_pct_L"]))
+        t.notes.append("the paper's circle (r = 300 mm) lies beyond this 590 mm arm's reach on its shell; "
+                       "centre and height from the model's training positions")
+        ob = sub["runs"]["obstacle"]
+        plan = sub["obstacle_plan"]
+        t3 = self.table("obstacle", Table("Fig. 17: the obstacle case (paper x-y, lifted onto the arm's shell)",
+                                          ["quantity", "ours", "paper"]))
+        t3.add("control point [mm]", plan["control_points_mm"][0] if plan["control_points_mm"] else None,
+               PAPER_TABLES["obstacle_control_point_mm"])
+        t3.add("least clearance to the safety zone [mm]", plan["min_clearance_mm"], None)
+        t3.add("tracking max error [% L]", ob["max_pct_L"], None)
+        t3.add("tracking RMSE [mm]", [v * 1000 for v in ob["rmse_m"]], None)
+        self.metrics["tracking"] = strip_points(sub)
+        return sub
+
+    def step_load(self) -> dict:
+        def body(runs, cases):
+            circle = cases["circle"]
+            runs.load("load_uncompensated", circle, False)
+            runs.load("load_paper_offset", circle, True, "offset")
+            runs.load("load_compensated", circle, True, "replan")
+            runs.metrics["contact"] = self.contact_run(runs, circle)
+
+        sub = self.graph_session("load", body)
+        t = self.table("load", Table("Fig. 21: 10 g carried from mid-circle, max error from 10 points after it is "
+                                     "put on, x / y / z [% L]",
+                                     ["run", "max error", "detected after [samples]", "paper", "ours / paper"]))
+        for label, key in (("uncompensated", "load_uncompensated"), ("paper's dT (computed once)",
+                                                                     "load_paper_offset"),
+                           ("contarm: re-planned", "load_compensated")):
+            run = sub["runs"][key]
+            paper = PAPER_TABLES["load_max_pct_L"] if key != "load_uncompensated" else None
+            t.add(label, run["max_pct_L_after_compensation"], run["detected_after_samples"], paper,
+                  ratio(run["max_pct_L_after_compensation"], paper))
+        contact = sub["contact"]
+        t2 = self.table("contact", Table("Contact with a rigid obstacle (sphere on the circle, sticking contact)",
+                                         ["quantity", "ours", "paper"]))
+        t2.add("tip first held by the obstacle at point", contact["onset_point"], None)
+        t2.add("contact detected at point", contact["detected_point"], None)
+        t2.add("samples from contact to detection", contact["samples_to_detection"], None)
+        t2.add("tip motion after detection [mm]", contact["motion_after_detection_mm"], None)
+        t2.notes.append("the paper detects contact (inputs change, dX ~ 0) but gives no figure")
+        self.metrics["load"] = strip_points(sub)
+        return sub
+
+    def contact_run(self, runs, circle) -> dict:
+        """The circle with a rigid sphere on it: the tip sticks, the planner must see it and stop pushing."""
+        from contarm_planner.geometry import circle as circle_points
+
+        points = circle_points(circle["center"], circle["radius"], (0.0, 0.0, 1.0), circle["num_points"])
+        k0 = circle["num_points"] // 2
+        spacing = float(np.linalg.norm(points[1] - points[0]))
+        radius = max(0.02, 2.5 * spacing)  # the tip passes it in several samples (the detector's window is 5)
+        # the sphere's centre sits on the path a radius past point k0: the tip meets it near k0
+        tangent = points[k0 + 1] - points[k0]
+        centre = points[k0] + radius * 1.2 * tangent / np.linalg.norm(tangent)
+        runs.client.set_parameter("cosserat", "obstacle", [*map(float, centre), radius])
+        runs.client.set_load_compensation("replan")
+        try:
+            summary = runs.tracked("contact", demo.circle_goal(circle, compensate_load=True), require_success=False)
+        finally:
+            runs.client.set_parameter("cosserat", "obstacle", [0.0, 0.0, 0.0, 0.0])
+        measured = np.array(summary["measured"])
+        depth = np.linalg.norm(measured - centre, axis=1) - radius
+        held = [k for k in range(len(depth)) if np.isfinite(depth[k]) and depth[k] < 1e-4]
+        detected = re.search(r"contact detected at point (\d+)", summary["message"])
+        onset = held[0] if held else None
+        k_det = int(detected.group(1)) if detected else None
+        rows = [k for k in range(len(measured)) if np.all(np.isfinite(measured[k]))]
+        last = rows[-1] if rows else None
+        motion = (float(np.linalg.norm(measured[last] - measured[k_det])) * 1000
+                  if k_det is not None and last is not None else None)
+        return {"sphere_center_m": centre.tolist(), "sphere_radius_m": radius, "onset_point": onset,
+                "detected_point": k_det, "message": summary["message"],
+                "samples_to_detection": (k_det - onset + 1) if onset is not None and k_det is not None else None,
+                "motion_after_detection_mm": motion}
+
+    # -- 7. vision in the loop --------------------------------------------------------------------------------
+    def step_vision(self) -> dict:
+        vision = self.out / "vision"
+        boards, leds = vision / "boards", vision / "leds"
+        calibration = vision / "stereo.yaml"
+        self.run("contarm_vision", "render", "boards", "--count", "12" if self.fast else "20", "--seed", SEED,
+                 "--out", boards)
+        self.run("contarm_vision", "calibrate", "stereo", "--images", boards, "--out", calibration)
+        self.run("contarm_vision", "render", "leds", "--calibration-leds", "--seed", SEED, "--out", leds)
+        self.run("contarm_vision", "calibrate", "base", "--calibration", calibration, "--images", leds,
+                 "--out", calibration)
+        truth: dict = {}   # stamp -> the simulator's true tip
+        seen: dict = {}    # stereo position -> its stamp (the same as the image's and the truth's)
+
+        def extra(group):
+            group.start([find_executable("contarm_vision", "stereo_node"),
+                         *ros_args({"calibration": str(calibration)})], "stereo")
+
+        def body(runs, cases):
+            from geometry_msgs.msg import PointStamped
+            from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+            deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+            stamp = lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)  # noqa: E731
+            runs.client.node.create_subscription(
+                PointStamped, "ee_position_truth",
+                lambda m: truth.__setitem__(stamp(m), [m.point.x, m.point.y, m.point.z]), deep)
+            runs.client.node.create_subscription(
+                PointStamped, "ee_position", lambda m: seen.__setitem__((m.point.x, m.point.y, m.point.z), stamp(m)),
+                deep)
+            runs.tracked("vision_circle_open_loop", demo.circle_goal(cases["circle"]))
+
+        sub = self.graph_session("vision", body, cosserat={"cameras": "default"},
+                                 cosserat_remaps={"ee_position": "ee_position_truth"}, extra=extra)
+        run = sub["runs"]["vision_circle_open_loop"]
+        planned, measured = np.array(run["planned"]), np.array(run["measured"])
+        # each point's true tip: the simulator's sample with the stamp of the stereo position the planner took
+        true_points = np.array([truth.get(seen.get(tuple(m)), [np.nan] * 3) for m in measured])
+        t = self.table("vision", Table("Vision in the loop: the circle with ee_position from stereo_node, "
+                                       "x / y / z", ["quantity", "ours", "paper (RoboArm circle max)"]))
+        t.add("max error seen by the cameras [% L]", run["max_pct_L"], PAPER_TABLES["roboarm_circle_max_pct_L"])
+        out = {"run": run, "calibration": str(calibration), "points_with_truth":
+               int(np.sum(np.all(np.isfinite(true_points), axis=1)))}
+        if out["points_with_truth"] == 0:
+            raise StepFailed("no stereo position could be matched to the simulator's truth by stamp")
+        true_error = 100 * np.nanmax(np.abs(true_points - planned), axis=0) / self.L
+        vision_error = np.sqrt(np.nanmean((measured - true_points) ** 2, axis=0)) * 1000
+        t.add("max error of the true tip [% L]", true_error.tolist(), None)
+        t.add("stereo minus true tip, RMS [mm]", vision_error.tolist(), None)
+        t.add("points matched to the truth", out["points_with_truth"], None)
+        out.update(true_max_pct_L=true_error.tolist(), vision_rms_mm=vision_error.tolist())
+        t.notes.append("rig calibrated from 20 rendered checkerboard pairs and registered to the base on "
+                       "calibration LEDs (calibrate stereo / base); images mono8 rendered by cosserat_node")
+        self.metrics["vision"] = out
+        return out
+
+    # -- 8. hardware path ----------------------------------------------------------------------------------------
+    def step_hardware(self) -> dict:
+        port = {}
+
+        def extra(group):
+            emulator = group.start([find_executable("contarm_hw", "emulate"), "--config", str(self.config_path)],
+                                   "emulate")
+            port["path"] = emulator.wait_for_log(r"(/dev/\S+)", 30).group(1)
+            group.start([find_executable("contarm_hw", "roboarm_node"),
+                         *ros_args({"port": port["path"], "config": str(self.config_path), "rate": 100.0})],
+                        "roboarm").wait_for_log("driving", 30)
+
+        def body(runs, cases):
+            runs.tracked("hardware_circle_open_loop", demo.circle_goal(cases["circle"]))
+
+        planner = {**demo.PLANNER_PARAMS, "pace": "clock"}
+        sub = self.graph_session(
+            "hardware", body, extra=extra, planner=planner,
+            cosserat={"tension_source": "measured", "time_constant": 0.0},
+            cosserat_remaps={"measured_tensions": "actuator_state", "actuator_state": "sim/actuator_state"})
+        run = sub["runs"]["hardware_circle_open_loop"]
+        t = self.table("hardware", Table("Hardware path: the circle through roboarm_node and the emulator, "
+                                         "x / y / z [% L]", ["quantity", "ours (emulator)",
+                                                             "paper (RoboArm, the real arm)"]))
+        t.add("max error", run["max_pct_L"], PAPER_TABLES["roboarm_circle_max_pct_L"])
+        t.add("MAE", run["mae_pct_L"], None)
+        t.notes.append("planner_node (clock pace, 30 ms) -> tendon_command -> roboarm_node (tension loop on the load "
+                       "cells, 100 Hz, 1 Mbaud) -> Dynamixel packets on a pty -> emulate (servos, tendon springs) -> "
+                       "load-cell tensions -> actuator_state -> cosserat_node (tension_source measured) -> ee_position")
+        self.metrics["hardware"] = {"run": run}
+        return run
+
+    # -- writing ------------------------------------------------------------------------------------------------
+    def goals(self) -> Table:
+        t = Table("Goals of the report", ["goal", "rows", "met"])
+        checks = []
+
+        def half(key, row_label, ours, paper):
+            if ours is not None and paper is not None and finite(ours):
+                checks.append((f"at most half the paper's: {key}", row_label,
+                               all(o <= 0.5 * p for o, p in zip(ours, paper))))
+
+        m = self.metrics
+        if "models" in m:
+            free = m["models"]["fk"]["free_run"]
+            half("FK max error", "Table II", [free[a]["max_pct_L"] for a in AXES], PAPER_TABLES["fk_max_pct_L"])
+            half("FK RMSE", "Table II", [free[a]["rmse"] * 1000 for a in AXES], PAPER_TABLES["fk_rmse_mm"])
+            ik = m["models"]["ik"]["one_step"]
+            half("IK max tension error (one step)", "inverse",
+                 [ik[n]["max"] for n in PAPER_TABLES["ik_max_N"] if n in ik],
+                 [v for n, v in PAPER_TABLES["ik_max_N"].items() if n in ik])
+        if "disturbance" in m:
+            half("FK with 11 % disturbance", "Table V", [m["disturbance"]["free_run"][a]["max_pct_L"] for a in AXES],
+                 PAPER_TABLES["disturbance_max_pct_L"])
+        if "scalability" in m:
+            for name, key in (("roboarm_1section", "mae_1section_pct_L"), ("roboarm_3section", "mae_3section_pct_L")):
+                if name in m["scalability"]:
+                    half(f"MAE {name}", "Table VI", [m["scalability"][name]["free_run"][a]["mae_pct_L"] for a in AXES],
+                         PAPER_TABLES[key])
+        if "tracking" in m:
+            runs = m["tracking"]["runs"]
+            half("circle open loop", "Table III", runs["circle_open_loop"]["max_pct_L"],
+                 PAPER_TABLES["circle_max_pct_L"])
+            closed = runs["circle_closed_loop"]["max_pct_L"]
+            checks.append(("closed loop at most a quarter of the paper's open loop", "Table III",
+                           all(o <= 0.25 * p for o, p in zip(closed, PAPER_TABLES["circle_max_pct_L"]))))
+        if "load" in m:
+            half("10 g after compensation (re-planned)", "Fig. 21",
+                 m["load"]["runs"]["load_compensated"]["max_pct_L_after_compensation"], PAPER_TABLES["load_max_pct_L"])
+        for goal, rows, met in checks:
+            t.add(goal, rows, bool(met))
+        return t
+
+    def write(self, wall: float) -> None:
+        self.metrics["wall_s"] = round(wall, 1)
+        self.metrics["commands"] = self.commands
+        goals = self.goals()
+        self.tables["goals"] = goals
+        self.metrics["tables"] = {k: v.to_json() for k, v in self.tables.items()}
+        self.metrics["figures"] = [{"caption": c, "path": p} for c, p in self.figures]
+        (self.out / "metrics.json").write_text(json.dumps(self.metrics, indent=1, default=float))
+        fast = ", FAST variant (small data and models: the numbers mean nothing)" if self.fast else ""
+        lines = ["# contarm report: the paper's results through the ROS 2 graph", "",
+                 f"{datetime.now():%Y-%m-%d %H:%M}, arm `{self.config.name}` (L = {self.L * 1000:.0f} mm), "
+                 f"seed {SEED}{fast}; "
+                 f"whole report {wall / 60:.1f} min.", "",
+                 "Paper: Parvaresh & Moosavian, Robotica 2021 (simulation rows unless marked RoboArm). "
+                 "Ratios are ours / paper's: below 1 is better.", "", "## Steps", "",
+                 "| step | status | wall time [s] | note |", "|---|---|---|---|"]
+        for name in STEPS:
+            entry = self.metrics["steps"].get(name)
+            if entry:
+                lines.append(f"| {name} | {entry['status']} | {entry['wall_s']} | {entry.get('error', '')} |")
+        for key, table in self.tables.items():
+            lines += ["", f"## {table.title}", "", "| " + " | ".join(table.columns) + " |",
+                      "|" + "---|" * len(table.columns)]
+            for row in table.rows:
+                lines.append("| " + " | ".join(fmt(c) for c in row) + " |")
+            for note in table.notes:
+                lines += ["", f"*{note}*"]
+            if key == "fk" and self.metrics.get("model_selection_markdown"):
+                lines += ["", "Model selection (forward, by validation free-run RMSE):", "",
+                          self.metrics["model_selection_markdown"].strip()]
+        lines += ["", "## Figures", ""]
+        for caption, path in self.figures:
+            lines += [f"![{caption}]({path})", "", f"*{caption}*", ""]
+        lines += ["## Commands", "", "```"]
+        lines += [f"[{c['step']}] {c['command']}" for c in self.commands]
+        lines += ["```", "", "## Machine", "", "```", json.dumps(self.metrics["machine"], indent=1), "```", ""]
+        text = "\n".join(lines)
+        (self.out / "report.md").write_text(text)
+        (self.out / "report.html").write_text(markdown_to_html(text, "contarm report"))
+
+
+def strip_points(sub: dict) -> dict:
+    return {k: v for k, v in sub.items() if k != "snapshots"}
+
+
+def machine() -> dict:
+    import torch
+
+    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__,
+            "torch": torch.__version__, "ros_distro": os.environ.get("ROS_DISTRO", "")}
+
+
+def markdown_to_html(text: str, title: str) -> str:
+    """The subset of Markdown this report writes: headings, tables, images, emphasis, code blocks."""
+    out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
+           "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse}"
+           "td,th{border:1px solid #bbb;padding:3px 8px}img{max-width:100%}</style></head><body>"]
+    lines = text.split("\n")
+    k = 0
+    while k < len(lines):
+        line = lines[k]
+        if line.startswith("```"):
+            block = []
+            k += 1
+            while k < len(lines) and not lines[k].startswith("```"):
+                block.append(html.escape(lines[k]))
+                k += 1
+            out.append("<pre>" + "\n".join(block) + "</pre>")
+        elif line.startswith("|"):
+            rows = []
+            while k < len(lines) and lines[k].startswith("|"):
+                cells = [c.strip() for c in lines[k].strip().strip("|").split("|")]
+                if not all(re.fullmatch(r"-+", c) for c in cells):
+                    rows.append(cells)
+                k += 1
+            k -= 1
+            out.append("<table>" + "".join(
+                "<tr>" + "".join(f"<{'th' if i == 0 else 'td'}>{inline(c)}</{'th' if i == 0 else 'td'}>"
+                                 for c in row) + "</tr>" for i, row in enumerate(rows)) + "</table>")
+        elif line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            out.append(f"<h{level}>{inline(line[level:].strip())}</h{level}>")
+        elif m := re.fullmatch(r"!\[(.*)\]\((.*)\)", line):
+            out.append(f"<p><img src='{html.escape(m.group(2))}' alt='{html.escape(m.group(1))}'></p>")
+        elif line.strip():
+            out.append(f"<p>{inline(line)}</p>")
+        k += 1
+    out.append("</body></html>")
+    return "\n".join(out)
+
+
+def inline(text: str) -> str:
+    text = html.escape(text)
+    text = re.sub(r"`([^`]+)`", r"<code>\1</code>", text)
+    return re.sub(r"\*([^*]+)\*", r"<em>\1</em>", text)
+
+
+def parse_args(argv):
+    p = OneLineParser(prog="report", description=__doc__.split("\n")[0])
+    p.add_argument("--steps", default="all", help=f"comma-separated steps of {', '.join(STEPS)} (default all)")
+    p.add_argument("--out", type=Path, help="report directory (default runs/report-<timestamp>)")
+    p.add_argument("--config", default="roboarm", help="arm YAML file, or a shipped name")
+    p.add_argument("--models", type=Path, default=Path("runs/models"),
+                   help="cache of the planner's models (shared with `demo`)")
+    p.add_argument("--fast", action="store_true", help="small data and models (the test of this command)")
+    p.add_argument("--quiet", action="store_true", help="no progress from the tools it runs")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    steps = list(STEPS) if args.steps in ("all", "") else [s.strip() for s in args.steps.split(",") if s.strip()]
+    unknown = [s for s in steps if s not in STEPS]
+    if unknown:
+        print(f"report: unknown step(s) {', '.join(unknown)}; steps are {', '.join(STEPS)}", file=sys.stderr)
+        return 2
+    out = args.out or Path("runs") / f"report-{datetime.now():%Y%m%d-%H%M%S}"
+    if out.exists() and any(out.iterdir()):
+        print(f"report: {out} exists and is not empty", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    from contarm_sim.config import ConfigError
+
+    try:
+        report = Report(out, FAST if args.fast else FULL, args.config, args.fast, args.quiet, args.models)
+    except ConfigError as error:
+        print(f"report: {error}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    demo.use_own_domain()
+    started = time.monotonic()
+    say(f"steps {', '.join(steps)} -> {out}")
+    try:
+        for name in steps:
+            report.step(name)
+    except KeyboardInterrupt:
+        say("interrupted; writing what was done")
+        report.write(time.monotonic() - started)
+        return 130
+    report.write(time.monotonic() - started)
+    failed = [n for n, e in report.metrics["steps"].items() if e["status"] != "ok"]
+    say(f"wrote {out}/report.md, report.html, metrics.json, {len(report.figures)} figures "
+        f"({(time.monotonic() - started) / 60:.1f} min)" + (f"; FAILED: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
