@@ -131,3 +131,54 @@ def test_bad_config_stops_with_one_line(processes, tmp_path):
     node = processes.start_node("contarm_sim", "cosserat_node", params={"config": str(tmp_path / "none.yaml")})
     assert node.wait() == 2
     assert "no arm configuration file" in node.log() and "Traceback" not in node.log()
+
+
+def _set(probe, client, name, values):
+    value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=list(values))
+    return probe.call(client, SetParameters.Request(parameters=[Parameter(name=name, value=value)])).results[0]
+
+
+def test_a_rigid_obstacle_holds_the_tip_where_it_met_it(sim, probe):
+    node, commands, topics = sim
+    start = [0.05] * 6
+    bent = [0.45, 0.05, 0.05, 0.45, 0.05, 0.05]
+    commands.publish(TendonCommand(values=start))
+    settle_on(probe, topics["ee"], expected_tip(start), "the straight arm")
+    free_start, free_bent = expected_tip(start), expected_tip(bent)
+    # a ball half way along the swing, its centre on the chord
+    centre = 0.5 * (free_start + free_bent)
+    client = probe.node.create_client(SetParameters, "/cosserat/set_parameters")
+    probe.wait_for_service(client)
+    assert _set(probe, client, "obstacle", [*centre, 0.01]).successful
+    for k in range(1, 21):  # swing there in 20 steps: the tip meets the ball on the way
+        commands.publish(TendonCommand(values=list(np.array(start) + k / 20 * (np.array(bent) - start))))
+        probe.spin_for(0.05)
+    probe.spin_for(0.3)
+    tip = xyz(topics["ee"][-1])
+    assert abs(np.linalg.norm(tip - centre) - 0.01) < 1e-4   # held on the surface
+    assert np.linalg.norm(tip - free_bent) > 0.01             # not where the free arm goes
+    assert not _set(probe, client, "obstacle", [0.0, 0.0, 0.5]).successful
+    assert _set(probe, client, "obstacle", [0.0, 0.0, 0.0, 0.0]).successful  # removed: the free shape again
+    settle_on(probe, topics["ee"], free_bent, "the free arm once the obstacle is gone", tol=1e-5)
+
+
+def test_measured_tensions_drive_the_rod(processes, probe):
+    processes.start_node("contarm_sim", "cosserat_node", label="cosserat",
+                         params={"config": "roboarm", "tension_source": "measured", "time_constant": 0.0,
+                                 "lockstep": True},
+                         remaps={"actuator_state": "sim/actuator_state"}).wait_for_log("simulating roboarm")
+    ee = probe.collector(PointStamped, "ee_position", reliable(100))
+    measured = probe.node.create_publisher(JointState, "measured_tensions", reliable(10))
+    probe.wait_for_subscribers(measured)
+    names = CONFIG.tendon_names
+    tensions = [0.05, 0.8, 0.05, 0.05, 0.05, 0.3]
+    order = [5, 4, 3, 2, 1, 0]  # by name, in any order
+    msg = JointState(name=[names[i] for i in order], effort=[tensions[i] for i in order])
+    msg.header.stamp = probe.node.get_clock().now().to_msg()
+    measured.publish(msg)
+    probe.spin_until(lambda: ee, 10, "the answer to the measured tensions")
+    assert np.linalg.norm(xyz(ee[-1]) - expected_tip(tensions)) < 1e-6
+    assert (ee[-1].header.stamp.sec, ee[-1].header.stamp.nanosec) == (msg.header.stamp.sec, msg.header.stamp.nanosec)
+    measured.publish(JointState(name=names[:5], effort=[1.0] * 5))  # refused: a tendon missing
+    probe.spin_for(0.5)
+    assert len(ee) == 1

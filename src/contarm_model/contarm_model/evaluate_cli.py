@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     p.add_argument("--config", help="arm config (gives L for a bag)")
     p.add_argument("--arm-length", type=float, help="arm length L [m] for a bag")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the bag is a lockstep simulator's: pair each answer with its command by stamp")
     return p
 
 
@@ -51,7 +53,8 @@ def main(argv=None) -> int:
             from contarm_sim.config import load_config
 
             length = load_config(args.config).length
-        data = load_dataset(args.data, arm_length=length or meta["arm_length"]) if Path(args.data).is_dir() \
+        data = load_dataset(args.data, arm_length=length or meta["arm_length"],
+                            lockstep=args.lockstep) if Path(args.data).is_dir() \
             else load_dataset(args.data)
         check_compatible(meta, n_inputs=data.n_inputs if meta["direction"] == "forward" else data.n_outputs,
                          n_outputs=data.n_outputs if meta["direction"] == "forward" else data.n_inputs,

@@ -64,6 +64,8 @@ def save_model(model: NarxModel, directory: str | Path, *, direction: str, actua
         "weights_sha256": _sha256(weights),
         "parameters": model.n_parameters,
     }
+    if model.output_bounds is not None:
+        meta["output_bounds"] = {"low": model.output_bounds[0].tolist(), "high": model.output_bounds[1].tolist()}
     if extra:
         meta.update(extra)
     (directory / "model.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -112,7 +114,13 @@ def load_model(directory: str | Path, *, direction: str | None = None) -> tuple[
     if any(t.dtype != torch.float64 or not torch.all(torch.isfinite(t)) for t in tensors.values()):
         raise ModelError(f"{weights}: tensors must be finite float64")
     net.load_state_dict(tensors)
-    return NarxModel(spec, u_norm, y_norm, f_norm, net=net), meta
+    model = NarxModel(spec, u_norm, y_norm, f_norm, net=net)
+    if "output_bounds" in meta:  # models saved before bounds existed run unbounded
+        try:
+            model.set_output_bounds(meta["output_bounds"]["low"], meta["output_bounds"]["high"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise ModelError(f"{meta_path}: bad output_bounds: {error}") from None
+    return model, meta
 
 
 def check_compatible(meta: dict, *, n_inputs: int, n_outputs: int, actuation_mode: str | None = None,

@@ -137,10 +137,17 @@ class NarxNet(nn.Module):
 class NarxModel:
     """A NARX network with its normalisation: predicts in physical units."""
 
+    # a fed-back output saturates this fraction of its training range beyond it (see output_bounds)
+    BOUND_MARGIN = 0.1
+
     def __init__(self, spec: NarxSpec, u_norm: Normaliser, y_norm: Normaliser, f_norm: Normaliser,
-                 net: NarxNet | None = None, seed: int = 0) -> None:
+                 net: NarxNet | None = None, seed: int = 0, output_bounds=None) -> None:
         self.spec = spec
         self.u_norm, self.y_norm, self.f_norm = u_norm, y_norm, f_norm
+        self.output_bounds = None
+        self._yn_bounds = None
+        if output_bounds is not None:
+            self.set_output_bounds(*output_bounds)
         if net is None:
             torch.manual_seed(seed)
             net = NarxNet(spec)
@@ -154,7 +161,20 @@ class NarxModel:
         u_norm, y_norm = Normaliser.fit(u_train), Normaliser.fit(y_train)
         ks = np.arange(spec.max_lag, len(u_train))
         f_norm = Normaliser.fit(raw_regressors(spec, u_norm.apply(u_train), y_norm.apply(y_train), ks))
-        return cls(spec, u_norm, y_norm, f_norm, seed=seed)
+        low, high = np.min(y_train, axis=0), np.max(y_train, axis=0)
+        margin = cls.BOUND_MARGIN * (high - low)
+        return cls(spec, u_norm, y_norm, f_norm, seed=seed, output_bounds=(low - margin, high + margin))
+
+    def set_output_bounds(self, low, high) -> None:
+        """Free-run outputs saturate at [low, high] (physical units; the training range plus a margin):
+        a model with output feedback never feeds itself values it was not trained on, which is how a
+        NARX free run diverges (an inverse model's ReLU network ran off to 1e14 N without it)."""
+        low, high = np.asarray(low, float), np.asarray(high, float)
+        if low.shape != (self.spec.n_outputs,) or high.shape != low.shape or not np.all(high > low):
+            raise ValueError(f"output bounds need {self.spec.n_outputs} values each with high > low")
+        self.output_bounds = (low, high)
+        self._yn_bounds = (torch.as_tensor(self.y_norm.apply(low), dtype=DTYPE),
+                           torch.as_tensor(self.y_norm.apply(high), dtype=DTYPE))
 
     @property
     def n_parameters(self) -> int:
@@ -221,7 +241,10 @@ class NarxModel:
                     window_y = torch.einsum("ij,bjc->bic", Dy, window_y)
                 parts.append(window_y.reshape(B, -1))
             feats = (torch.cat(parts, dim=1) - self._f_mean) / self._f_std
-            outputs.append(self.net(feats))
+            out = self.net(feats)
+            if self._yn_bounds is not None:
+                out = torch.clamp(out, self._yn_bounds[0], self._yn_bounds[1])
+            outputs.append(out)
         return self._physical(torch.stack(outputs, dim=1), physical, batched)
 
     def _physical(self, yn: torch.Tensor, physical: bool, batched: bool) -> torch.Tensor:

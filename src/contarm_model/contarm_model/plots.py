@@ -54,7 +54,11 @@ def prediction_figures(t: np.ndarray, measured: np.ndarray, estimated: np.ndarra
 
     fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 2.8), squeeze=False)
     for k in range(n):
-        axes[0, k].hist(error[:, k], bins=40, color="tab:green", alpha=0.8)
+        spread = np.ptp(error[:, k]) if len(error) else 0.0
+        # an error constant to rounding (a block where nothing moves) gets one bin: 40 would be narrower
+        # than the floats can tell apart
+        bins = 40 if spread > 1e-9 * max(1.0, float(np.max(np.abs(error[:, k])))) else 1
+        axes[0, k].hist(error[:, k], bins=bins, color="tab:green", alpha=0.8)
         axes[0, k].set_xlabel(f"e_{names[k]} [{unit}]")
         axes[0, k].set_title(f"mean {error[:, k].mean():.3f}, std {error[:, k].std():.3f}", fontsize=8)
     axes[0, 0].set_ylabel("samples")

@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 from contarm_bringup.cli import OneLineParser
 
-from contarm_model.data import DataError, contiguous_split, load_dataset
+from contarm_model.data import DataError, contiguous_split, load_dataset, with_input_disturbance
 from contarm_model.identify import (
     TrainOptions,
     direction_data,
@@ -59,12 +59,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weight-decay", type=float, default=0.0, help="LM ridge term lambda |w|^2 (regularisation)")
     p.add_argument("--closed-loop", type=int, default=0, metavar="N",
                    help="closed-loop (parallel) fine-tuning iterations after open-loop training")
+    p.add_argument("--input-disturbance", type=float, default=0.0,
+                   help="train on inputs with uniform random disturbance of this fraction of each input's "
+                        "amplitude (the paper's disturbance experiment: 0.11)")
+    p.add_argument("--disturbance-seed", type=int, default=0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--time-limit", type=float, help="seconds of training per model")
     p.add_argument("--test-fraction", type=float, default=0.1)
     p.add_argument("--validation-fraction", type=float, default=0.15)
     p.add_argument("--config", help="arm config (gives L for a bag)")
     p.add_argument("--arm-length", type=float, help="arm length L [m] for a bag")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the bag is a lockstep simulator's: pair each answer with its command by stamp")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default: one core)")
     p.add_argument("--quiet", action="store_true")
     return p
@@ -88,8 +94,11 @@ def main(argv=None) -> int:
         out = Path(args.out)
         if out.exists() and any(out.iterdir()):
             raise ValueError(f"--out {out} exists and is not empty; refusing to overwrite a model")
-        data = load_dataset(args.data, arm_length=arm_length_option(args)) if Path(args.data).is_dir() \
+        data = load_dataset(args.data, arm_length=arm_length_option(args),
+                            lockstep=args.lockstep) if Path(args.data).is_dir() \
             else load_dataset(args.data)
+        if args.input_disturbance:
+            data = with_input_disturbance(data, args.input_disturbance, args.disturbance_seed)
         split = contiguous_split(len(data), args.test_fraction, args.validation_fraction)
         grid = parse_grid(args.grid) if args.grid else None
     except (DataError, ValueError, SpecError) as error:

@@ -294,3 +294,37 @@ def test_inverse_kinematics_batch_near_and_sequence_forms():
     lagging = np.linalg.norm(ik.sequence_after(settled.commands) - sequence_targets, axis=1)
     assert np.sum(dynamic.errors) < 0.5 * np.sum(lagging)  # the free run follows the path much closer
     assert dynamic.errors[-1] < 1e-4
+
+
+def test_free_run_saturates_at_the_training_range_and_the_bounds_round_trip(tmp_path):
+    """A model with feedback that would run away (output = 3 x its last output) stays within its
+    training range plus the margin; one-step predictions are not bounded."""
+    data = toy_dataset(600)
+    spec = NarxSpec(n_inputs=1, n_outputs=1, na=1, nb=1, hidden=(1,), activation="relu")
+    model = NarxModel.for_data(spec, data.u, data.y)
+    low, high = model.output_bounds
+    span = data.y.max() - data.y.min()
+    assert low[0] == pytest.approx(data.y.min() - 0.1 * span) and high[0] == pytest.approx(data.y.max() + 0.1 * span)
+    with torch.no_grad():
+        layers = [m for m in model.net.body if isinstance(m, torch.nn.Linear)]
+        for layer in layers:
+            layer.weight.zero_()
+            layer.bias.zero_()
+        # hidden = relu(w * y_feature), output = 3 * hidden: the normalised output triples each step
+        first, last = layers
+        first.weight[0, 1] = float(model.f_norm.std[1])   # undo the feature scaling of y(k-1)
+        first.bias[0] = float(model.f_norm.mean[1])
+        last.weight[0, 0] = 3.0
+    start = np.array([[high[0] - 0.2 * span]])
+    free = model.free_run(data.u[:50], start)
+    assert np.all(free <= high[0] + 1e-9) and free[-1] == pytest.approx(high[0])
+    model.output_bounds, model._yn_bounds = None, None
+    assert model.free_run(data.u[:50], start)[-1] > 10 * high[0]   # unbounded, it runs off
+    model.set_output_bounds(low, high)
+    directory = save_model(model, tmp_path / "bounded", direction="forward", actuation_mode="tension",
+                           arm_length=0.5, input_names=["u1"], output_names=["y1"], dt=0.03, data_hash="x")
+    loaded, meta = load_model(directory)
+    assert meta["output_bounds"] == {"low": low.tolist(), "high": high.tolist()}
+    assert np.allclose(loaded.free_run(data.u[:50], start), free)
+    with pytest.raises(ValueError):
+        model.set_output_bounds(high, low)

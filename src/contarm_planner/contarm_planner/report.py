@@ -67,6 +67,10 @@ PAPER_TABLES = {
     "obstacle_control_point_mm": PAPER["obstacle_control_point_mm"],
 }
 AXES = ("x", "y", "z")
+# cosserat_node on the hardware path: the rod follows roboarm_node's measured tensions, one shape per
+# actuator_state (100 Hz; the servo lag is the emulator's), its own actuator_state out of the way
+HARDWARE_SIM = {"tension_source": "measured", "time_constant": 0.0, "lockstep": True}
+HARDWARE_SIM_REMAPS = {"measured_tensions": "actuator_state", "actuator_state": "sim/actuator_state"}
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,9 @@ class Profile:
     obstacle_points: int
     demo_samples: int
     demo_train: tuple = tuple(demo.TRAIN_ARGS)
+    hardware_samples: int = 6000
+    disturbance: tuple = ("--na", "6", "--nb", "0", "--hidden", "20", "--per-output", "--max-fail", "25",
+                          "--weight-decay", "1e-3")
 
 
 FULL = Profile(
@@ -88,14 +95,15 @@ FULL = Profile(
     grid=["hidden=20,40"],
     # past tensions as regressors (paper Sec. 3.1, T(k) = f'(X.., T(k-1..k-na))); ReLU for the
     # least-tension distribution's kinks (a tendon at the pretension)
-    inverse=["--na", "2", "--nb", "3", "--hidden", "20", "--activation", "relu", "--per-output", "--max-fail", "25",
-             "--weight-decay", "1e-5"],
+    inverse=["--na", "2", "--nb", "3", "--hidden", "30", "--activation", "relu", "--per-output", "--restarts", "2",
+             "--max-fail", "25", "--weight-decay", "1e-5"],
     scalability_samples=6000, circle_points=100, obstacle_points=100, demo_samples=6000)
 FAST = Profile(
     samples=400, forward=["--na", "2", "--nb", "0", "--max-fail", "4", "--epochs", "40"], grid=["hidden=4,6"],
     inverse=["--na", "2", "--nb", "1", "--hidden", "4", "--max-fail", "4", "--epochs", "40"],
     scalability_samples=400, circle_points=50, obstacle_points=30, demo_samples=3000,
-    demo_train=("--na", "2", "--nb", "0", "--hidden", "8", "--max-fail", "6", "--epochs", "60"))
+    demo_train=("--na", "2", "--nb", "0", "--hidden", "8", "--max-fail", "6", "--epochs", "60"),
+    hardware_samples=400, disturbance=("--na", "3", "--nb", "0", "--hidden", "4", "--max-fail", "4", "--epochs", "40"))
 
 
 class StepFailed(RuntimeError):
@@ -184,6 +192,12 @@ class Report:
             raise StepFailed(f"`{shown}` exited with {result.returncode} (log: {log})")
         return result.stdout if capture else ""
 
+    def record_graph(self, group: ProcessGroup) -> None:
+        """The command line of every node a graph step started (for the report's Commands)."""
+        for process in group.processes:
+            shown = " ".join([Path(process.command[0]).name, *map(shlex.quote, process.command[1:])])
+            self.commands.append({"step": self.current, "command": shown})
+
     def figure(self, caption: str, path: Path) -> None:
         self.figures.append((caption, str(path.relative_to(self.out))))
 
@@ -256,8 +270,6 @@ class Report:
                                                                                "/actuator_state"],
                                                          "discovery_period": 0.2})], "recorder")
             recorder.wait_for_log("recording", 30)
-            self.commands.append({"step": "data", "command": f"cosserat_node lockstep:=true; recorder_node; "
-                                  f"excitation_node samples:={n} seed:={SEED}"})
             excitation = group.start([find_executable("contarm_model", "excitation_node"),
                                       *ros_args({"config": cfg, "samples": n, "seed": SEED, "start_delay": 1.0,
                                                  "min_subscribers": 2})],
@@ -281,6 +293,7 @@ class Report:
             recorder.send_signal(signal.SIGINT)
             recorder.wait(30)
         finally:
+            self.record_graph(group)
             group.stop_all()
         from contarm_model.data import load_dataset, save_npz
 
@@ -363,21 +376,30 @@ class Report:
     # -- 3. disturbance ------------------------------------------------------------------------------------
     def step_disturbance(self) -> dict:
         models = self.need("models")
-        metrics = self.evaluate(Path(models["forward"]), self.dataset(), "--input-disturbance", "0.11",
-                                "--disturbance-seed", str(SEED), plots=self.figures_dir / "disturbance",
-                                config=str(self.config_path))
+        data, cfg = self.dataset(), str(self.config_path)
+        disturbed = ["--input-disturbance", "0.11", "--disturbance-seed", str(SEED)]
+        metrics = self.evaluate(Path(models["forward"]), data, *disturbed, plots=self.figures_dir / "disturbance",
+                                config=cfg)
         for path in sorted((self.figures_dir / "disturbance").glob("*.png")):
             self.figure(f"Forward model with 11 % input disturbance: {path.stem}", path)
-        ours = [metrics["free_run"][a]["max_pct_L"] for a in AXES]
-        t = self.table("disturbance", Table("Table V: forward model with 11 % random input disturbance, x / y / z",
-                                            ["metric", "ours", "paper", "ours / paper"]))
-        t.add("free-run max error [% L]", ours, PAPER_TABLES["disturbance_max_pct_L"],
-              ratio(ours, PAPER_TABLES["disturbance_max_pct_L"]))
-        t.add("free-run RMSE [mm]", [metrics["free_run"][a]["rmse"] * 1000 for a in AXES], None, None)
-        t.notes.append("uniform noise of +-11 % of each tendon's amplitude on the model's inputs (test block); "
-                       "the positions are the arm's for the undisturbed inputs")
-        self.metrics["disturbance"] = metrics
-        return metrics
+        # a model identified on disturbed inputs (another noise draw), with more input lags to average it out
+        robust = self.train(data, "forward", self.out / "models" / "forward-disturbed",
+                            [*self.profile.disturbance, "--input-disturbance", "0.11", "--disturbance-seed", "0"])
+        robust_metrics = self.evaluate(Path(robust["dir"]), data, *disturbed, config=cfg)
+        t = self.table("disturbance", Table("Table V: forward model with 11 % random input disturbance (free run on "
+                                            "the test block), x / y / z", ["model", "max error [% L]", "RMSE [mm]",
+                                                                          "paper max [% L]", "max ours / paper"]))
+        for label, m in (("trained on clean data (Table II's)", metrics),
+                         (f"trained on disturbed inputs ({' '.join(self.profile.disturbance)})", robust_metrics)):
+            ours = [m["free_run"][a]["max_pct_L"] for a in AXES]
+            t.add(label, ours, [m["free_run"][a]["rmse"] * 1000 for a in AXES], PAPER_TABLES["disturbance_max_pct_L"],
+                  ratio(ours, PAPER_TABLES["disturbance_max_pct_L"]))
+        t.notes.append("uniform noise of +-11 % of each tendon's amplitude on the inputs the model sees (seed 1 on "
+                       "the test block); the positions are the arm's for the undisturbed inputs, so the error is "
+                       "mostly the arm's own response to a disturbance the model cannot see")
+        info = {"clean_model": metrics, "disturbed_model": robust_metrics}
+        self.metrics["disturbance"] = info
+        return info
 
     # -- 4. scalability --------------------------------------------------------------------------------------
     def step_scalability(self) -> dict:
@@ -447,6 +469,7 @@ class Report:
         finally:
             if client is not None:
                 client.close()
+            self.record_graph(group)
             group.stop_all()
         from contarm_planner.plots import demo_plots
 
@@ -602,36 +625,80 @@ class Report:
         return out
 
     # -- 8. hardware path ----------------------------------------------------------------------------------------
+    def hardware_graph(self, group: ProcessGroup, planner: bool) -> None:
+        """emulate on a pty, roboarm_node on it, cosserat_node following the load cells' tensions."""
+        cfg = str(self.config_path)
+        emulator = group.start([find_executable("contarm_hw", "emulate"), "--config", cfg], "emulate")
+        port = emulator.wait_for_log(r"(/dev/\S+)", 30).group(1)
+        group.start([find_executable("contarm_hw", "roboarm_node"),
+                     *ros_args({"port": port, "config": cfg, "rate": 100.0})], "roboarm").wait_for_log("driving", 30)
+        if not planner:  # graph_session starts its own cosserat_node
+            group.start([find_executable("contarm_sim", "cosserat_node"),
+                         *ros_args({"config": cfg, **HARDWARE_SIM}, HARDWARE_SIM_REMAPS)],
+                        "cosserat").wait_for_log("simulating", 30)  # publishing before the recorder starts
+
     def step_hardware(self) -> dict:
-        port = {}
-
-        def extra(group):
-            emulator = group.start([find_executable("contarm_hw", "emulate"), "--config", str(self.config_path)],
-                                   "emulate")
-            port["path"] = emulator.wait_for_log(r"(/dev/\S+)", 30).group(1)
-            group.start([find_executable("contarm_hw", "roboarm_node"),
-                         *ros_args({"port": port["path"], "config": str(self.config_path), "rate": 100.0})],
-                        "roboarm").wait_for_log("driving", 30)
-
-        def body(runs, cases):
-            runs.tracked("hardware_circle_open_loop", demo.circle_goal(cases["circle"]))
-
         planner = {**demo.PLANNER_PARAMS, "pace": "clock"}
-        sub = self.graph_session(
-            "hardware", body, extra=extra, planner=planner,
-            cosserat={"tension_source": "measured", "time_constant": 0.0},
-            cosserat_remaps={"measured_tensions": "actuator_state", "actuator_state": "sim/actuator_state"})
+        sub = self.graph_session("hardware", lambda runs, cases: runs.tracked(
+            "hardware_circle_open_loop", demo.circle_goal(cases["circle"])),
+            extra=lambda group: self.hardware_graph(group, planner=True), planner=planner,
+            cosserat=HARDWARE_SIM, cosserat_remaps=HARDWARE_SIM_REMAPS)
         run = sub["runs"]["hardware_circle_open_loop"]
-        t = self.table("hardware", Table("Hardware path: the circle through roboarm_node and the emulator, "
-                                         "x / y / z [% L]", ["quantity", "ours (emulator)",
-                                                             "paper (RoboArm, the real arm)"]))
-        t.add("max error", run["max_pct_L"], PAPER_TABLES["roboarm_circle_max_pct_L"])
-        t.add("MAE", run["mae_pct_L"], None)
-        t.notes.append("planner_node (clock pace, 30 ms) -> tendon_command -> roboarm_node (tension loop on the load "
-                       "cells, 100 Hz, 1 Mbaud) -> Dynamixel packets on a pty -> emulate (servos, tendon springs) -> "
-                       "load-cell tensions -> actuator_state -> cosserat_node (tension_source measured) -> ee_position")
-        self.metrics["hardware"] = {"run": run}
+        identification = self.hardware_identification()
+        t = self.table("hardware", Table("Hardware path: through roboarm_node and the emulator, x / y / z [% L]",
+                                         ["quantity", "ours (emulator)", "paper (RoboArm, the real arm)"]))
+        t.add("circle, max error", run["max_pct_L"], PAPER_TABLES["roboarm_circle_max_pct_L"])
+        t.add("circle, MAE", run["mae_pct_L"], None)
+        t.add("forward model identified through this path, free-run max error", identification["max_pct_L"],
+              PAPER_TABLES["roboarm_fd_max_pct_L"])
+        t.notes.append("planner_node (clock pace, 30 ms) -> tendon_command -> roboarm_node (tension loop on the "
+                       "load cells, 100 Hz, 1 Mbaud) -> Dynamixel packets on a pty -> emulate (servos, tendon springs) "
+                       "-> load-cell tensions -> actuator_state -> cosserat_node (tension_source measured) -> "
+                       "ee_position; "
+                       "the identification sends the data step's excitation through the same path, recorded, in real "
+                       "time")
+        t.notes.append("not measured: the paper's inverse dynamics on RoboArm in motor positions (50 units): the "
+                       "emulator's servos follow their goals exactly, so that error would say nothing")
+        self.metrics["hardware"] = {"run": run, "identification": identification}
         return run
+
+    def hardware_identification(self) -> dict:
+        """The paper's protocol through the hardware graph, recorded, then a forward model from it."""
+        bag = self.out / "hardware_bag"
+        n = self.profile.hardware_samples
+        group = ProcessGroup(self.logs_dir / "hardware_identification")
+        cfg = str(self.config_path)
+        try:
+            self.hardware_graph(group, planner=False)
+            recorder = group.start([find_executable("contarm_bringup", "recorder_node"),
+                                    *ros_args({"output": str(bag), "topics": ["/tendon_command", "/ee_position"]})],
+                                   "recorder")
+            recorder.wait_for_log("recording", 30)
+            excitation = group.start([find_executable("contarm_model", "excitation_node"),
+                                      *ros_args({"config": cfg, "samples": n, "seed": SEED, "start_delay": 1.0,
+                                                 "min_subscribers": 2})], "excitation")
+            say(f"hardware: {n} excitation samples through roboarm_node and the emulator (about {n * 0.03:.0f} s)")
+            excitation.wait(n * 0.03 * 3 + 60)
+            time.sleep(1.0)
+            recorder.send_signal(signal.SIGINT)
+            recorder.wait(30)
+        finally:
+            self.record_graph(group)
+            group.stop_all()
+        from contarm_model.data import load_dataset, save_npz
+
+        # ee_position comes at roboarm_node's 100 Hz: on the 0.03 s sample clock of the commands, from the
+        # first command to the last (the excitation's closing pretension), not the hold recorded after it
+        data = load_dataset(str(bag), arm_length=self.L, dt=0.03)
+        data = data.slice(0, min(len(data), n + 1))
+        dataset = save_npz(data, self.out / "hardware_data.npz")
+        model = self.train(dataset, "forward", self.out / "models" / "hardware-forward",
+                           [*self.profile.forward, "--hidden", "40" if not self.fast else "6"])
+        metrics = self.evaluate(Path(model["dir"]), dataset, plots=self.figures_dir / "hardware_forward")
+        for path in sorted((self.figures_dir / "hardware_forward").glob("*.png")):
+            self.figure(f"Forward model identified through the hardware path: {path.stem}", path)
+        return {"samples": len(data), "free_run": metrics["free_run"],
+                "max_pct_L": [metrics["free_run"][a]["max_pct_L"] for a in AXES]}
 
     # -- writing ------------------------------------------------------------------------------------------------
     def goals(self) -> Table:
@@ -653,8 +720,9 @@ class Report:
                  [ik[n]["max"] for n in PAPER_TABLES["ik_max_N"] if n in ik],
                  [v for n, v in PAPER_TABLES["ik_max_N"].items() if n in ik])
         if "disturbance" in m:
-            half("FK with 11 % disturbance", "Table V", [m["disturbance"]["free_run"][a]["max_pct_L"] for a in AXES],
-                 PAPER_TABLES["disturbance_max_pct_L"])
+            best = m["disturbance"]["disturbed_model"]["free_run"]
+            half("FK with 11 % disturbance (model trained on disturbed inputs)", "Table V",
+                 [best[a]["max_pct_L"] for a in AXES], PAPER_TABLES["disturbance_max_pct_L"])
         if "scalability" in m:
             for name, key in (("roboarm_1section", "mae_1section_pct_L"), ("roboarm_3section", "mae_3section_pct_L")):
                 if name in m["scalability"]:
