@@ -21,6 +21,7 @@ def numbers(cell):
     return [cell] if isinstance(cell, (int, float)) and not isinstance(cell, bool) else []
 
 
+@pytest.mark.timeout(900)  # about 4 min on 2 cores: every step of the graph, small
 def test_fast_report_writes_every_table_and_figure(tmp_path):
     out = tmp_path / "report"
     result = run_tool("contarm_planner", "report", "--fast", "--quiet", "--out", str(out),
