@@ -40,10 +40,10 @@ class ExcitationNode(Node):
             "f_min": (Excitation.f_min, "lowest frequency [Hz]", (1e-4, 100.0)),
             "f_max": (0.5, "highest frequency [Hz]", (1e-4, 100.0)),
             "amplitude": (Excitation.amplitude, "peak moment, fraction of the largest reachable in every direction", (0.01, 1.0)),
-            "start_delay": (0.0, "seconds to wait for subscribers before the first command", (0.0, 60.0)),
-            "min_subscribers": (0, "after start_delay, also wait until tendon_command has this many matched "
-                                "subscriptions (e.g. 2: the arm and a recorder), so that no command is lost",
-                                (0, 100)),
+            "start_delay": (0.0, "seconds to wait before the first command (after min_subscribers)", (0.0, 60.0)),
+            "min_subscribers": (0, "first wait until tendon_command has this many matched subscriptions (e.g. 2: "
+                                "the arm and a recorder), then start_delay more for their side of the match, so "
+                                "that no command is lost", (0, 100)),
         })
         if p["f_min"] > p["f_max"]:
             raise ParameterError("parameter 'f_min' must not exceed 'f_max'")
@@ -79,11 +79,11 @@ class ExcitationNode(Node):
     def _tick(self) -> None:
         if self.finished:
             return
+        if self.k == 0 and self.pub.get_subscription_count() < self.min_subscribers:
+            return  # reliable but volatile: a command sent before a subscriber matched would be lost to it
         if self.delay_left > 0:
             self.delay_left -= self.dt
             return
-        if self.k == 0 and self.pub.get_subscription_count() < self.min_subscribers:
-            return  # reliable but volatile: a command sent before a subscriber matched would be lost to it
         if self.samples and self.k >= self.samples:
             self.finish()
             return

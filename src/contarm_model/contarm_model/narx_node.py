@@ -50,7 +50,13 @@ class NarxNode(Node):
             "ik_prior_weight": (0.0, "pull of the IK answer toward the inputs of the nearest trained position "
                                 "(0: least total tension only)", (0.0, 1000.0)),
             "max_sequence": (5000, "longest sequence a request may carry", (1, 1000000)),
+            "threads": (1, "torch threads for the models", (1, 256)),
         })
+        import torch
+
+        # one thread: these networks are small, and OpenMP workers spinning beside the executor on a
+        # 2-core machine made a 30-point IK take minutes instead of 0.35 s
+        torch.set_num_threads(p["threads"])
         try:
             self.forward, self.forward_meta = load_model(p["forward_model"], direction="forward")
             self.inverse, self.inverse_meta = (load_model(p["inverse_model"], direction="inverse")

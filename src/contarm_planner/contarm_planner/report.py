@@ -271,7 +271,7 @@ class Report:
                                                          "discovery_period": 0.2})], "recorder")
             recorder.wait_for_log("recording", 30)
             excitation = group.start([find_executable("contarm_model", "excitation_node"),
-                                      *ros_args({"config": cfg, "samples": n, "seed": SEED, "start_delay": 1.0,
+                                      *ros_args({"config": cfg, "samples": n, "seed": SEED, "start_delay": 2.0,
                                                  "min_subscribers": 2})],
                                      "excitation")
             say(f"data: {n} samples at 0.03 s through the graph (about {n * 0.03 + 3:.0f} s)")
@@ -503,7 +503,7 @@ class Report:
         t3.add("least clearance to the safety zone [mm]", plan["min_clearance_mm"], None)
         t3.add("tracking max error [% L]", ob["max_pct_L"], None)
         t3.add("tracking RMSE [mm]", [v * 1000 for v in ob["rmse_m"]], None)
-        self.metrics["tracking"] = strip_points(sub)
+        self.metrics["tracking"] = without_snapshots(sub)
         return sub
 
     def step_load(self) -> dict:
@@ -533,7 +533,7 @@ class Report:
         t2.add("samples from contact to detection", contact["samples_to_detection"], None)
         t2.add("tip motion after detection [mm]", contact["motion_after_detection_mm"], None)
         t2.notes.append("the paper detects contact (inputs change, dX ~ 0) but gives no figure")
-        self.metrics["load"] = strip_points(sub)
+        self.metrics["load"] = without_snapshots(sub)
         return sub
 
     def contact_run(self, runs, circle) -> dict:
@@ -675,7 +675,7 @@ class Report:
                                    "recorder")
             recorder.wait_for_log("recording", 30)
             excitation = group.start([find_executable("contarm_model", "excitation_node"),
-                                      *ros_args({"config": cfg, "samples": n, "seed": SEED, "start_delay": 1.0,
+                                      *ros_args({"config": cfg, "samples": n, "seed": SEED, "start_delay": 2.0,
                                                  "min_subscribers": 2})], "excitation")
             say(f"hardware: {n} excitation samples through roboarm_node and the emulator (about {n * 0.03:.0f} s)")
             excitation.wait(n * 0.03 * 3 + 60)
@@ -783,16 +783,23 @@ class Report:
         (self.out / "report.html").write_text(markdown_to_html(text, "contarm report"))
 
 
-def strip_points(sub: dict) -> dict:
+def without_snapshots(sub: dict) -> dict:
     return {k: v for k, v in sub.items() if k != "snapshots"}
 
 
 def machine() -> dict:
-    import torch
+    from importlib.metadata import PackageNotFoundError, version
+
+    def installed(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
 
     return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
             "cpus": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__,
-            "torch": torch.__version__, "ros_distro": os.environ.get("ROS_DISTRO", "")}
+            "torch": installed("torch"), "rclpy": installed("rclpy"),
+            "ros_distro": os.environ.get("ROS_DISTRO", "")}
 
 
 def markdown_to_html(text: str, title: str) -> str:
