@@ -149,6 +149,9 @@ def test_track_path_open_and_closed_loop(graph, probe):
         assert result.rms_error.x <= result.max_abs_error.x
     probe.spin_until(lambda: paths and markers, 10.0, "planned_path and obstacles")
     assert len(paths[-1].poses) == 60
+    # the finished event is published just before the result; on a loaded machine it may land after it
+    probe.spin_until(lambda: [e.kind for e in events].count(ArmEvent.KIND_PATH_FINISHED) >= 2, 10.0,
+                     "both path-finished events")
     kinds = [e.kind for e in events]
     assert kinds.count(ArmEvent.KIND_PATH_STARTED) == 2 and kinds.count(ArmEvent.KIND_PATH_FINISHED) == 2
     assert all(c.mode == TendonCommand.MODE_TENSION and len(c.values) == 3 for c in commands)
