@@ -19,6 +19,7 @@ import math
 import sys
 
 import numpy as np
+import torch
 from contarm_interfaces.msg import TendonCommand
 from contarm_interfaces.srv import ForwardKinematics, InverseKinematics
 from geometry_msgs.msg import Point, PointStamped
@@ -52,8 +53,6 @@ class NarxNode(Node):
             "max_sequence": (5000, "longest sequence a request may carry", (1, 1000000)),
             "threads": (1, "torch threads for the models", (1, 256)),
         })
-        import torch
-
         # one thread: these networks are small, and OpenMP workers spinning beside the executor on a
         # 2-core machine made a 30-point IK take minutes instead of 0.35 s
         torch.set_num_threads(p["threads"])

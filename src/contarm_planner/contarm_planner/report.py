@@ -107,7 +107,7 @@ FAST = Profile(
 
 
 class StepFailed(RuntimeError):
-    pass
+    """A step that could not finish; the report notes it and goes on with the others."""
 
 
 def say(text: str) -> None:
@@ -255,6 +255,36 @@ class Report:
             args += ["--config", config]
         return json.loads(self.run("contarm_model", "evaluate", *args, capture=True))
 
+    def record_excitation(self, group: ProcessGroup, bag: Path, n: int, topics: list, where: str) -> None:
+        """recorder_node on `topics`, then excitation_node's n samples (the paper's protocol, seed SEED) into
+        the arm already running in `group`; returns once the bag is closed."""
+        recorder = group.start([find_executable("contarm_bringup", "recorder_node"),
+                                *ros_args({"output": str(bag), "topics": topics, "discovery_period": 0.2})],
+                               "recorder")
+        recorder.wait_for_log("recording", 30)
+        # min_subscribers: the arm and the recorder matched before the first command, so none is lost
+        excitation = group.start([find_executable("contarm_model", "excitation_node"),
+                                  *ros_args({"config": str(self.config_path), "samples": n, "seed": SEED,
+                                             "start_delay": 2.0, "min_subscribers": 2})], "excitation")
+        say(f"{self.current}: {n} samples at 0.03 s {where} (about {n * 0.03 + 3:.0f} s)")
+        t0 = time.monotonic()
+        deadline = t0 + n * 0.03 * 3 + 60
+        while excitation.running:
+            if time.monotonic() > deadline:
+                raise StepFailed("excitation_node did not finish")
+            time.sleep(2.0)
+            if not self.quiet:
+                elapsed = time.monotonic() - t0
+                print(f"\r  {self.current}: {min(n, int(max(0.0, elapsed - 2.0) / 0.03))} / {n} samples sent "
+                      f"({elapsed:.0f} s)", end="", flush=True)
+        if not self.quiet:
+            print()
+        if excitation.returncode != 0:
+            raise StepFailed(f"excitation_node exited with {excitation.returncode}")
+        time.sleep(1.0)  # the last answers reach the recorder
+        recorder.send_signal(signal.SIGINT)
+        recorder.wait(30)
+
     # -- 1. data through the graph ------------------------------------------------------------------
     def step_data(self) -> dict:
         bag = self.out / "data_bag"
@@ -265,33 +295,8 @@ class Report:
             sim = group.start([find_executable("contarm_sim", "cosserat_node"),
                                *ros_args({"config": cfg, "lockstep": True, "rate": 1.0 / 0.03})], "cosserat")
             sim.wait_for_log("simulating", 30)
-            recorder = group.start([find_executable("contarm_bringup", "recorder_node"),
-                                    *ros_args({"output": str(bag), "topics": ["/tendon_command", "/ee_position",
-                                                                               "/actuator_state"],
-                                                         "discovery_period": 0.2})], "recorder")
-            recorder.wait_for_log("recording", 30)
-            excitation = group.start([find_executable("contarm_model", "excitation_node"),
-                                      *ros_args({"config": cfg, "samples": n, "seed": SEED, "start_delay": 2.0,
-                                                 "min_subscribers": 2})],
-                                     "excitation")
-            say(f"data: {n} samples at 0.03 s through the graph (about {n * 0.03 + 3:.0f} s)")
-            t0 = time.monotonic()
-            deadline = t0 + n * 0.03 * 3 + 60
-            while excitation.running:
-                if time.monotonic() > deadline:
-                    raise StepFailed("excitation_node did not finish")
-                time.sleep(2.0)
-                if not self.quiet:
-                    elapsed = time.monotonic() - t0
-                    print(f"\r  data: {min(n, int(max(0.0, elapsed - 2.0) / 0.03))} / {n} samples sent "
-                          f"({elapsed:.0f} s)", end="", flush=True)
-            if not self.quiet:
-                print()
-            if excitation.returncode != 0:
-                raise StepFailed(f"excitation_node exited with {excitation.returncode}")
-            time.sleep(1.0)  # the last answers reach the recorder
-            recorder.send_signal(signal.SIGINT)
-            recorder.wait(30)
+            self.record_excitation(group, bag, n, ["/tendon_command", "/ee_position", "/actuator_state"],
+                                   "through the graph")
         finally:
             self.record_graph(group)
             group.stop_all()
@@ -667,21 +672,10 @@ class Report:
         bag = self.out / "hardware_bag"
         n = self.profile.hardware_samples
         group = ProcessGroup(self.logs_dir / "hardware_identification")
-        cfg = str(self.config_path)
         try:
             self.hardware_graph(group, planner=False)
-            recorder = group.start([find_executable("contarm_bringup", "recorder_node"),
-                                    *ros_args({"output": str(bag), "topics": ["/tendon_command", "/ee_position"]})],
-                                   "recorder")
-            recorder.wait_for_log("recording", 30)
-            excitation = group.start([find_executable("contarm_model", "excitation_node"),
-                                      *ros_args({"config": cfg, "samples": n, "seed": SEED, "start_delay": 2.0,
-                                                 "min_subscribers": 2})], "excitation")
-            say(f"hardware: {n} excitation samples through roboarm_node and the emulator (about {n * 0.03:.0f} s)")
-            excitation.wait(n * 0.03 * 3 + 60)
-            time.sleep(1.0)
-            recorder.send_signal(signal.SIGINT)
-            recorder.wait(30)
+            self.record_excitation(group, bag, n, ["/tendon_command", "/ee_position"],
+                                   "through roboarm_node and the emulator")
         finally:
             self.record_graph(group)
             group.stop_all()

@@ -122,10 +122,10 @@ class StickingContact:
             # the free arm would be clear of the obstacle: still held only while the obstacle pushes
             try:
                 held = self._pinned(loads)
-                if self.force @ self.obstacle.normal(self.pin) >= 0:
-                    return held
             except ConvergenceError:
-                pass
+                held = None  # the pin cannot be held any more: released
+            if held is not None and self.force @ self.obstacle.normal(self.pin) >= 0:
+                return held
             free = self.solver.solve(loads)  # released: the free shape (solved again, warm from here)
         if clear:
             self.pin, self.force, self._last_free = None, np.zeros(3), loads

@@ -226,12 +226,9 @@ class CosseratNode(Node):
         try:
             self.commanded = command_tensions(msg, self.names, self.config, self.servo)
         except CommandError as error:
-            self.get_logger().warning(f"rejected tendon_command: {error}")
-            self._event(ArmEvent.KIND_COMMAND_REFUSED, ArmEvent.SEVERITY_WARN, f"rejected tendon_command: {error}")
+            self._refuse("tendon_command", error)
             return
-        if self.lockstep:
-            stamp = msg.header.stamp
-            self._tick(stamp if (stamp.sec or stamp.nanosec) else None)
+        self._accepted(msg.header.stamp)
 
     def _on_measured(self, msg: JointState) -> None:
         """Measured tendon tensions (JointState effort [N], by name) drive the rod."""
@@ -247,11 +244,17 @@ class CosseratNode(Node):
             act = self.config.actuation
             self.commanded = np.clip(tensions, 0.0, act.tension_max)
         except CommandError as error:
-            self.get_logger().warning(f"rejected measured_tensions: {error}")
-            self._event(ArmEvent.KIND_COMMAND_REFUSED, ArmEvent.SEVERITY_WARN, f"rejected measured_tensions: {error}")
+            self._refuse("measured_tensions", error)
             return
+        self._accepted(msg.header.stamp)
+
+    def _refuse(self, topic: str, error: CommandError) -> None:
+        self.get_logger().warning(f"rejected {topic}: {error}")
+        self._event(ArmEvent.KIND_COMMAND_REFUSED, ArmEvent.SEVERITY_WARN, f"rejected {topic}: {error}")
+
+    def _accepted(self, stamp) -> None:
+        """A new input is in: with lockstep it advances the arm one sample, answered with its stamp."""
         if self.lockstep:
-            stamp = msg.header.stamp
             self._tick(stamp if (stamp.sec or stamp.nanosec) else None)
 
     def _tick(self, stamp=None) -> None:
