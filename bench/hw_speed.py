@@ -11,7 +11,6 @@ Goals (issue #6): write within 2 ms (p99); 33 Hz at 115200 baud, 100 Hz at 1 Mbp
 """
 from __future__ import annotations
 
-import os
 import tempfile
 import time
 from pathlib import Path
@@ -55,11 +54,11 @@ def _node_latency() -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+    from contarm_bringup.domains import use_own_domain
     from contarm_bringup.executables import find_executable
     from contarm_bringup.graph import ProcessGroup, ros_args
 
-    os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 60))
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    use_own_domain()
     group = ProcessGroup(Path(tempfile.mkdtemp(prefix="contarm_hw_bench_")))
     rclpy.init()
     node = rclpy.create_node("hw_bench")

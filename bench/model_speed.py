@@ -10,7 +10,6 @@ On 6000 samples of roboarm.yaml from datagen (seed 1, the defaults), 90/10 split
 from __future__ import annotations
 
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -121,8 +120,9 @@ def _narxnn(data, x_fit, y_fit, x_test, y_test) -> dict:
 
 
 def _fk_latency(model_dir: Path) -> dict:
-    os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    from contarm_bringup.domains import use_own_domain
+
+    use_own_domain()
     import rclpy
     from contarm_interfaces.msg import TendonCommand
     from contarm_interfaces.srv import ForwardKinematics

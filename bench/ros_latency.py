@@ -8,7 +8,6 @@ executor on both sides, which dominates over the DDS transport itself.
 """
 from __future__ import annotations
 
-import os
 import statistics
 import subprocess
 import sys
@@ -41,8 +40,9 @@ def spin_until(executor, condition, timeout: float = 10.0) -> None:
 
 
 def run() -> dict:
-    os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    from contarm_bringup.domains import use_own_domain
+
+    use_own_domain()
     import rclpy
     from contarm_interfaces.msg import TendonCommand
     from contarm_interfaces.srv import ForwardKinematics

@@ -1,13 +1,16 @@
-"""Fixtures for topic-level tests: an isolated DDS domain per test session,
+"""Fixtures for topic-level tests: a DDS domain of this session's own,
 node processes that are always stopped (their logs printed when a test fails),
 and a probe node in the test process."""
 from __future__ import annotations
 
 import os
 import sys
+import time
 from pathlib import Path
 
 import pytest
+
+from contarm_bringup.domains import claim_domain
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -17,23 +20,49 @@ TESTS_DIR = Path(__file__).parent
 NODES_DIR = TESTS_DIR / "nodes"
 
 
-def _session_domain_id() -> int:
-    """A DDS domain of this session's own (Fast DDS allows 0..232): from the pid,
-    unless CONTARM_TEST_DOMAIN_ID says otherwise."""
-    if "CONTARM_TEST_DOMAIN_ID" in os.environ:
-        return int(os.environ["CONTARM_TEST_DOMAIN_ID"])
-    return 100 + os.getpid() % 100
-
-
 @pytest.fixture(scope="session", autouse=True)
 def ros_isolation(tmp_path_factory):
-    """Every process of this session talks on its own domain, on this host only."""
-    os.environ["ROS_DOMAIN_ID"] = str(_session_domain_id())
+    """Every process of this session talks on a domain claimed for it (held until the session
+    ends, so a second test run on this host gets another), on this host only.
+    CONTARM_TEST_DOMAIN_ID names one instead."""
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    claims = []
+    if "CONTARM_TEST_DOMAIN_ID" in os.environ:
+        os.environ["ROS_DOMAIN_ID"] = os.environ["CONTARM_TEST_DOMAIN_ID"]
+    else:
+        # a claim keeps out whoever claims too; a graph that does not (another project's) is seen
+        # by listening: a domain with nodes on it is kept claimed, so as not to be tried again
+        for _ in range(5):
+            claims.append(claim_domain())
+            if not foreign_nodes(claims[-1].domain_id):
+                break
+        os.environ["ROS_DOMAIN_ID"] = str(claims[-1].domain_id)
     os.environ["ROS_LOG_DIR"] = str(tmp_path_factory.mktemp("ros_log"))
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     os.environ["PYTHONUNBUFFERED"] = "1"
     yield
+    for claim in claims:
+        claim.release()
+
+
+def foreign_nodes(domain_id: int, listen_s: float = 1.5) -> list[str]:
+    """Names of the nodes already on `domain_id` (this host), listened for in a context of its own."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    try:
+        node = rclpy.create_node("contarm_domain_check", context=context, start_parameter_services=False)
+        deadline = time.monotonic() + listen_s
+        names = []
+        while time.monotonic() < deadline and not names:
+            time.sleep(0.1)
+            names = [n for n in node.get_node_names() if n != "contarm_domain_check"]
+        node.destroy_node()
+        return names
+    finally:
+        rclpy.shutdown(context=context)
 
 
 @pytest.fixture(scope="session")

@@ -7,6 +7,9 @@ a timeout and polls a condition; nothing sleeps a fixed time.
 """
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
 import subprocess
 import time
 from collections.abc import Callable
@@ -20,11 +23,37 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 
 def run_tool(package: str, name: str, *args, timeout: float = 600.0) -> subprocess.CompletedProcess:
-    """Run an installed command-line tool to completion; fail the test with its stderr."""
-    result = subprocess.run([str(find_executable(package, name)), *map(str, args)], capture_output=True,
-                            text=True, timeout=timeout)
+    """Run an installed command-line tool to completion; fail the test with its stderr.
+
+    Past `timeout`, or when the test is interrupted (pytest-timeout), the tool first gets SIGTERM,
+    so that it stops what it started itself (`report` stops its graph's nodes, which run in
+    sessions of their own), then its process group SIGKILL."""
+    command = [str(find_executable(package, name)), *map(str, args)]
+    with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          start_new_session=True) as process:
+        try:
+            stdout, stderr = process.communicate(timeout=timeout)
+        except BaseException as error:
+            stdout, stderr = _stop_tool(process)
+            if isinstance(error, subprocess.TimeoutExpired):
+                raise HarnessTimeout(f"{name} still running after {timeout} s; its output ends:\n"
+                                     f"{stdout[-3000:]}\n{stderr[-3000:]}") from None
+            raise
+    result = subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
     assert result.returncode == 0, result.stderr
     return result
+
+
+def _stop_tool(process: subprocess.Popen, grace: float = 30.0) -> tuple[str, str]:
+    for sig, wait in ((signal.SIGTERM, grace), (signal.SIGKILL, grace)):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, sig)
+        try:
+            stdout, stderr = process.communicate(timeout=wait)
+            return stdout or "", stderr or ""
+        except subprocess.TimeoutExpired:
+            continue
+    return "", "(its output could not be read: a process outside its group holds the pipe)"
 
 
 class GraphProbe:

@@ -21,11 +21,11 @@ def numbers(cell):
     return [cell] if isinstance(cell, (int, float)) and not isinstance(cell, bool) else []
 
 
-@pytest.mark.timeout(900)  # about 4 min on 2 cores: every step of the graph, small
+@pytest.mark.timeout(1500)  # about 4 min on 2 cores: every step of the graph, small
 def test_fast_report_writes_every_table_and_figure(tmp_path):
     out = tmp_path / "report"
     result = run_tool("contarm_planner", "report", "--fast", "--quiet", "--out", str(out),
-                      "--models", str(tmp_path / "models"), timeout=1200)
+                      "--models", str(tmp_path / "models"), timeout=1200)  # inside the test's timeout: stopped cleanly
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     metrics = json.loads((out / "metrics.json").read_text())
     assert {name: entry["status"] for name, entry in metrics["steps"].items()} == {

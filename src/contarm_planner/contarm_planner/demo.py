@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from contarm_bringup.cli import OneLineParser
+from contarm_bringup.domains import use_own_domain as claim_own_domain
 from contarm_bringup.executables import find_executable
 from contarm_bringup.graph import ProcessGroup, ros_args
 from contarm_planner.cases import PAPER, circle_case, obstacle_case
@@ -404,10 +405,9 @@ def run_demo(args) -> int:
 
 
 def use_own_domain() -> None:
-    """This graph on this host only, on its own domain unless one is set: two graphs on one domain
-    would answer each other's goals."""
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("ROS_DOMAIN_ID", str(50 + os.getpid() % 50))
+    """This graph on this host only, on a domain claimed for it unless one is set: two graphs on one
+    domain would answer each other's goals."""
+    claim_own_domain()
     step(f"ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']} (watch with: export ROS_DOMAIN_ID=... ; ros2 topic list)")
 
 
