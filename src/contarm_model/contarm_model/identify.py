@@ -80,13 +80,18 @@ def one_step_rmse(model: NarxModel, inputs: np.ndarray, outputs: np.ndarray) -> 
 
 def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ...], form: str = "lagged",
         activation: str = "tanh", options: TrainOptions | None = None, progress=None,
-        per_output: bool = False) -> FitResult:
+        per_output: bool = False, output_map=None) -> FitResult:
+    """Train one model on the split's training block (validation block for early stopping). With an
+    `output_map` the network predicts the mapped outputs (contarm_model.outputmap)."""
     options = options or TrainOptions()
     torch.set_num_threads(max(1, options.threads))
     (tu, ty), (vu, vy), _ = _blocks(dd, split)
-    spec = NarxSpec(dd.inputs.shape[1], dd.outputs.shape[1], na=na, nb=nb, input_delay=dd.input_delay,
+    if output_map is not None:
+        output_map.check_data(dd.outputs)
+    n_modelled = output_map.n_encoded if output_map is not None else dd.outputs.shape[1]
+    spec = NarxSpec(dd.inputs.shape[1], n_modelled, na=na, nb=nb, input_delay=dd.input_delay,
                     form=form, hidden=tuple(hidden), activation=activation, per_output=per_output)
-    model = NarxModel.for_data(spec, tu, ty, seed=options.seed)
+    model = NarxModel.for_data(spec, tu, ty, seed=options.seed, output_map=output_map)
     features, targets = model.training_arrays(tu, ty)
     val_features, val_targets = model.training_arrays(vu, vy)
 
@@ -165,7 +170,7 @@ def grid_search(dd: DirectionData, split: Split, grid: dict[str, list], base: di
         cfg = dict(zip(keys, combo))
         hidden = (cfg["hidden"],) if isinstance(cfg["hidden"], int) else tuple(cfg["hidden"])
         result = fit(dd, split, cfg["na"], cfg["nb"], hidden, cfg["form"], cfg["activation"], options,
-                     per_output=bool(base.get("per_output", False)))
+                     per_output=bool(base.get("per_output", False)), output_map=base.get("output_map"))
         test_rmse = free_run_rmse(result.model, eu, ey)
         row = {"hidden": list(hidden), "na": cfg["na"], "nb": cfg["nb"], "form": cfg["form"],
                "activation": cfg["activation"], "parameters": result.model.n_parameters,

@@ -4,7 +4,9 @@ MODEL_DIR/
   weights.safetensors   the network's tensors (float64)
   model.json            format, direction, spec (delays, form, layers), normalisation,
                         units, actuation mode, arm length, input/output names, data
-                        hash, metrics, training record, sha256 of weights.safetensors
+                        hash, metrics, training record, sha256 of weights.safetensors,
+                        and the output map if the network predicts mapped outputs
+                        (an inverse model's section moments: contarm_model.outputmap)
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ from safetensors.torch import load_file, save_file
 
 from contarm_model.data import DataError, Normaliser
 from contarm_model.narx import NarxModel, NarxNet, NarxSpec, SpecError
+from contarm_model.outputmap import OutputMapError, output_map_from_json
 
 FORMAT = "contarm-narx/1"
 DIRECTIONS = ("forward", "inverse")
@@ -64,6 +67,10 @@ def save_model(model: NarxModel, directory: str | Path, *, direction: str, actua
         "weights_sha256": _sha256(weights),
         "parameters": model.n_parameters,
     }
+    if model.output_map is not None:
+        if list(output_names) != model.output_map.tendon_names:
+            raise ModelError(f"output names {list(output_names)} are not the output map's {model.output_map.tendon_names}")
+        meta["output_map"] = model.output_map.to_json()
     if model.output_bounds is not None:
         meta["output_bounds"] = {"low": model.output_bounds[0].tolist(), "high": model.output_bounds[1].tolist()}
     if extra:
@@ -94,14 +101,19 @@ def load_model(directory: str | Path, *, direction: str | None = None) -> tuple[
         u_norm, y_norm, f_norm = (Normaliser.from_json(norms[k]) for k in ("u", "y", "features"))
         arm_length = float(meta["arm_length"])
         dt = float(meta["dt"])
-    except (KeyError, TypeError, SpecError, DataError, ValueError) as error:
+        output_map = output_map_from_json(meta.get("output_map"))
+    except (KeyError, TypeError, SpecError, DataError, OutputMapError, ValueError) as error:
         raise ModelError(f"{meta_path}: bad or missing metadata: {error}") from None
     if not (arm_length > 0 and math.isfinite(arm_length) and dt > 0):
         raise ModelError(f"{meta_path}: arm_length and dt must be > 0")
     if (len(u_norm.mean), len(y_norm.mean), len(f_norm.mean)) != (spec.n_inputs, spec.n_outputs, spec.n_features):
         raise ModelError(f"{meta_path}: normalisation sizes do not match the spec")
-    if len(meta.get("input_names", [])) != spec.n_inputs or len(meta.get("output_names", [])) != spec.n_outputs:
+    if len(meta.get("input_names", [])) != spec.n_inputs or len(meta.get("output_names", [])) != physical_outputs(meta):
         raise ModelError(f"{meta_path}: input/output names do not match the spec")
+    if output_map is not None and (output_map.n_encoded != spec.n_outputs
+                                   or output_map.tendon_names != meta["output_names"]):
+        raise ModelError(f"{meta_path}: the output map ({output_map.n_encoded} moments of "
+                         f"{output_map.tendon_names}) does not match the spec and output names")
     try:
         tensors = load_file(str(weights))
     except (SafetensorError, OSError) as error:
@@ -114,7 +126,7 @@ def load_model(directory: str | Path, *, direction: str | None = None) -> tuple[
     if any(t.dtype != torch.float64 or not torch.all(torch.isfinite(t)) for t in tensors.values()):
         raise ModelError(f"{weights}: tensors must be finite float64")
     net.load_state_dict(tensors)
-    model = NarxModel(spec, u_norm, y_norm, f_norm, net=net)
+    model = NarxModel(spec, u_norm, y_norm, f_norm, net=net, output_map=output_map)
     if "output_bounds" in meta:  # models saved before bounds existed run unbounded
         try:
             model.set_output_bounds(meta["output_bounds"]["low"], meta["output_bounds"]["high"])
@@ -127,10 +139,18 @@ def check_compatible(meta: dict, *, n_inputs: int, n_outputs: int, actuation_mod
                      dt: float | None = None) -> None:
     """Refuse data that does not fit the model (sizes, actuation mode, sample time)."""
     spec = meta["spec"]
-    if spec["n_inputs"] != n_inputs or spec["n_outputs"] != n_outputs:
-        raise ModelError(f"the model maps {spec['n_inputs']} -> {spec['n_outputs']} channels, "
+    if spec["n_inputs"] != n_inputs or physical_outputs(meta) != n_outputs:
+        raise ModelError(f"the model maps {spec['n_inputs']} -> {physical_outputs(meta)} channels, "
                          f"the data has {n_inputs} -> {n_outputs}")
     if actuation_mode is not None and meta["actuation_mode"] != actuation_mode:
         raise ModelError(f"the model was trained on {meta['actuation_mode']} inputs, the data has {actuation_mode}")
     if dt is not None and not np.isclose(meta["dt"], dt, rtol=1e-6):
         raise ModelError(f"the model's sample time is {meta['dt']} s, the data's {dt} s")
+
+
+def physical_outputs(meta: dict) -> int:
+    """How many outputs the model gives (an output map's tensions, not the moments its network predicts)."""
+    output_map = meta.get("output_map")
+    if isinstance(output_map, dict) and "n_tendons" in output_map:
+        return int(output_map["n_tendons"])
+    return int(meta["spec"]["n_outputs"])

@@ -135,14 +135,21 @@ class NarxNet(nn.Module):
 
 
 class NarxModel:
-    """A NARX network with its normalisation: predicts in physical units."""
+    """A NARX network with its normalisation: predicts in physical units.
+
+    With an `output_map` (contarm_model.outputmap) the network models the mapped outputs
+    (spec.n_outputs of them: an inverse model's section moments), fed back as such; every method
+    here still takes and returns physical outputs (tensions), mapped on the way in and out."""
 
     # a fed-back output saturates this fraction of its training range beyond it (see output_bounds)
     BOUND_MARGIN = 0.1
 
     def __init__(self, spec: NarxSpec, u_norm: Normaliser, y_norm: Normaliser, f_norm: Normaliser,
-                 net: NarxNet | None = None, seed: int = 0, output_bounds=None) -> None:
+                 net: NarxNet | None = None, seed: int = 0, output_bounds=None, output_map=None) -> None:
         self.spec = spec
+        self.output_map = output_map
+        if output_map is not None and output_map.n_encoded != spec.n_outputs:
+            raise SpecError(f"the output map gives {output_map.n_encoded} outputs, the spec has {spec.n_outputs}")
         self.u_norm, self.y_norm, self.f_norm = u_norm, y_norm, f_norm
         self.output_bounds = None
         self._yn_bounds = None
@@ -156,17 +163,22 @@ class NarxModel:
         self._f_std = torch.as_tensor(f_norm.std, dtype=DTYPE)
 
     @classmethod
-    def for_data(cls, spec: NarxSpec, u_train: np.ndarray, y_train: np.ndarray, seed: int = 0) -> "NarxModel":
-        """Normalisers fitted on the training block only."""
+    def for_data(cls, spec: NarxSpec, u_train: np.ndarray, y_train: np.ndarray, seed: int = 0,
+                 output_map=None) -> "NarxModel":
+        """Normalisers fitted on the training block only (y_train physical)."""
+        if output_map is not None:
+            y_train = output_map.encode(y_train)
         u_norm, y_norm = Normaliser.fit(u_train), Normaliser.fit(y_train)
         ks = np.arange(spec.max_lag, len(u_train))
         f_norm = Normaliser.fit(raw_regressors(spec, u_norm.apply(u_train), y_norm.apply(y_train), ks))
         low, high = np.min(y_train, axis=0), np.max(y_train, axis=0)
         margin = cls.BOUND_MARGIN * (high - low)
-        return cls(spec, u_norm, y_norm, f_norm, seed=seed, output_bounds=(low - margin, high + margin))
+        return cls(spec, u_norm, y_norm, f_norm, seed=seed, output_bounds=(low - margin, high + margin),
+                   output_map=output_map)
 
     def set_output_bounds(self, low, high) -> None:
-        """Free-run outputs saturate at [low, high] (physical units; the training range plus a margin):
+        """Free-run outputs saturate at [low, high] (physical units, mapped ones with an output map;
+        the training range plus a margin):
         a model with output feedback never feeds itself values it was not trained on, which is how a
         NARX free run diverges (an inverse model's ReLU network ran off to 1e14 N without it)."""
         low, high = np.asarray(low, float), np.asarray(high, float)
@@ -180,14 +192,23 @@ class NarxModel:
     def n_parameters(self) -> int:
         return sum(p.numel() for p in self.net.parameters())
 
+    def normalised_outputs(self, y: np.ndarray) -> np.ndarray:
+        """Physical outputs as the network sees them: mapped (if so) and normalised."""
+        y = np.asarray(y, float)
+        return self.y_norm.apply(self.output_map.encode(y) if self.output_map is not None else y)
+
+    def physical_outputs(self, yn: np.ndarray) -> np.ndarray:
+        y = self.y_norm.invert(yn)
+        return self.output_map.decode(y) if self.output_map is not None else y
+
     def features(self, u: np.ndarray, y: np.ndarray, ks: np.ndarray) -> torch.Tensor:
-        raw = raw_regressors(self.spec, self.u_norm.apply(u), self.y_norm.apply(y), ks)
+        raw = raw_regressors(self.spec, self.u_norm.apply(u), self.normalised_outputs(y), ks)
         return torch.as_tensor(self.f_norm.apply(raw), dtype=DTYPE)
 
     def training_arrays(self, u: np.ndarray, y: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """(features, normalised targets) for series-parallel training on a block."""
         ks = np.arange(self.spec.max_lag, len(u))
-        target = torch.as_tensor(self.y_norm.apply(y[ks]), dtype=DTYPE)
+        target = torch.as_tensor(self.normalised_outputs(y)[ks], dtype=DTYPE)
         return self.features(u, y, ks), target
 
     # -- prediction ----------------------------------------------------------
@@ -197,15 +218,16 @@ class NarxModel:
         out = np.array(y, float, copy=True)
         with torch.no_grad():
             z = self.net(self.features(u, y, ks)).numpy()
-        out[ks] = self.y_norm.invert(z)
+        out[ks] = self.physical_outputs(z)
         return out
 
     def free_run(self, u: np.ndarray, y_initial: np.ndarray) -> np.ndarray:
         """Parallel: the model's own past outputs fed back; y_initial gives the first max_lag outputs."""
         with torch.no_grad():
-            return self.free_run_torch(torch.as_tensor(self.u_norm.apply(np.asarray(u, float)), dtype=DTYPE),
-                                       torch.as_tensor(self.y_norm.apply(np.asarray(y_initial, float)),
-                                                       dtype=DTYPE)).numpy()
+            yn = self.free_run_torch(torch.as_tensor(self.u_norm.apply(np.asarray(u, float)), dtype=DTYPE),
+                                     torch.as_tensor(self.normalised_outputs(y_initial), dtype=DTYPE),
+                                     physical=False).numpy()
+        return self.physical_outputs(yn)
 
     def free_run_torch(self, un: torch.Tensor, yn_initial: torch.Tensor, physical: bool = True) -> torch.Tensor:
         """Differentiable free run on normalised data. un: (N, r) or (B, N, r); yn_initial:
@@ -248,6 +270,8 @@ class NarxModel:
         return self._physical(torch.stack(outputs, dim=1), physical, batched)
 
     def _physical(self, yn: torch.Tensor, physical: bool, batched: bool) -> torch.Tensor:
+        if physical and self.output_map is not None:
+            raise SpecError("free_run_torch gives mapped outputs only (physical=False); free_run maps them back")
         if physical:
             yn = yn * torch.as_tensor(self.y_norm.std, dtype=DTYPE) + torch.as_tensor(self.y_norm.mean, dtype=DTYPE)
         return yn if batched else yn[0]

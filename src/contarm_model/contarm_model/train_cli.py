@@ -36,6 +36,7 @@ from contarm_model.identify import (
 from contarm_model.inverse import workspace_inputs, workspace_points
 from contarm_model.modelio import save_model
 from contarm_model.narx import ACTIVATIONS, FORMS, SpecError
+from contarm_model.outputmap import LeastTensionMoments
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -67,7 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, help="seconds of training per model")
     p.add_argument("--test-fraction", type=float, default=0.1)
     p.add_argument("--validation-fraction", type=float, default=0.15)
-    p.add_argument("--config", help="arm config (gives L for a bag)")
+    p.add_argument("--output-space", choices=("tensions", "moments"), default="tensions",
+                   help="inverse models: the network predicts the tensions themselves, or each section's "
+                        "bending moment, distributed with least total tension (smooth where a tension has a "
+                        "kink; needs least-tension data and the arm's config: --config or the dataset's own)")
+    p.add_argument("--config", help="arm config (gives L for a bag, the tendons for --output-space moments)")
     p.add_argument("--arm-length", type=float, help="arm length L [m] for a bag")
     p.add_argument("--lockstep", action="store_true",
                    help="the bag is a lockstep simulator's: pair each answer with its command by stamp")
@@ -86,6 +91,28 @@ def arm_length_option(args) -> float | None:
     return None
 
 
+def output_map_option(args, data):
+    """The inverse model's output map, from --config or the config a datagen file carries."""
+    if args.output_space == "tensions":
+        return None
+    if args.direction != "inverse":
+        raise ValueError("--output-space moments applies to inverse models (tension outputs)")
+    if data.meta.get("actuation_mode") != "tension":
+        raise ValueError(f"--output-space moments needs tension data, these are {data.meta.get('actuation_mode')}")
+    from contarm_sim.config import config_from_text, load_config
+
+    if args.config:
+        config = load_config(args.config)
+    elif isinstance(data.meta.get("config"), str):
+        config = config_from_text(data.meta["config"], "the dataset's config")
+    else:
+        raise ValueError("--output-space moments needs the arm's config: --config NAME_OR_PATH")
+    output_map = LeastTensionMoments.from_config(config)
+    if output_map.tendon_names != data.input_names:
+        raise ValueError(f"the config's tendons {output_map.tendon_names} are not the data's {data.input_names}")
+    return output_map
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -101,6 +128,7 @@ def main(argv=None) -> int:
             data = with_input_disturbance(data, args.input_disturbance, args.disturbance_seed)
         split = contiguous_split(len(data), args.test_fraction, args.validation_fraction)
         grid = parse_grid(args.grid) if args.grid else None
+        output_map = output_map_option(args, data)
     except (DataError, ValueError, SpecError) as error:
         print(f"train: {error}", file=sys.stderr)
         return 2
@@ -123,7 +151,7 @@ def main(argv=None) -> int:
     try:
         if grid:
             base = {"hidden": tuple(args.hidden), "na": args.na, "nb": args.nb, "form": args.form,
-                    "activation": args.activation, "per_output": args.per_output}
+                    "activation": args.activation, "per_output": args.per_output, "output_map": output_map}
             if "hidden" not in grid:
                 grid["hidden"] = [tuple(args.hidden)]
             best, rows = grid_search(dd, split, grid, base, options, log=lambda row: say(
@@ -131,7 +159,8 @@ def main(argv=None) -> int:
                 f"{row['validation_free_run_rmse'] * 1000:.4f} ({row['parameters']} parameters, {row['seconds']} s)"))
         else:
             best = fit(dd, split, args.na, args.nb, tuple(args.hidden), args.form, args.activation, options,
-                       progress=None if args.quiet else progress, per_output=args.per_output)
+                       progress=None if args.quiet else progress, per_output=args.per_output,
+                       output_map=output_map)
     except (SpecError, ValueError, RuntimeError) as error:
         print(f"train: {error}", file=sys.stderr)
         return 2

@@ -289,7 +289,7 @@ def closed_loop_finetune(model: NarxModel, u: np.ndarray, y: np.ndarray, validat
     spec = model.spec
     lag = spec.max_lag
     un = torch.as_tensor(model.u_norm.apply(u), dtype=DTYPE)
-    yn = torch.as_tensor(model.y_norm.apply(y), dtype=DTYPE)
+    yn = torch.as_tensor(model.normalised_outputs(y), dtype=DTYPE)  # mapped, with an output map
     starts = list(range(0, len(u) - horizon - lag, stride))
     if not starts:
         raise ValueError("the training block is shorter than the fine-tuning horizon")

@@ -93,14 +93,15 @@ FULL = Profile(
     samples=6000,
     forward=["--na", "2", "--nb", "0", "--per-output", "--max-fail", "25", "--weight-decay", "1e-3"],
     grid=["hidden=20,40"],
-    # past tensions as regressors (paper Sec. 3.1, T(k) = f'(X.., T(k-1..k-na))); ReLU for the
-    # least-tension distribution's kinks (a tendon at the pretension)
+    # past tensions as regressors (paper Sec. 3.1, T(k) = f'(X.., T(k-1..k-na))), predicted as each
+    # section's moment and distributed with least total tension (no kink for the network to place)
     inverse=["--na", "2", "--nb", "3", "--hidden", "30", "--activation", "relu", "--per-output", "--restarts", "2",
-             "--max-fail", "25", "--weight-decay", "1e-5"],
+             "--max-fail", "25", "--weight-decay", "1e-5", "--output-space", "moments"],
     scalability_samples=6000, circle_points=100, obstacle_points=100, demo_samples=6000)
 FAST = Profile(
     samples=400, forward=["--na", "2", "--nb", "0", "--max-fail", "4", "--epochs", "40"], grid=["hidden=4,6"],
-    inverse=["--na", "2", "--nb", "1", "--hidden", "4", "--max-fail", "4", "--epochs", "40"],
+    inverse=["--na", "2", "--nb", "1", "--hidden", "4", "--max-fail", "4", "--epochs", "40", "--output-space",
+             "moments"],
     scalability_samples=400, circle_points=50, obstacle_points=30, demo_samples=3000,
     demo_train=("--na", "2", "--nb", "0", "--hidden", "8", "--max-fail", "6", "--epochs", "60"),
     hardware_samples=400, disturbance=("--na", "3", "--nb", "0", "--hidden", "4", "--max-fail", "4", "--epochs", "40"))

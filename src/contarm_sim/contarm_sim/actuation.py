@@ -80,14 +80,35 @@ class MomentDistributor:
 
     def __init__(self, config: ArmConfig) -> None:
         act = config.actuation
-        self.low, self.high = act.pretension, act.tension_max
-        self.sections = []
+        arms = []
         for j in range(len(config.section_lengths)):
             idx = config.tendons_of_section(j)
+            A = np.array([np.cross([0.0, 0.0, 1.0], config.tendons[i].position)[:2] for i in idx]).T  # 2 x n
+            arms.append((idx, A))
+        self._build(arms, act.pretension, act.tension_max, config.n_tendons)
+
+    @classmethod
+    def from_moment_arms(cls, arms, low: float, high: float, n_tendons: int) -> "MomentDistributor":
+        """From each section's tendon indices and 2 x n moment-arm matrix A (b = A tau), e.g. as saved
+        with a model; the same checks as from a config."""
+        distributor = cls.__new__(cls)
+        distributor._build([(list(idx), np.asarray(A, float)) for idx, A in arms], float(low), float(high),
+                           int(n_tendons))
+        return distributor
+
+    def _build(self, arms, low: float, high: float, n_tendons: int) -> None:
+        if not (0 <= low < high):
+            raise ValueError(f"tension limits must satisfy 0 <= pretension < tension_max, got {low}, {high}")
+        self.low, self.high, self.n_tendons = low, high, n_tendons
+        self.arms = arms
+        self.sections = []
+        for j, (idx, A) in enumerate(arms):
             if len(idx) < 3:
                 raise ValueError(f"section {j + 1} has {len(idx)} tendons; at least 3 are needed to "
                                  "bend it in every direction")
-            A = np.array([np.cross([0.0, 0.0, 1.0], config.tendons[i].position)[:2] for i in idx]).T  # 2 x n
+            if A.shape != (2, len(idx)) or not np.all(np.isfinite(A)) or any(not 0 <= i < n_tendons for i in idx):
+                raise ValueError(f"section {j + 1}: moment arms must be 2 x {len(idx)} and finite, tendon indices "
+                                 f"within 0..{n_tendons - 1}")
             if np.linalg.matrix_rank(A) < 2:
                 raise ValueError(f"section {j + 1}: its tendons cannot bend it in every direction")
             null = np.linalg.svd(A)[2][2:].T  # n x (n-2)
@@ -97,7 +118,6 @@ class MomentDistributor:
             if np.any(n <= 1e-12):
                 raise ValueError(f"section {j + 1}: its tendons do not surround the backbone")
             self.sections.append((idx, np.linalg.pinv(A), n))
-        self.n_tendons = config.n_tendons
         self.max_moment = np.array([self._max_moment(j) for j in range(len(self.sections))])
 
     def tensions(self, moments) -> np.ndarray:
@@ -105,15 +125,27 @@ class MomentDistributor:
 
         Raises ValueError if a moment needs more than tension_max."""
         moments = np.asarray(moments, float).reshape(len(self.sections), 2)
-        out = np.empty(self.n_tendons)
-        for (idx, pinv, n), b in zip(self.sections, moments):
-            particular = pinv @ b
-            c = np.max((self.low - particular) / n)
-            tau = particular + c * n
-            if np.any(tau > self.high + 1e-9):
-                raise ValueError(f"moment {b.tolist()} N m needs {tau.max():.4g} N > tension_max")
-            out[idx] = np.clip(tau, self.low, self.high)
-        return out
+        tau = self.distribute(moments[None], saturate=False)[0]
+        if np.any(tau > self.high + 1e-9):
+            raise ValueError(f"moments {moments.tolist()} N m need {tau.max():.4g} N > tension_max")
+        return np.clip(tau, self.low, self.high)
+
+    def distribute(self, moments: np.ndarray, saturate: bool = True) -> np.ndarray:
+        """Many rows at once: moments (N, n_sections, 2) -> least-total-tension tensions (N, n_tendons),
+        the slackest tendon of each section at pretension; `saturate` clips at tension_max
+        instead of leaving the excess for the caller to refuse."""
+        moments = np.asarray(moments, float)
+        out = np.zeros((len(moments), self.n_tendons))
+        for j, (idx, pinv, n) in enumerate(self.sections):
+            particular = moments[:, j] @ pinv.T                       # (N, n)
+            c = np.max((self.low - particular) / n, axis=1)           # lift until the slackest is at low
+            out[:, idx] = particular + c[:, None] * n
+        return np.clip(out, self.low, self.high) if saturate else out
+
+    def moments(self, tensions: np.ndarray) -> np.ndarray:
+        """tensions (N, n_tendons) -> each section's bending moment (N, n_sections, 2): b = A tau."""
+        tensions = np.asarray(tensions, float)
+        return np.stack([tensions[:, idx] @ A.T for idx, A in self.arms], axis=1)
 
     def _max_moment(self, j: int) -> float:
         """Largest |b| reachable in every direction within the tension limits."""

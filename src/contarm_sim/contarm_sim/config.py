@@ -333,11 +333,16 @@ def load_config(name_or_path: str | os.PathLike[str]) -> ArmConfig:
         text = path.read_text()
     except OSError as error:
         raise ConfigError(f"cannot read {path}: {error}") from None
+    return config_from_text(text, str(path), path=str(path))
+
+
+def config_from_text(text: str, where: str = "config text", path: str = "") -> ArmConfig:
+    """A config from its YAML text (a file's, or the copy a dataset carries in its metadata)."""
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as error:
-        raise ConfigError(f"{path}: not valid YAML: {error}") from None
+        raise ConfigError(f"{where}: not valid YAML: {error}") from None
     try:
-        return parse_config(data, source=text, path=str(path))
+        return parse_config(data, source=text, path=path)
     except ConfigError as error:
-        raise ConfigError(f"{path}: {error}") from None
+        raise ConfigError(f"{where}: {error}") from None

@@ -77,3 +77,32 @@ def test_excitation_is_within_limits_and_deterministic(config):
     assert np.all(first.max(axis=0) - first.min(axis=0) > 0.5 * span)
     with pytest.raises(ValueError):
         Excitation(amplitude=1.5)
+
+
+def test_batch_distribution_moments_and_saved_moment_arms(config):
+    distributor = MomentDistributor(config)
+    rng = np.random.default_rng(4)
+    angle = rng.uniform(0, 2 * math.pi, (200, 2))
+    moments = rng.uniform(0, 0.95, (200, 2, 1)) * distributor.max_moment[None, :, None] * \
+        np.stack([np.cos(angle), np.sin(angle)], axis=2)
+    batch = distributor.distribute(moments)
+    assert np.allclose(batch, [distributor.tensions(m) for m in moments], atol=1e-12)
+    assert np.allclose(distributor.moments(batch), moments, atol=1e-12)  # b = A tau gives them back
+    for idx, _, _ in distributor.sections:  # the slackest tendon of each section at pretension
+        assert np.allclose(batch[:, idx].min(axis=1), config.actuation.pretension)
+    # beyond reach: saturated at tension_max by distribute, refused by tensions
+    far = np.array([[[10 * distributor.max_moment[0], 0.0], [0.0, 0.0]]])
+    assert distributor.distribute(far).max() == pytest.approx(config.actuation.tension_max)
+    with pytest.raises(ValueError, match="tension_max"):
+        distributor.tensions(far[0])
+    # rebuilt from the moment arms alone (as a model file keeps them): the same distribution
+    again = MomentDistributor.from_moment_arms(distributor.arms, distributor.low, distributor.high,
+                                               distributor.n_tendons)
+    assert np.array_equal(again.distribute(moments), batch)
+    idx, A = distributor.arms[0]
+    with pytest.raises(ValueError, match="cannot bend it in every direction"):
+        MomentDistributor.from_moment_arms([(idx, np.vstack([A[0], A[0]]))], 0.05, 4.0, 6)
+    with pytest.raises(ValueError, match="2 x 3"):
+        MomentDistributor.from_moment_arms([(idx, A[:, :2])], 0.05, 4.0, 6)
+    with pytest.raises(ValueError, match="pretension < tension_max"):
+        MomentDistributor.from_moment_arms(distributor.arms, 4.0, 0.05, 6)
