@@ -24,6 +24,13 @@ python3-torch-pip:
   ubuntu:
     pip:
       packages: [torch==2.13.0]
+python3-threadpoolctl-pip:
+  debian:
+    pip:
+      packages: [threadpoolctl==3.8.0]
+  ubuntu:
+    pip:
+      packages: [threadpoolctl==3.8.0]
 python3-safetensors-pip:
   debian:
     pip:

@@ -28,6 +28,7 @@ ROSDEP_KEY_OF_MODULE = {
     "tqdm": "python3-tqdm",
     "torch": "python3-torch-pip",
     "safetensors": "python3-safetensors-pip",
+    "threadpoolctl": "python3-threadpoolctl-pip",
     "serial": "python3-serial",
     "cv2": "python3-opencv",
 }

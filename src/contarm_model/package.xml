@@ -21,6 +21,7 @@
   <!-- torch 2.13 and safetensors: pip keys from rosdep/contarm.yaml -->
   <exec_depend>python3-torch-pip</exec_depend>
   <exec_depend>python3-safetensors-pip</exec_depend>
+  <exec_depend>python3-threadpoolctl-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

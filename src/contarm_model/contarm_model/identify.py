@@ -11,7 +11,7 @@ import torch
 
 from contarm_model.data import Dataset, Split
 from contarm_model.metrics import axis_metrics
-from contarm_model.narx import NarxModel, NarxSpec
+from contarm_model.narx import NarxModel, NarxSpec, limit_threads
 from contarm_model.training import closed_loop_finetune, train_adam, train_lm
 
 
@@ -84,7 +84,7 @@ def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ..
     """Train one model on the split's training block (validation block for early stopping). With an
     `output_map` the network predicts the mapped outputs (contarm_model.outputmap)."""
     options = options or TrainOptions()
-    torch.set_num_threads(max(1, options.threads))
+    limit_threads(options.threads)
     (tu, ty), (vu, vy), _ = _blocks(dd, split)
     if output_map is not None:
         output_map.check_data(dd.outputs)

@@ -17,6 +17,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 from torch import nn
 
 from contarm_model.data import Normaliser
@@ -24,6 +25,14 @@ from contarm_model.data import Normaliser
 ACTIVATIONS = {"tanh": nn.Tanh, "sigmoid": nn.Sigmoid, "relu": nn.ReLU, "softplus": nn.Softplus, "elu": nn.ELU}
 FORMS = ("lagged", "difference")
 DTYPE = torch.float64
+
+
+def limit_threads(n: int) -> None:
+    """Compute on n threads: torch's intra-op pool and the BLAS libraries numpy and scipy have
+    loaded (OpenBLAS otherwise starts one thread per core; LM's J^T J is a scipy BLAS call)."""
+    n = max(1, int(n))
+    torch.set_num_threads(n)
+    threadpool_limits(limits=n, user_api="blas")
 
 
 class SpecError(ValueError):

@@ -19,7 +19,6 @@ import math
 import sys
 
 import numpy as np
-import torch
 from contarm_interfaces.msg import TendonCommand
 from contarm_interfaces.srv import ForwardKinematics, InverseKinematics
 from geometry_msgs.msg import Point, PointStamped
@@ -31,6 +30,7 @@ from contarm_bringup.params import ParameterError, declare_validated
 from contarm_model.inverse import InverseKinematics as Ik
 from contarm_model.inverse import WorkspaceError
 from contarm_model.modelio import ModelError, load_model
+from contarm_model.narx import limit_threads
 
 MODES = {"tension": TendonCommand.MODE_TENSION, "servo_position": TendonCommand.MODE_SERVO_POSITION}
 
@@ -55,7 +55,7 @@ class NarxNode(Node):
         })
         # one thread: these networks are small, and OpenMP workers spinning beside the executor on a
         # 2-core machine made a 30-point IK take minutes instead of 0.35 s
-        torch.set_num_threads(p["threads"])
+        limit_threads(p["threads"])
         try:
             self.forward, self.forward_meta = load_model(p["forward_model"], direction="forward")
             self.inverse, self.inverse_meta = (load_model(p["inverse_model"], direction="inverse")

@@ -20,7 +20,6 @@ import sys
 import time
 from pathlib import Path
 
-import torch
 from contarm_bringup.cli import OneLineParser
 
 from contarm_model.data import DataError, contiguous_split, load_dataset, with_input_disturbance
@@ -35,7 +34,7 @@ from contarm_model.identify import (
 )
 from contarm_model.inverse import workspace_inputs, workspace_points
 from contarm_model.modelio import save_model
-from contarm_model.narx import ACTIVATIONS, FORMS, SpecError
+from contarm_model.narx import ACTIVATIONS, FORMS, SpecError, limit_threads
 from contarm_model.outputmap import LeastTensionMoments
 
 
@@ -132,7 +131,7 @@ def main(argv=None) -> int:
     except (DataError, ValueError, SpecError) as error:
         print(f"train: {error}", file=sys.stderr)
         return 2
-    torch.set_num_threads(max(1, args.threads))
+    limit_threads(args.threads)
     dd = direction_data(data, args.direction)
     options = TrainOptions(optimiser=args.optimiser, epochs=args.epochs, max_fail=args.max_fail,
                            weight_decay=args.weight_decay, restarts=args.restarts,
