@@ -33,7 +33,8 @@ def test_stuck_where_the_alarm_cannot_reach():
 '''
 
 
-def run_pytest(tmp_path: Path, source: str, *options: str, grace: str = "120") -> tuple[subprocess.CompletedProcess, int]:
+def run_pytest(tmp_path: Path, source: str, *options: str,
+               grace: str = "120") -> tuple[subprocess.CompletedProcess, int]:
     pid_file = tmp_path / "child.pid"
     (tmp_path / "test_inner.py").write_text(textwrap.dedent(source.format(pid_file=str(pid_file))))
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS_DIR), os.environ.get("PYTHONPATH", "")]),

@@ -69,7 +69,8 @@ def save_model(model: NarxModel, directory: str | Path, *, direction: str, actua
     }
     if model.output_map is not None:
         if list(output_names) != model.output_map.tendon_names:
-            raise ModelError(f"output names {list(output_names)} are not the output map's {model.output_map.tendon_names}")
+            raise ModelError(f"output names {list(output_names)} are not the output map's "
+                             f"{model.output_map.tendon_names}")
         meta["output_map"] = model.output_map.to_json()
     if model.output_bounds is not None:
         meta["output_bounds"] = {"low": model.output_bounds[0].tolist(), "high": model.output_bounds[1].tolist()}
