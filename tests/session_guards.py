@@ -12,6 +12,7 @@ src/*/test/).
 """
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import os
 import signal
@@ -36,21 +37,21 @@ def session_processes() -> dict[int, str]:
         if not entry.name.isdigit() or int(entry.name) == os.getpid():
             continue
         try:
-            if mark in (entry / "environ").read_bytes().split(b"\0"):
-                found[int(entry.name)] = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(
-                    errors="replace").strip()
-        except OSError:  # gone meanwhile, a zombie, or not ours to read
+            if mark not in (entry / "environ").read_bytes().split(b"\0"):
+                continue
+            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
+        except OSError:  # gone meanwhile, or not ours to read
             continue
-    return {pid: cmd for pid, cmd in found.items() if cmd}  # zombies have no command line
+        if command:  # a zombie has no command line
+            found[int(entry.name)] = command
+    return found
 
 
 def kill_session_processes() -> dict[int, str]:
     leftovers = session_processes()
     for pid in leftovers:
-        try:
+        with contextlib.suppress(ProcessLookupError):  # it ended meanwhile
             os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
     return leftovers
 
 

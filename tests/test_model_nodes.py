@@ -92,6 +92,28 @@ def test_inverse_kinematics_matches_targets(narx, probe, models):
     assert np.allclose(np.linalg.norm(reached - data.y[300:306], axis=1), response.predicted_errors, atol=1e-9)
 
 
+def test_inverse_kinematics_with_a_moment_space_inverse(processes, probe, models, tmp_path):
+    """An inverse trained with --output-space moments, served by narx_node: its own answers
+    (refine false) are least-tension distributions, the refined ones reach the targets."""
+    forward, _, data_path = models
+    inverse = tmp_path / "inverse_moments"
+    run_tool("contarm_model", "train", "--data", data_path, "--direction", "inverse", "--output-space", "moments",
+             "--out", inverse, "--na", 2, "--nb", 0, "--hidden", 12, "--epochs", 60, "--quiet")
+    processes.start_node("contarm_model", "narx_node", label="narx_moments",
+                         params={"forward_model": str(forward), "inverse_model": str(inverse),
+                                 "config": CONFIG}).wait_for_log("serving")
+    ik = probe.node.create_client(InverseKinematics, "inverse_kinematics")
+    probe.wait_for_service(ik)
+    data = load_npz(data_path)
+    targets = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in data.y[300:306]]
+    learned = probe.call(ik, InverseKinematics.Request(targets=targets, refine=False), timeout=60)
+    assert learned.success, learned.message
+    values = np.array([c.values for c in learned.commands])
+    assert np.allclose(values.min(axis=1), 0.05) and values.max() <= 4.0 + 1e-9  # the slackest at pretension
+    refined = probe.call(ik, InverseKinematics.Request(targets=targets, refine=True, tolerance=0.0005), timeout=60)
+    assert refined.success and max(refined.predicted_errors) < 0.002, refined.message
+
+
 @pytest.mark.parametrize("service, request_, reason", [
     ("fk", ForwardKinematics.Request(), "no inputs"),
     ("fk", ForwardKinematics.Request(inputs=[TendonCommand(values=[1.0, 1.0])]), "expected 3 values"),

@@ -109,7 +109,8 @@ def load_model(directory: str | Path, *, direction: str | None = None) -> tuple[
         raise ModelError(f"{meta_path}: arm_length and dt must be > 0")
     if (len(u_norm.mean), len(y_norm.mean), len(f_norm.mean)) != (spec.n_inputs, spec.n_outputs, spec.n_features):
         raise ModelError(f"{meta_path}: normalisation sizes do not match the spec")
-    if len(meta.get("input_names", [])) != spec.n_inputs or len(meta.get("output_names", [])) != physical_outputs(meta):
+    if (len(meta.get("input_names", [])) != spec.n_inputs
+            or len(meta.get("output_names", [])) != n_model_outputs(meta)):
         raise ModelError(f"{meta_path}: input/output names do not match the spec")
     if output_map is not None and (output_map.n_encoded != spec.n_outputs
                                    or output_map.tendon_names != meta["output_names"]):
@@ -140,8 +141,8 @@ def check_compatible(meta: dict, *, n_inputs: int, n_outputs: int, actuation_mod
                      dt: float | None = None) -> None:
     """Refuse data that does not fit the model (sizes, actuation mode, sample time)."""
     spec = meta["spec"]
-    if spec["n_inputs"] != n_inputs or physical_outputs(meta) != n_outputs:
-        raise ModelError(f"the model maps {spec['n_inputs']} -> {physical_outputs(meta)} channels, "
+    if spec["n_inputs"] != n_inputs or n_model_outputs(meta) != n_outputs:
+        raise ModelError(f"the model maps {spec['n_inputs']} -> {n_model_outputs(meta)} channels, "
                          f"the data has {n_inputs} -> {n_outputs}")
     if actuation_mode is not None and meta["actuation_mode"] != actuation_mode:
         raise ModelError(f"the model was trained on {meta['actuation_mode']} inputs, the data has {actuation_mode}")
@@ -149,7 +150,7 @@ def check_compatible(meta: dict, *, n_inputs: int, n_outputs: int, actuation_mod
         raise ModelError(f"the model's sample time is {meta['dt']} s, the data's {dt} s")
 
 
-def physical_outputs(meta: dict) -> int:
+def n_model_outputs(meta: dict) -> int:
     """How many outputs the model gives (an output map's tensions, not the moments its network predicts)."""
     output_map = meta.get("output_map")
     if isinstance(output_map, dict) and "n_tendons" in output_map:
