@@ -87,28 +87,33 @@ def test_publishes_the_core_solution_for_commands(sim, probe):
     settle_on(probe, topics["ee"], expected_tip(ServoModel(CONFIG).tensions(ticks)), "the servo command")
 
 
-@pytest.mark.parametrize("bad, reason", [
+BAD_COMMANDS = [
     (TendonCommand(values=[1.0] * 5), "expected 6 values"),
     (TendonCommand(values=[1.0] * 5 + [float("nan")]), "not finite"),
     (TendonCommand(values=[1.0] * 5 + [50.0]), "outside the limits"),
     (TendonCommand(mode=7, values=[1.0] * 6), "unknown mode"),
     (TendonCommand(names=["a"] * 6, values=[1.0] * 6), "not the arm's tendons"),
     (TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[2000.0] * 6), "within"),
-])
-def test_bad_commands_are_refused_and_the_node_keeps_its_state(sim, probe, bad, reason):
+]
+
+
+def test_bad_commands_are_refused_and_the_node_keeps_its_state(sim, probe):
+    """Each bad command in turn on one node: refused with its reason, the shape of the good one kept."""
     node, commands, topics = sim
     good = [0.05, 2.0, 0.05, 0.05, 0.05, 0.05]
     commands.publish(TendonCommand(values=good))
     settle_on(probe, topics["ee"], expected_tip(good), "the good command")
-    commands.publish(bad)
-    probe.spin_until(lambda: any(e.kind == ArmEvent.KIND_COMMAND_REFUSED for e in topics["events"]), 10,
-                     "a COMMAND_REFUSED event")
-    event = next(e for e in topics["events"] if e.kind == ArmEvent.KIND_COMMAND_REFUSED)
-    assert reason in event.message and event.source == "/cosserat"
-    count = len(topics["ee"])
-    probe.spin_until(lambda: len(topics["ee"]) >= count + 10, 10, "more ee_position after the bad command")
-    assert np.linalg.norm(xyz(topics["ee"][-1]) - expected_tip(good)) < 1e-6
-    assert node.running and reason in node.log()
+    for bad, reason in BAD_COMMANDS:
+        refused = [e for e in topics["events"] if e.kind == ArmEvent.KIND_COMMAND_REFUSED]
+        commands.publish(bad)
+        probe.spin_until(lambda: sum(e.kind == ArmEvent.KIND_COMMAND_REFUSED for e in topics["events"])
+                         > len(refused), 10, f"a COMMAND_REFUSED event for {reason!r}")
+        event = [e for e in topics["events"] if e.kind == ArmEvent.KIND_COMMAND_REFUSED][len(refused)]
+        assert reason in event.message and event.source == "/cosserat", (reason, event.message)
+        count = len(topics["ee"])
+        probe.spin_until(lambda: len(topics["ee"]) >= count + 10, 10, f"more ee_position after {reason!r}")
+        assert np.linalg.norm(xyz(topics["ee"][-1]) - expected_tip(good)) < 1e-6, reason
+        assert node.running and reason in node.log()
 
 
 def test_tip_mass_changes_at_run_time(sim, probe):

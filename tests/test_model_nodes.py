@@ -113,7 +113,7 @@ def test_inverse_kinematics_with_a_moment_space_inverse(processes, probe, models
     assert refined.success and max(refined.predicted_errors) < 0.002, refined.message
 
 
-@pytest.mark.parametrize("service, request_, reason", [
+BAD_REQUESTS = [
     ("fk", ForwardKinematics.Request(), "no inputs"),
     ("fk", ForwardKinematics.Request(inputs=[TendonCommand(values=[1.0, 1.0])]), "expected 3 values"),
     ("fk", ForwardKinematics.Request(inputs=[TendonCommand(values=[1.0, 1.0, float("nan")])]), "not finite"),
@@ -122,14 +122,18 @@ def test_inverse_kinematics_with_a_moment_space_inverse(processes, probe, models
     ("ik", InverseKinematics.Request(), "no targets"),
     ("ik", InverseKinematics.Request(targets=[Point(x=float("nan"))]), "not finite"),
     ("ik", InverseKinematics.Request(targets=[Point(x=2.0, y=0.0, z=0.0)]), "from the trained workspace"),
-])
-def test_bad_requests_are_refused_and_the_node_keeps_serving(narx, probe, service, request_, reason):
+]
+
+
+def test_bad_requests_are_refused_and_the_node_keeps_serving(narx, probe):
+    """Each bad request in turn on one node: refused with its reason, a good one answered after it."""
     node, fk, ik = narx
-    client = fk if service == "fk" else ik
-    response = probe.call(client, request_)
-    assert not response.success and reason in response.message, response.message
-    ok = probe.call(fk, ForwardKinematics.Request(inputs=commands([[0.05, 0.05, 0.05]])))
-    assert ok.success and node.running
+    for service, request_, reason in BAD_REQUESTS:
+        client = fk if service == "fk" else ik
+        response = probe.call(client, request_)
+        assert not response.success and reason in response.message, (reason, response.message)
+        ok = probe.call(fk, ForwardKinematics.Request(inputs=commands([[0.05, 0.05, 0.05]])))
+        assert ok.success and node.running, reason
 
 
 def test_estimate_follows_the_command_stream(narx, probe, models):

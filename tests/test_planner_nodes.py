@@ -111,18 +111,22 @@ def test_plan_path_circle_and_obstacle_line(graph, probe):
     assert np.min(np.linalg.norm(pts - center, axis=1)) >= 0.005 - 1e-9
 
 
-@pytest.mark.parametrize("spec, obstacles, words", [
+BAD_PLAN_REQUESTS = [
     (PathSpec(type=PathSpec.TYPE_CIRCLE, radius=0.0), [], "radius"),
     (PathSpec(type=PathSpec.TYPE_LINE, start=Point(x=math.nan), target=Point(x=0.1)), [], "not finite"),
     (PathSpec(type=PathSpec.TYPE_LINE, start=Point(x=0.0, z=0.29), target=Point(x=0.01, z=0.29)),
      [Obstacle(id="o", center=Point(x=0.0, z=0.29), diameter=0.01, safety_width=0.0)], "start lies inside"),
     (PathSpec(type=PathSpec.TYPE_CIRCLE, radius=0.05, center=Point(z=-0.5)), [], "workspace"),
     (PathSpec(type=9), [], "unknown path type"),
-])
-def test_plan_path_refuses_bad_requests(graph, probe, spec, obstacles, words):
+]
+
+
+def test_plan_path_refuses_bad_requests(graph, probe):
+    """Each bad request in turn on one planner: refused, its reason named."""
     plan, _, _ = graph
-    response = probe.call(plan, PlanPath.Request(spec=spec, obstacles=obstacles), timeout=60.0)
-    assert not response.success and words in response.message, response.message
+    for spec, obstacles, words in BAD_PLAN_REQUESTS:
+        response = probe.call(plan, PlanPath.Request(spec=spec, obstacles=obstacles), timeout=60.0)
+        assert not response.success and words in response.message, (words, response.message)
 
 
 def test_track_path_open_and_closed_loop(graph, probe):

@@ -22,6 +22,7 @@ setup(
             "evaluate = contarm_model.evaluate_cli:main",
             "narx_node = contarm_model.narx_node:main",
             "excitation_node = contarm_model.excitation_node:main",
+            "oscillator = contarm_model.oscillator:main",
         ],
     },
 )

@@ -20,6 +20,8 @@ VERBS = {
     "solve": ("contarm_sim.solve_cli", "main", "the arm's static shape for tensions (or servo positions)"),
     "datagen": ("contarm_sim.datagen", "main", "identification data from the simulator (the paper's protocol)"),
     "simulate": ("contarm_sim.simulate_cli", "main", "the dynamic rod over time: step responses, free vibration"),
+    "oscillator": ("contarm_model.oscillator", "main", "Duffing oscillator data: a nonlinear identification "
+                   "benchmark"),
     "train": ("contarm_model.train_cli", "main", "train a forward or inverse NARX model"),
     "evaluate": ("contarm_model.evaluate_cli", "main", "a model's one-step and free-run errors on data"),
     "plan": ("contarm_planner.plan_cli", "main", "a path around obstacles, with its plot"),

@@ -12,7 +12,7 @@ import torch
 from contarm_model.data import Dataset, Split
 from contarm_model.metrics import axis_metrics
 from contarm_model.narx import NarxModel, NarxSpec, limit_threads
-from contarm_model.training import closed_loop_finetune, train_adam, train_lm
+from contarm_model.training import train_adam, train_lm, train_simulation_error
 
 
 @dataclass(frozen=True)
@@ -44,8 +44,12 @@ class TrainOptions:
     mu: float = 1e-3
     weight_decay: float = 0.0        # LM ridge term lambda |w|^2
     restarts: int = 1                # per-output LM: initialisations per head, best validation kept
-    closed_loop_iterations: int = 0  # parallel fine-tuning after open-loop training (models with nb > 0)
-    closed_loop_horizon: int = 60
+    # series-parallel | simulation-error | auto: simulation error for forward models with output
+    # feedback (nb > 0: a free run feeds back its own outputs, and is what they are used for), series
+    # parallel otherwise (nb = 0: the two are the same; inverse models are judged one step ahead)
+    training: str = "auto"
+    simulation_horizon: int = 100    # samples per window of simulation-error training
+    simulation_epochs: int = 100
     seed: int = 0
     time_limit: float | None = None
     threads: int = 1
@@ -64,6 +68,19 @@ def _blocks(dd: DirectionData, split: Split):
         return dd.inputs[s], dd.outputs[s]
 
     return block(split.train), block(split.validation), block(split.test)
+
+
+TRAININGS = ("auto", "series-parallel", "simulation-error")
+SATURATION_PENALTY = 1e6   # validation error per saturated row of a free run (simulation-error training)
+
+
+def uses_simulation_error(training: str, direction: str, nb: int) -> bool:
+    """Whether a model is trained on its free-run error after the series-parallel start (TrainOptions)."""
+    if training not in TRAININGS:
+        raise ValueError(f"training must be one of {TRAININGS}, got {training!r}")
+    if nb == 0:
+        return False   # no feedback: the free run is the one-step prediction
+    return training == "simulation-error" or (training == "auto" and direction == "forward")
 
 
 def free_run_rmse(model: NarxModel, inputs: np.ndarray, outputs: np.ndarray) -> float:
@@ -117,12 +134,22 @@ def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ..
     else:
         raise ValueError(f"optimiser must be lm or adam, got {options.optimiser!r}")
     record = {"optimiser": options.optimiser, "epochs": result.epochs, "stop": result.stop_reason,
-              "open_loop_seconds": round(result.seconds, 3)}
-    if nb > 0 and options.closed_loop_iterations > 0:
-        cl = closed_loop_finetune(model, tu, ty, lambda: free_run_rmse(model, vu, vy) ** 2,
-                                  horizon=options.closed_loop_horizon, iterations=options.closed_loop_iterations)
-        record.update(closed_loop_iterations=cl.epochs, closed_loop_stop=cl.stop_reason,
-                      closed_loop_seconds=round(cl.seconds, 3))
+              "series_parallel_seconds": round(result.seconds, 3), "training": "series-parallel"}
+    if uses_simulation_error(options.training, dd.direction, nb):
+        def validation_free_run() -> float:
+            # a free run that saturated left the training range: a failure whatever its error, so
+            # fewer saturated rows rank first (an offset no squared error in m or N reaches), then the error
+            value = free_run_rmse(model, vu, vy) ** 2
+            return SATURATION_PENALTY * model.saturated_rows + value
+
+        series_parallel_free_run = free_run_rmse(model, vu, vy)
+        se = train_simulation_error(model, tu, ty, validation_free_run, horizon=options.simulation_horizon,
+                                    epochs=options.simulation_epochs, mu=options.mu, max_fail=options.max_fail,
+                                    weight_decay=options.weight_decay, time_limit=options.time_limit,
+                                    progress=progress)
+        record.update(training="simulation-error", simulation_epochs=se.epochs, simulation_stop=se.stop_reason,
+                      simulation_horizon=options.simulation_horizon, simulation_seconds=round(se.seconds, 3),
+                      series_parallel_validation_free_run_rmse=series_parallel_free_run)
     seconds = time.perf_counter() - started
     record.update(seconds=round(seconds, 3), seed=options.seed,
                   validation_one_step_rmse=one_step_rmse(model, vu, vy),

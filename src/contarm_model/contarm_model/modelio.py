@@ -39,7 +39,9 @@ def _sha256(path: Path) -> str:
 def save_model(model: NarxModel, directory: str | Path, *, direction: str, actuation_mode: str,
                arm_length: float, input_names: list[str], output_names: list[str], dt: float,
                data_hash: str, metrics: dict | None = None, training: dict | None = None,
-               extra: dict | None = None) -> Path:
+               extra: dict | None = None, units: dict | None = None) -> Path:
+    """`units` ({"inputs": ..., "outputs": ...}) for data that are not an arm's (tension or servo
+    position inputs, positions in m: the default)."""
     if direction not in DIRECTIONS:
         raise ModelError(f"direction must be one of {DIRECTIONS}")
     directory = Path(directory)
@@ -53,7 +55,7 @@ def save_model(model: NarxModel, directory: str | Path, *, direction: str, actua
         "spec": model.spec.to_json(),
         "normalisation": {"u": model.u_norm.to_json(), "y": model.y_norm.to_json(),
                           "features": model.f_norm.to_json()},
-        "units": {"inputs": "N" if direction == "forward" and actuation_mode == "tension" else
+        "units": units or {"inputs": "N" if direction == "forward" and actuation_mode == "tension" else
                   ("ticks" if direction == "forward" else "m"),
                   "outputs": "m" if direction == "forward" else ("N" if actuation_mode == "tension" else "ticks")},
         "actuation_mode": actuation_mode,

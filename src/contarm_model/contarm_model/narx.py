@@ -12,6 +12,7 @@ after the transform. f is an MLP (one hidden layer by default) in float64.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass
 
@@ -107,6 +108,11 @@ def difference_matrix(n: int) -> np.ndarray:
         for i in range(j + 1):
             D[j, i] = (-1) ** i * math.comb(j, i)
     return D
+
+
+@functools.lru_cache(maxsize=None)
+def _difference_tensor(n: int) -> torch.Tensor:
+    return torch.as_tensor(difference_matrix(n), dtype=DTYPE)
 
 
 def lag_windows(x: np.ndarray, first_lag: int, n_lags: int, ks: np.ndarray) -> np.ndarray:
@@ -274,26 +280,44 @@ class NarxModel:
             rows = self.net(feats).reshape(B, len(ks), -1)
             yn = torch.cat([torch.stack(outputs, dim=1), rows], dim=1) if lag else rows
             return self._physical(yn, physical, batched)
-        Du = torch.as_tensor(difference_matrix(spec.na), dtype=DTYPE) if spec.form == "difference" else None
-        Dy = torch.as_tensor(difference_matrix(spec.nb), dtype=DTYPE) if spec.form == "difference" and spec.nb else None
         for k in range(lag, N):
-            window_u = torch.stack([un[:, k - spec.input_delay - j] for j in range(spec.na)], dim=1)  # (B, na, r)
-            if Du is not None:
-                window_u = torch.einsum("ij,bjc->bic", Du, window_u)
-            parts = [window_u.reshape(B, -1)]
-            if spec.nb:
-                window_y = torch.stack([outputs[k - 1 - j] for j in range(spec.nb)], dim=1)
-                if Dy is not None:
-                    window_y = torch.einsum("ij,bjc->bic", Dy, window_y)
-                parts.append(window_y.reshape(B, -1))
-            feats = (torch.cat(parts, dim=1) - self._f_mean) / self._f_std
-            out = self.net(feats)
+            out = self.net(self.regressors_at(un, outputs, k))
             if self._yn_bounds is not None:
                 clamped = torch.clamp(out, self._yn_bounds[0], self._yn_bounds[1])
                 self.saturated_rows += int(torch.any(clamped != out, dim=1).sum())
                 out = clamped
             outputs.append(out)
         return self._physical(torch.stack(outputs, dim=1), physical, batched)
+
+    def regressors_at(self, un: torch.Tensor, outputs: list, k: int) -> torch.Tensor:
+        """The standardised regressor rows (B, n_features) of sample k of a free run: inputs from un
+        (B, N, r), fed-back outputs from `outputs` (one (B, m) tensor per sample before k, normalised)."""
+        spec = self.spec
+        B = un.shape[0]
+        window_u = torch.stack([un[:, k - spec.input_delay - j] for j in range(spec.na)], dim=1)  # (B, na, r)
+        if spec.form == "difference":
+            window_u = torch.einsum("ij,bjc->bic", _difference_tensor(spec.na), window_u)
+        parts = [window_u.reshape(B, -1)]
+        if spec.nb:
+            window_y = torch.stack([outputs[k - 1 - j] for j in range(spec.nb)], dim=1)      # (B, nb, m)
+            if spec.form == "difference":
+                window_y = torch.einsum("ij,bjc->bic", _difference_tensor(spec.nb), window_y)
+            parts.append(window_y.reshape(B, -1))
+        return (torch.cat(parts, dim=1) - self._f_mean) / self._f_std
+
+    def feedback_derivative(self) -> torch.Tensor:
+        """d regressors / d fed-back outputs: (n_outputs * nb, nb, n_outputs), entry [i m + c, j, c] =
+        D[i, j] / std, the derivative of the standardised feedback regressor (i, c) to y(k-1-j) channel c
+        (D the identity for the lagged form, the difference matrix otherwise; zero across channels)."""
+        spec = self.spec
+        m, nb = spec.n_outputs, spec.nb
+        D = difference_matrix(nb) if spec.form == "difference" else np.eye(nb)
+        std = self._f_std[spec.n_inputs * spec.na:].reshape(nb, m)
+        G = torch.zeros(nb * m, nb, m, dtype=DTYPE)
+        for i in range(nb):
+            for c in range(m):
+                G[i * m + c, :, c] = torch.as_tensor(D[i], dtype=DTYPE) / std[i, c]
+        return G
 
     def _physical(self, yn: torch.Tensor, physical: bool, batched: bool) -> torch.Tensor:
         if physical and self.output_map is not None:

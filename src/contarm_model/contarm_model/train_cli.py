@@ -6,9 +6,11 @@
 
 Splits the data in contiguous blocks (train, validation = the end of the first
 90 %, test = the last 10 %), fits the normalisation on the training block,
-trains in series-parallel with Levenberg-Marquardt (or Adam), optionally
-fine-tunes in closed loop, and with --grid trains every combination and keeps
-the one with the best validation free-run error. Writes MODEL_DIR (weights,
+trains in series-parallel with Levenberg-Marquardt (or Adam) and then, for a
+forward model with output feedback (--nb > 0), on its free-run error
+(simulation error, LM over windows, free-run validation: --training), and with
+--grid trains every combination and keeps the best by validation error (free
+run for forward models, one step for inverse ones). Writes MODEL_DIR (weights,
 model.json with metrics on the test block) and, with --grid, grid.json and
 grid.md (the selection table).
 """
@@ -25,6 +27,7 @@ from contarm_common.cli import OneLineParser
 from contarm_model.data import DataError, contiguous_split, with_input_disturbance
 from contarm_model.datasets import load_dataset
 from contarm_model.identify import (
+    TRAININGS,
     TrainOptions,
     direction_data,
     evaluate,
@@ -47,6 +50,16 @@ def check_blocks_fit_lags(split, max_lag: int) -> None:
         if length <= max_lag + 1:
             raise DataError(f"the {name} block has {length} samples; a model with lags up to {max_lag} needs more "
                             f"than {max_lag + 1}: use more samples or a larger fraction for it")
+
+
+def data_units(data, dd) -> dict | None:
+    """The model's units from the dataset's meta.units for data that are not an arm's (the
+    oscillator's volts); None for an arm's (save_model knows those)."""
+    if data.meta.get("actuation_mode") in ("tension", "servo_position") or not isinstance(data.meta.get("units"), dict):
+        return None
+    given = data.meta["units"]
+    return {"inputs": [str(given.get(n, "unknown")) for n in dd.input_names],
+            "outputs": [str(given.get(n, "unknown")) for n in dd.output_names]}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -72,8 +85,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=500)
     p.add_argument("--max-fail", type=int, default=6, help="validation checks without improvement before stopping")
     p.add_argument("--weight-decay", type=float, default=0.0, help="LM ridge term lambda |w|^2 (regularisation)")
-    p.add_argument("--closed-loop", type=int, default=0, metavar="N",
-                   help="closed-loop (parallel) fine-tuning iterations after open-loop training")
+    p.add_argument("--training", choices=TRAININGS, default="auto",
+                   help="what the weights minimise: the one-step error (series-parallel, the paper's), or after "
+                        "that start the free-run error over windows (simulation-error, with free-run "
+                        "validation); auto: simulation-error for forward models with --nb > 0, "
+                        "series-parallel otherwise")
+    p.add_argument("--simulation-horizon", type=int, default=100, metavar="SAMPLES",
+                   help="samples per window of simulation-error training (each starts from measured outputs)")
+    p.add_argument("--simulation-epochs", type=int, default=100, help="LM epochs of simulation-error training")
     p.add_argument("--input-disturbance", type=float, default=0.0,
                    help="train on inputs with uniform random disturbance of this fraction of each input's "
                         "amplitude (the paper's disturbance experiment: 0.11)")
@@ -130,8 +149,10 @@ def output_map_option(args, data):
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.na < 1 or args.nb < 0 or args.epochs < 1:
-            raise ValueError("need --na >= 1, --nb >= 0, --epochs >= 1")
+        if args.na < 1 or args.nb < 0 or args.epochs < 1 or args.simulation_epochs < 1 \
+                or args.simulation_horizon < 1:
+            raise ValueError("need --na >= 1, --nb >= 0, --epochs >= 1, --simulation-epochs >= 1, "
+                             "--simulation-horizon >= 1")
         out = Path(args.out)
         if out.exists() and any(out.iterdir()):
             raise ValueError(f"--out {out} exists and is not empty; refusing to overwrite a model")
@@ -151,7 +172,8 @@ def main(argv=None) -> int:
     dd = direction_data(data, args.direction)
     options = TrainOptions(optimiser=args.optimiser, epochs=args.epochs, max_fail=args.max_fail,
                            weight_decay=args.weight_decay, restarts=args.restarts,
-                           closed_loop_iterations=args.closed_loop, seed=args.seed, time_limit=args.time_limit,
+                           training=args.training, simulation_horizon=args.simulation_horizon,
+                           simulation_epochs=args.simulation_epochs, seed=args.seed, time_limit=args.time_limit,
                            threads=args.threads)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
     say(f"train: {len(data)} samples of {data.meta.get('source', args.data)}: train {split.train.stop}, "
@@ -195,7 +217,8 @@ def main(argv=None) -> int:
                                 "max": dd.inputs[split.train].max(axis=0).tolist()}
     save_model(best.model, out, direction=args.direction, actuation_mode=data.meta["actuation_mode"],
                arm_length=data.arm_length, input_names=dd.input_names, output_names=dd.output_names,
-               dt=data.dt, data_hash=data.digest(), metrics=metrics, training=best.record, extra=extra)
+               dt=data.dt, data_hash=data.digest(), metrics=metrics, training=best.record, extra=extra,
+               units=data_units(data, dd))
     if rows is not None:
         (out / "grid.json").write_text(json.dumps(rows, indent=2) + "\n")
         scale, unit = (1000.0, "mm") if args.direction == "forward" else (1.0, "N")

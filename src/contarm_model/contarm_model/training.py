@@ -1,4 +1,4 @@
-"""Training NARX networks: Levenberg-Marquardt (series-parallel), Adam, closed-loop fine-tuning.
+"""Training NARX networks: Levenberg-Marquardt (series-parallel and simulation error), Adam.
 
 Levenberg-Marquardt as MATLAB's trainlm does it: minimise the sum of squared
 one-step errors e(w); each epoch forms the Jacobian J = de/dw, then tries steps
@@ -84,14 +84,19 @@ def _activation_derivative(layer: torch.nn.Module, pre: torch.Tensor, post: torc
     raise TypeError(f"no derivative for {type(layer).__name__}")
 
 
-def mlp_jacobian(net: torch.nn.Module, x: torch.Tensor) -> torch.Tensor | None:
-    """Per-sample Jacobian (N, m, P) of an MLP of Linear and elementwise activation layers,
-    in named_parameters order, by back-propagating each output's unit vector through the
-    batch (reverse mode, by hand: one backward pass per output instead of one per row).
-    None for any other architecture (then torch.func is used)."""
+def _mlp_layers(net: torch.nn.Module) -> list | None:
+    """The layers of a Sequential MLP of Linear and elementwise activation layers (a NarxNet's body
+    counts), or None for any other architecture."""
     layers = list(net) if isinstance(net, torch.nn.Sequential) else (list(net.body) if hasattr(net, "body") else None)
     if not layers or not all(isinstance(l, torch.nn.Linear) or type(l) in ACTIVATIONS.values() for l in layers):
         return None
+    return layers
+
+
+def mlp_jacobians(layers: list, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(outputs (N, m), Jacobian to the parameters (N, m, P) in named_parameters order, Jacobian to
+    the inputs (N, m, n)) of an MLP's layers (_mlp_layers), by back-propagating each output's unit
+    vector through the batch (reverse mode, by hand: one backward pass per output, not per row)."""
     with torch.no_grad():
         linear_inputs, activations = {}, {}
         h = x
@@ -118,7 +123,39 @@ def mlp_jacobian(net: torch.nn.Module, x: torch.Tensor) -> torch.Tensor | None:
         parts = []
         for index in sorted(grads):
             parts += list(grads[index])
-        return torch.cat(parts, dim=2)
+        return h, torch.cat(parts, dim=2), delta
+
+
+def mlp_jacobian(net: torch.nn.Module, x: torch.Tensor) -> torch.Tensor | None:
+    """Per-sample Jacobian (N, m, P) of an MLP (mlp_jacobians), None for any other architecture
+    (then torch.func is used)."""
+    layers = _mlp_layers(net)
+    return None if layers is None else mlp_jacobians(layers, x)[1]
+
+
+def narx_jacobians(net: torch.nn.Module, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """mlp_jacobians of a NarxNet, shared (`body`) or one network per output (`heads`: each output
+    depends on its own head's parameters only, so its rows of the parameter Jacobian are zero
+    outside that head's columns)."""
+    if not hasattr(net, "heads"):
+        layers = _mlp_layers(net)
+        if layers is None:
+            raise TypeError("simulation-error training needs an MLP of Linear and activation layers")
+        return mlp_jacobians(layers, x)
+    outs, blocks, inputs = [], [], []
+    for head in net.heads:
+        out, jw, jx = mlp_jacobians(list(head), x)
+        outs.append(out)
+        blocks.append(jw)
+        inputs.append(jx)
+    n, m = x.shape[0], len(blocks)
+    widths = [b.shape[2] for b in blocks]
+    jw = torch.zeros(n, m, sum(widths), dtype=x.dtype)
+    start = 0
+    for k, block in enumerate(blocks):
+        jw[:, k:k + 1, start:start + widths[k]] = block
+        start += widths[k]
+    return torch.cat(outs, dim=1), jw, torch.cat(inputs, dim=1)
 
 
 def gram(J: torch.Tensor) -> torch.Tensor:
@@ -217,11 +254,23 @@ def _train_lm_module(net: torch.nn.Module, features: torch.Tensor, targets: torc
             for name, value in _unflat(flat_w, params).items():
                 net.get_parameter(name).copy_(value)
 
-    def jacobian(flat_w: torch.Tensor) -> torch.Tensor:
+    def jacobian(flat_w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         fast = mlp_jacobian(net, features)  # the net holds flat_w already (see load)
-        return (fast if fast is not None else per_sample_jacobian(flat_w, features)).reshape(n_rows, -1)
+        J = (fast if fast is not None else per_sample_jacobian(flat_w, features)).reshape(n_rows, -1)
+        with torch.no_grad():
+            return J, errors(flat_w)
 
-    w = _flat(params)
+    return _levenberg_marquardt(_flat(params), errors, jacobian, load, validation, epochs, mu, mu_dec, mu_inc,
+                                mu_max, max_fail, min_grad, weight_decay, time_limit, progress)
+
+
+def _levenberg_marquardt(w: torch.Tensor, errors: Callable[[torch.Tensor], torch.Tensor],
+                         jacobian: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+                         load: Callable[[torch.Tensor], None], validation: Callable[[], float], epochs: int,
+                         mu: float, mu_dec: float, mu_inc: float, mu_max: float, max_fail: int, min_grad: float,
+                         weight_decay: float, time_limit: float | None, progress) -> TrainResult:
+    """The LM loop (module doc) on flat weights w: `errors(w)` the residual vector, `jacobian(w)` its
+    Jacobian with the residuals at w (the model holds w when it is called: see `load`)."""
     started = time.perf_counter()
     decay = float(weight_decay)
 
@@ -230,6 +279,7 @@ def _train_lm_module(net: torch.nn.Module, features: torch.Tensor, targets: torc
 
     with torch.no_grad():
         e = errors(w)
+    n_rows = e.numel()
     sse = objective(e, w)
     load(w)
     best = _EarlyStopping(validation(), w.clone(), max_fail, ties_improve=True)  # ties: lower training error
@@ -238,7 +288,7 @@ def _train_lm_module(net: torch.nn.Module, features: torch.Tensor, targets: torc
     epoch = 0
     eye = torch.eye(w.numel(), dtype=DTYPE)
     for epoch in range(1, epochs + 1):
-        J = jacobian(w)
+        J, e = jacobian(w)
         JtJ = gram(J)
         g = J.T @ e + decay * w
         if float(g.abs().max()) < min_grad:
@@ -315,42 +365,83 @@ def train_adam(model: NarxModel, features: torch.Tensor, targets: torch.Tensor, 
     return TrainResult(epoch, mse, best.value, reason, time.perf_counter() - started, history)
 
 
-def closed_loop_finetune(model: NarxModel, u: np.ndarray, y: np.ndarray, validation: Callable[[], float],
-                         horizon: int = 100, stride: int = 25, iterations: int = 150, lr: float = 1e-3,
-                         max_fail: int = 15, time_limit: float | None = None, progress=None) -> TrainResult:
-    """Parallel-configuration training: minimise the free-run error over windows of
-    `horizon` samples (each started from measured outputs), backpropagating through
-    the recursion (Adam). Keeps the weights of the best validation (free-run) error."""
-    spec = model.spec
-    lag = spec.max_lag
-    un = torch.as_tensor(model.u_norm.apply(u), dtype=DTYPE)
-    yn = torch.as_tensor(model.normalised_outputs(y), dtype=DTYPE)  # mapped, with an output map
-    starts = list(range(0, len(u) - horizon - lag, stride))
-    if not starts:
-        raise ValueError("the training block is shorter than the fine-tuning horizon")
-    U = torch.stack([un[s:s + lag + horizon] for s in starts])
-    Y = torch.stack([yn[s:s + lag + horizon] for s in starts])
-    optimiser = torch.optim.Adam(model.net.parameters(), lr=lr)
-    started = time.perf_counter()
-    best = _EarlyStopping(validation(), _state(model.net), max_fail)
-    history, reason, it, loss_value = [], "iterations", 0, math.nan
-    for it in range(1, iterations + 1):
-        optimiser.zero_grad()
-        predicted = model.free_run_torch(U, Y[:, :lag], physical=False)
-        loss = torch.mean((predicted[:, lag:] - Y[:, lag:]) ** 2)
-        loss.backward()
-        optimiser.step()
-        loss_value = float(loss.detach())
+def simulation_windows(model: NarxModel, u: np.ndarray, y: np.ndarray, horizon: int) -> tuple[torch.Tensor, ...]:
+    """Consecutive windows of a block for simulation-error training: (U (B, lag + H, r), Y (B, lag + H, m)),
+    normalised, each window's first `lag` outputs the measured ones it starts from (its initial state) and
+    its next H the outputs to simulate; H = min(horizon, what the block holds)."""
+    lag = model.spec.max_lag
+    un = torch.as_tensor(model.u_norm.apply(np.asarray(u, float)), dtype=DTYPE)
+    yn = torch.as_tensor(model.normalised_outputs(y), dtype=DTYPE)
+    H = min(int(horizon), len(u) - lag)
+    if H < 1:
+        raise ValueError(f"the training block ({len(u)} samples) is shorter than the model's lags ({lag})")
+    starts = range(0, len(u) - lag - H + 1, H)
+    return (torch.stack([un[s:s + lag + H] for s in starts]), torch.stack([yn[s:s + lag + H] for s in starts]))
+
+
+def simulate_with_sensitivities(model: NarxModel, U: torch.Tensor, Y: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """The free run of every window and its Jacobian to the weights by forward sensitivities:
+
+        S(k) = d yhat(k) / d w = df/dw + sum_j df/dy(k-1-j) S(k-1-j)
+
+    (S zero on the measured initial rows, and on an output the bounds clamped). Returns (predicted
+    (B, H, m), S (B, H, m, P)), normalised, P in named_parameters order."""
+    lag = model.spec.max_lag
+    B, total, m = Y.shape
+    nu = model.spec.n_inputs * model.spec.na
+    G = model.feedback_derivative() if model.spec.nb else None
+    outputs = [Y[:, k] for k in range(lag)]
+    n_params = model.n_parameters
+    sensitivities = [torch.zeros(B, m, n_params, dtype=DTYPE) for _ in range(lag)]
+    bounds = model._yn_bounds
+    with torch.no_grad():
+        for k in range(lag, total):
+            out, S, d_inputs = narx_jacobians(model.net, model.regressors_at(U, outputs, k))
+            if G is not None:
+                # d out / d y(k-1-j): (B, nb, m, m) through the feedback regressors
+                A = torch.einsum("bmf,fjc->bjmc", d_inputs[:, :, nu:], G)
+                for j in range(model.spec.nb):
+                    S = S + A[:, j] @ sensitivities[k - 1 - j]
+            if bounds is not None:
+                clamped = torch.clamp(out, bounds[0], bounds[1])
+                S = torch.where((clamped != out)[:, :, None], torch.zeros((), dtype=DTYPE), S)
+                out = clamped
+            outputs.append(out)
+            sensitivities.append(S)
+    return torch.stack(outputs[lag:], dim=1), torch.stack(sensitivities[lag:], dim=1)
+
+
+def train_simulation_error(model: NarxModel, u: np.ndarray, y: np.ndarray, validation: Callable[[], float],
+                           horizon: int = 100, epochs: int = 100, mu: float = 1e-3, max_fail: int = 6,
+                           weight_decay: float = 0.0, time_limit: float | None = None,
+                           progress=None) -> TrainResult:
+    """Simulation-error (parallel, output-error) training by Levenberg-Marquardt: minimise the free-run
+    error of consecutive windows of `horizon` samples, each started from the measured outputs before it
+    (truncated simulation; simulation_windows), with the Jacobian of the simulated trajectories by
+    forward sensitivities (simulate_with_sensitivities). Starts from the model's weights (the
+    series-parallel fit), stops as train_lm does, with `validation` (the free-run error) as the stop
+    criterion, and keeps the weights of the best validation error, the start's included."""
+    net = model.net
+    U, Y = simulation_windows(model, u, y, horizon)
+    lag = model.spec.max_lag
+    params = {n: p.detach().clone() for n, p in net.named_parameters()}
+
+    def load(flat_w: torch.Tensor) -> None:
         with torch.no_grad():
-            val = validation()
-        history.append((it, loss_value, val, lr))
-        if progress:
-            progress(it, loss_value, val, lr)
-        if best.check(val, lambda: _state(model.net)):
-            reason = "validation"
-            break
-        if time_limit is not None and time.perf_counter() - started > time_limit:
-            reason = "time"
-            break
-    model.net.load_state_dict(best.snapshot)
-    return TrainResult(it, loss_value, best.value, reason, time.perf_counter() - started, history)
+            for name, value in _unflat(flat_w, params).items():
+                net.get_parameter(name).copy_(value)
+
+    def errors(flat_w: torch.Tensor) -> torch.Tensor:
+        load(flat_w)
+        with torch.no_grad():
+            return (model.free_run_torch(U, Y[:, :lag], physical=False)[:, lag:] - Y[:, lag:]).reshape(-1)
+
+    def jacobian(flat_w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        load(flat_w)
+        predicted, S = simulate_with_sensitivities(model, U, Y)
+        return S.reshape(-1, S.shape[-1]), (predicted - Y[:, lag:]).reshape(-1)
+
+    w = _flat(params)
+    result = _levenberg_marquardt(w, errors, jacobian, load, validation, epochs, mu, 0.1, 10.0, 1e10, max_fail,
+                                  1e-10, weight_decay, time_limit, progress)
+    return result

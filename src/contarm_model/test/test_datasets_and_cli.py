@@ -107,11 +107,14 @@ def test_train_and_evaluate(tmp_path, small_data):
     npz, bag = small_data
     model = tmp_path / "fk"
     result = run("contarm_model", "train", "--data", npz, "--direction", "forward", "--out", model, "--na", 2,
-                 "--nb", 1, "--hidden", 8, "--epochs", 30, "--closed-loop", 5, "--quiet")
+                 "--nb", 1, "--hidden", 8, "--epochs", 30, "--simulation-epochs", 5, "--quiet")
     assert result.returncode == 0, result.stderr
     meta = json.loads((model / "model.json").read_text())
     assert meta["spec"]["na"] == 2 and meta["direction"] == "forward" and meta["arm_length"] == pytest.approx(0.295)
-    assert meta["training"]["closed_loop_iterations"] >= 1
+    # output feedback: trained on its free run by default, never worse on validation than its start
+    training = meta["training"]
+    assert training["training"] == "simulation-error" and 1 <= training["simulation_epochs"] <= 5
+    assert training["validation_free_run_rmse"] <= training["series_parallel_validation_free_run_rmse"]
     assert set(meta["metrics"]["test"]) >= {"one_step", "free_run"}
     out = run("contarm_model", "evaluate", "--model", model, "--data", npz, "--json", "--plots", tmp_path / "plots")
     assert out.returncode == 0, out.stderr
@@ -139,27 +142,35 @@ def test_train_and_evaluate(tmp_path, small_data):
     assert set(inverse_metrics["forward_check"]) == {"x", "y", "z"}
 
 
-def test_cli_refusals(tmp_path, small_data):
+def test_cli_refusals(tmp_path, small_data, capsys):
+    """The refusals through the tools' own main() (their argument checks are all in it; the installed
+    executables run in the tests above), each exit 2 with one line saying why."""
+    from contarm_model import evaluate_cli, train_cli
+    from contarm_sim import datagen
+
+    def refused(main, *args) -> str:
+        code = main([str(a) for a in args])
+        err = capsys.readouterr().err
+        assert code == 2 and "Traceback" not in err, (args, code, err)
+        return err
+
     npz, _ = small_data
     model = tmp_path / "fk"
-    assert run("contarm_model", "train", "--data", npz, "--direction", "forward", "--out", model, "--hidden", 3,
-               "--epochs", 2, "--quiet").returncode == 0
-    again = run("contarm_model", "train", "--data", npz, "--direction", "forward", "--out", model, "--quiet")
-    assert again.returncode == 2 and "refusing to overwrite" in again.stderr
+    assert train_cli.main([str(a) for a in ("--data", npz, "--direction", "forward", "--out", model, "--hidden", 3,
+                                            "--epochs", 2, "--quiet")]) == 0
+    assert "refusing to overwrite" in refused(train_cli.main, "--data", npz, "--direction", "forward", "--out",
+                                              model, "--quiet")
     # data of another arm (6 tendons) for a 3-tendon model
     other = tmp_path / "other.npz"
-    assert run("contarm_sim", "datagen", "--config", "roboarm", "--samples", 100, "--out", other,
-               "--quiet").returncode == 0
-    mismatch = run("contarm_model", "evaluate", "--model", model, "--data", other, "--json")
-    assert mismatch.returncode == 2 and "3 -> 3 channels" in mismatch.stderr
-    missing = run("contarm_model", "evaluate", "--model", tmp_path / "none", "--data", npz)
-    assert missing.returncode == 2 and "not a model directory" in missing.stderr
-    bad_grid = run("contarm_model", "train", "--data", npz, "--direction", "forward", "--out", tmp_path / "g",
-                   "--grid", "depth=2")
-    assert bad_grid.returncode == 2 and "bad grid item" in bad_grid.stderr
+    assert datagen.main(["--config", "roboarm", "--samples", "100", "--out", str(other), "--quiet"]) == 0
+    assert "3 -> 3 channels" in refused(evaluate_cli.main, "--model", model, "--data", other, "--json")
+    assert "not a model directory" in refused(evaluate_cli.main, "--model", tmp_path / "none", "--data", npz)
+    assert "bad grid item" in refused(train_cli.main, "--data", npz, "--direction", "forward", "--out",
+                                      tmp_path / "g", "--grid", "depth=2")
+    assert "--simulation-epochs >= 1" in refused(train_cli.main, "--data", npz, "--direction", "forward", "--out",
+                                                 tmp_path / "s", "--nb", 1, "--simulation-epochs", 0)
     # 600 samples split 459 / 81 / 60 (train, validation, test): an 81-sample validation block holds no
     # regressor row of a model looking 100 samples back
-    short = run("contarm_model", "train", "--data", npz, "--direction", "forward", "--out", tmp_path / "t",
-                "--na", 100, "--quiet")
-    assert short.returncode == 2 and "the validation block has 81 samples" in short.stderr, short.stderr
-    assert "Traceback" not in short.stderr and not (tmp_path / "t").exists()
+    short = refused(train_cli.main, "--data", npz, "--direction", "forward", "--out", tmp_path / "t", "--na", 100,
+                    "--quiet")
+    assert "the validation block has 81 samples" in short and not (tmp_path / "t").exists(), short

@@ -1,0 +1,307 @@
+"""Identification side by side, in one run: free-run errors on held-out data and training time.
+
+Two systems, each split as for the arm (contarm_model.data.contiguous_split: train, validation = the
+end of the first 90 %, test = the last 10 %; no method sees the test block):
+- duffing: the Duffing oscillator of contarm_model.oscillator (8000 samples, 5 mV output noise,
+  seed 1): a lightly damped, hardening resonance, a standard nonlinear benchmark;
+- twin: the dynamic twin's identification data (`datagen --dynamics`, roboarm.yaml, 6000 samples,
+  seed 1: inertia, damping, tendon friction).
+
+Methods, every one judged by its free run (simulation from the inputs alone; the NARX ones start
+from the measured outputs before the test block):
+- contarm, default training: the recipe below with output feedback, so series-parallel LM and then
+  simulation-error LM on the free run (the default for forward models with nb > 0);
+- contarm, series-parallel only (the paper's mode), the same recipe;
+- contarm --grid over na = nb and hidden, ranked by validation free run;
+- sysidentpy 0.9: FROLS polynomial NARX (one MISO model per output) and NARXNN (torch, Adam);
+- a GRU in torch trained on the simulation error (windows with a burn-in), the recurrent baseline.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SEED = 1
+DUFFING_SAMPLES, DUFFING_NOISE = 8000, 0.005
+TWIN_SAMPLES = 6000
+# contarm recipes for systems with output feedback (README, "Identification")
+RECIPES = {
+    "duffing": {"na": 4, "nb": 4, "hidden": (15,), "per_output": False, "weight_decay": 0.0},
+    "twin": {"na": 2, "nb": 2, "hidden": (20,), "per_output": False, "weight_decay": 1e-3},
+}
+GRIDS = {
+    "duffing": {"na=nb": [2, 4, 8], "hidden": [10, 20]},
+    "twin": {"na=nb": [1, 2, 3], "hidden": [20, 40]},
+}
+# sysidentpy structures: lags, FROLS polynomial degree (the Duffing spring is cubic), NARXNN width
+PEERS = {"duffing": {"lags": 4, "degree": 3, "hidden": 15}, "twin": {"lags": 2, "degree": 2, "hidden": 40}}
+TIME_LIMIT_S = 120.0   # per contarm stage, per sysidentpy model, per GRU
+
+
+def _exe(package: str, name: str) -> str:
+    from contarm_common.executables import find_executable
+
+    return str(find_executable(package, name))
+
+
+def errors(estimate: np.ndarray, measured: np.ndarray, scale: float) -> dict:
+    """Free-run errors per output: RMSE and max in the data's unit, max in % of `scale` (L for an arm)."""
+    e = np.asarray(estimate, float) - np.asarray(measured, float)
+    finite = bool(np.all(np.isfinite(e)))
+    rmse = np.sqrt(np.mean(e ** 2, axis=0)) if finite else np.full(e.shape[1], math.inf)
+    peak = np.max(np.abs(e), axis=0) if finite else np.full(e.shape[1], math.inf)
+    return {"test_free_run_rmse": [float(v) for v in rmse], "test_free_run_max": [float(v) for v in peak],
+            "test_free_run_max_pct_L": [float(v) / scale * 100 for v in peak]}
+
+
+# -- contarm -------------------------------------------------------------------------------------------------
+def contarm_fit(dd, split, na, nb, hidden, per_output, weight_decay, training):
+    from contarm_model.identify import TrainOptions, fit
+
+    options = TrainOptions(training=training, max_fail=10, weight_decay=weight_decay, time_limit=TIME_LIMIT_S)
+    return fit(dd, split, na, nb, tuple(hidden), per_output=per_output, options=options)
+
+
+def contarm_test(result, dd, split, scale) -> dict:
+    model = result.model
+    lag = model.spec.max_lag
+    u, y = dd.inputs[split.test], dd.outputs[split.test]
+    predicted = model.free_run(u, y[:lag])
+    out = errors(predicted[lag:], y[lag:], scale)
+    out.update(seconds=round(result.seconds, 2), parameters=model.n_parameters, spec=model.spec.to_json(),
+               free_run_saturated_samples=int(model.saturated_rows),
+               training={k: v for k, v in result.record.items() if isinstance(v, (int, float, str, bool))})
+    return out
+
+
+def contarm_grid(dd, split, name, scale) -> dict:
+    recipe, grid = RECIPES[name], GRIDS[name]
+    rows, best, best_score, started = [], None, math.inf, time.perf_counter()
+    for lags in grid["na=nb"]:
+        for hidden in grid["hidden"]:
+            result = contarm_fit(dd, split, lags, lags, (hidden,), recipe["per_output"], recipe["weight_decay"],
+                                 "auto")
+            score = result.record["validation_free_run_rmse"]
+            failed = result.record["validation_free_run_failed"]
+            rows.append({"na": lags, "nb": lags, "hidden": hidden, "validation_free_run_rmse": score,
+                         "failed": failed, "seconds": round(result.seconds, 2)})
+            if not failed and score < best_score:
+                best, best_score = result, score
+    out = contarm_test(best, dd, split, scale)
+    out.update(seconds=round(time.perf_counter() - started, 2), grid=rows)
+    return out
+
+
+# -- sysidentpy ---------------------------------------------------------------------------------------------
+def frols(x_fit, y_fit, x_test, y_test, lags: int, degree: int) -> tuple[np.ndarray, float]:
+    """FROLS polynomial NARX (Billings), one MISO model per output; its free run on the test block
+    (started from the block's first `lags` outputs). Returns (estimate of the rows after the lags, seconds)."""
+    from sysidentpy.basis_function import Polynomial
+    from sysidentpy.model_structure_selection import FROLS
+    from sysidentpy.parameter_estimation import LeastSquares
+
+    started, predictions = time.perf_counter(), []
+    xlag = list(range(1, lags + 1))
+    for k in range(y_fit.shape[1]):
+        model = FROLS(order_selection=True, n_info_values=30, ylag=lags,
+                      xlag=[xlag] * x_fit.shape[1] if x_fit.shape[1] > 1 else lags, info_criteria="aic",
+                      estimator=LeastSquares(), basis_function=Polynomial(degree=degree))
+        model.fit(X=x_fit, y=y_fit[:, k:k + 1])
+        predictions.append(model.predict(X=x_test, y=y_test[:model.max_lag, k:k + 1]).ravel()[lags:])
+    return np.stack(predictions, axis=1), time.perf_counter() - started
+
+
+def narxnn(x_fit, y_fit, x_test, y_test, lags: int, hidden: int, epochs: int = 200) -> tuple[np.ndarray, float]:
+    """sysidentpy's NARXNN (one hidden tanh layer, Adam on the one-step error), one MISO model per
+    output, on standardised data; its free run (steps_ahead=None) on the test block."""
+    import torch
+    from sysidentpy.basis_function import Polynomial
+    from sysidentpy.neural_network import NARXNN
+
+    n_inputs = x_fit.shape[1]
+    n_features = lags + lags * n_inputs
+
+    class Net(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.l1 = torch.nn.Linear(n_features, hidden)
+            self.l2 = torch.nn.Linear(hidden, 1)
+
+        def forward(self, x):
+            return self.l2(torch.tanh(self.l1(x)))
+
+    mean_u, std_u = x_fit.mean(0), x_fit.std(0)
+    mean_y, std_y = y_fit.mean(0), y_fit.std(0)
+    started, predictions = time.perf_counter(), []
+    for k in range(y_fit.shape[1]):
+        torch.manual_seed(0)
+        model = NARXNN(net=Net(), ylag=lags, xlag=lags, basis_function=Polynomial(degree=1), model_type="NARMAX",
+                       loss_func="mse_loss", optimizer="Adam", epochs=epochs, verbose=False,
+                       optim_params={"betas": (0.9, 0.999), "eps": 1e-05})
+        if n_inputs > 1:
+            # sysidentpy 0.9.0: NARXNN's parameter check rejects the nested xlag that its lag
+            # builder requires for several inputs; set it after the check (what 0.8 accepted)
+            model.xlag = [list(range(1, lags + 1))] * n_inputs
+        model.fit(X=(x_fit - mean_u) / std_u, y=(y_fit[:, k:k + 1] - mean_y[k]) / std_y[k])
+        yt = (y_test[:, k:k + 1] - mean_y[k]) / std_y[k]
+        predicted = model.predict(X=(x_test - mean_u) / std_u, y=yt[:model.max_lag], steps_ahead=None)
+        predictions.append(predicted.ravel()[lags:] * std_y[k] + mean_y[k])
+    return np.stack(predictions, axis=1), time.perf_counter() - started
+
+
+# -- the recurrent baseline ------------------------------------------------------------------------------------
+def gru(u, y, split, hidden: int = 32, window: int = 200, burn_in: int = 50, batch: int = 32,
+        max_fail: int = 15, seed: int = 0) -> tuple[np.ndarray, float, int]:
+    """A one-layer GRU (hidden units, a linear read-out) trained with Adam on its simulation error over
+    windows of the training block (the first `burn_in` samples of each warm the state up and are not
+    scored), validated by its free run over the validation block, best kept. Its estimate of the test
+    block comes from one run over the whole record from a zero state (inputs only).
+    Returns (estimate of the test rows, seconds, epochs)."""
+    import torch
+
+    torch.manual_seed(seed)
+    torch.set_num_threads(1)
+    mean_u, std_u = u[split.train].mean(0), u[split.train].std(0)
+    mean_y, std_y = y[split.train].mean(0), y[split.train].std(0)
+    un = torch.as_tensor((u - mean_u) / std_u, dtype=torch.float32)[None]
+    yn = torch.as_tensor((y - mean_y) / std_y, dtype=torch.float32)[None]
+    rnn = torch.nn.GRU(u.shape[1], hidden, batch_first=True)
+    head = torch.nn.Linear(hidden, y.shape[1])
+    parameters = list(rnn.parameters()) + list(head.parameters())
+    optimiser = torch.optim.Adam(parameters, lr=3e-3)
+    generator = np.random.default_rng(seed)
+    train_end, val = split.train.stop, split.validation
+
+    def simulate(inputs):
+        return head(rnn(inputs)[0])
+
+    def validation_error() -> float:
+        with torch.no_grad():
+            out = simulate(un[:, :val.stop])
+            return float(torch.mean((out[0, val] - yn[0, val]) ** 2))
+
+    best, best_state, fails, epoch = math.inf, None, 0, 0
+    started = time.perf_counter()
+    while fails < max_fail and time.perf_counter() - started < TIME_LIMIT_S:
+        epoch += 1
+        starts = generator.permutation(train_end - window)[: max(1, (train_end - window) // (window // 4))]
+        for first in range(0, len(starts), batch):
+            idx = starts[first:first + batch]
+            xs = torch.stack([un[0, s:s + window] for s in idx])
+            ys = torch.stack([yn[0, s:s + window] for s in idx])
+            optimiser.zero_grad()
+            loss = torch.mean((simulate(xs)[:, burn_in:] - ys[:, burn_in:]) ** 2)
+            loss.backward()
+            optimiser.step()
+        value = validation_error()
+        if value < best:
+            best, fails = value, 0
+            best_state = [p.detach().clone() for p in parameters]
+        else:
+            fails += 1
+    with torch.no_grad():
+        for p, saved in zip(parameters, best_state):
+            p.copy_(saved)
+        out = simulate(un)[0].numpy().astype(float)
+    return out[split.test] * std_y + mean_y, time.perf_counter() - started, epoch
+
+
+# -- the run ---------------------------------------------------------------------------------------------------
+def datasets(work: Path) -> dict:
+    from contarm_model.data import load_npz
+    from contarm_model.oscillator import DuffingOscillator, simulate
+
+    twin = work / "twin.npz"
+    print(f"[identification] twin data: datagen --dynamics, {TWIN_SAMPLES} samples (minutes)", file=sys.stderr,
+          flush=True)
+    subprocess.run([_exe("contarm_sim", "datagen"), "--config", "roboarm", "--samples", str(TWIN_SAMPLES),
+                    "--seed", str(SEED), "--dynamics", "--out", str(twin), "--quiet"], check=True)
+    return {"duffing": simulate(DuffingOscillator(noise_rms=DUFFING_NOISE), DUFFING_SAMPLES, seed=SEED),
+            "twin": load_npz(twin)}
+
+
+def compare(name: str, data) -> dict:
+    from contarm_model.data import contiguous_split
+    from contarm_model.identify import direction_data
+    from contarm_model.narx import limit_threads
+
+    limit_threads(1)
+    split = contiguous_split(len(data))
+    dd = direction_data(data, "forward")
+    scale = data.arm_length
+    recipe, peer = RECIPES[name], PEERS[name]
+    say = lambda text: print(f"[identification] {name}: {text}", file=sys.stderr, flush=True)  # noqa: E731
+    out = {"samples": len(data), "split": {"train": split.train.stop, "test_start": split.test.start},
+           "unit": data.meta.get("units", {}).get("x", "m"), "scale_for_pct": scale,
+           "recipe": {k: list(v) if isinstance(v, tuple) else v for k, v in recipe.items()}, "methods": {}}
+    methods = out["methods"]
+    for training, key in (("auto", "contarm_default"), ("series-parallel", "contarm_series_parallel")):
+        say(key)
+        result = contarm_fit(dd, split, recipe["na"], recipe["nb"], recipe["hidden"], recipe["per_output"],
+                             recipe["weight_decay"], training)
+        methods[key] = contarm_test(result, dd, split, scale)
+    say("contarm_grid")
+    methods["contarm_grid"] = contarm_grid(dd, split, name, scale)
+    fit_end = split.validation.stop
+    x_fit, y_fit, x_test, y_test = data.u[:fit_end], data.y[:fit_end], data.u[split.test], data.y[split.test]
+    lags = peer["lags"]
+    for key, call in (("sysidentpy_frols", lambda: frols(x_fit, y_fit, x_test, y_test, lags, peer["degree"])),
+                      ("sysidentpy_narxnn", lambda: narxnn(x_fit, y_fit, x_test, y_test, lags, peer["hidden"]))):
+        say(key)
+        try:
+            estimate, seconds = call()
+            methods[key] = {**errors(estimate, y_test[lags:], scale), "seconds": round(seconds, 2)}
+        except Exception as error:  # a peer's failure is a result too, beside the others
+            methods[key] = {"error": repr(error)}
+    say("gru")
+    estimate, seconds, epochs = gru(data.u, data.y, split)
+    methods["gru"] = {**errors(estimate, y_test, scale), "seconds": round(seconds, 2), "epochs": epochs}
+    return out
+
+
+def table(results: dict) -> str:
+    """The README's table: free-run RMSE per output in milli-units (mV, mm), max in % L for the twin."""
+    lines = ["| system | method | test free-run RMSE | test free-run max | training [s] |", "|---|---|---|---|---|"]
+    for name, entry in results.items():
+        unit = "mV" if entry["unit"] == "V" else "mm"
+        for method, m in entry["methods"].items():
+            if "error" in m:
+                lines.append(f"| {name} | {method} | failed: {m['error'][:60]} | | |")
+                continue
+            rmse = " / ".join(f"{v * 1000:.3g}" for v in m["test_free_run_rmse"])
+            peak = (" / ".join(f"{v:.3g}" for v in m["test_free_run_max_pct_L"]) + " % L") if name == "twin" else \
+                " / ".join(f"{v * 1000:.3g} {unit}" for v in m["test_free_run_max"])
+            lines.append(f"| {name} | {method} | {rmse} {unit} | {peak} | {m['seconds']} |")
+    return "\n".join(lines)
+
+
+def run() -> dict:
+    work = Path(tempfile.mkdtemp(prefix="contarm_identification_bench_"))
+    results = {name: compare(name, data) for name, data in datasets(work).items()}
+    duffing, twin = results["duffing"]["methods"], results["twin"]["methods"]
+
+    def rmse(entry):
+        return max(entry["test_free_run_rmse"]) if "test_free_run_rmse" in entry else math.inf
+
+    peers = [rmse(duffing[k]) for k in ("sysidentpy_frols", "sysidentpy_narxnn")]
+    goals = {
+        "duffing_default_below_best_sysidentpy": rmse(duffing["contarm_default"]) < min(peers),
+        "duffing_default_below_gru": rmse(duffing["contarm_default"]) < rmse(duffing["gru"]),
+        "twin_default_max_pct_L_at_most_0.3": max(twin["contarm_default"]["test_free_run_max_pct_L"]) <= 0.3,
+        "twin_grid_max_pct_L_at_most_0.3": max(twin["contarm_grid"]["test_free_run_max_pct_L"]) <= 0.3,
+    }
+    text = table(results)
+    print(text, file=sys.stderr)
+    return {"seed": SEED, "systems": results, "goals": goals, "table_markdown": text,
+            "paper_roboarm_fd_max_pct_L": [3.72, 3.55, 3.04], "paper_simulation_fd_max_pct_L": [0.67, 0.30, 0.88]}
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(), indent=2))
