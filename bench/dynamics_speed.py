@@ -5,10 +5,10 @@
 - the quasi-static warm solve of the same samples, in the same run;
 - a released straight cantilever (roboarm_1section's rod, no spacers, no gravity, no damping,
   alpha -0.5, 1 ms): its first frequency against Euler-Bernoulli's, and wall time per simulated second;
+- the same released cantilever in PyElastica 1.0 (explicit Cosserat rod dynamics, position Verlet, 40
+  elements), started with the first Euler-Bernoulli mode's velocity shape: its first frequency and its
+  wall time per simulated second at the largest time step that stays stable for this steel rod;
 - where the time goes: residual passes per step, time per pass (one pass integrates the whole rod).
-
-PyElastica, the explicit-dynamics peer named in issue 15, is not on this machine's package index:
-no side-by-side figure for it here.
 """
 from __future__ import annotations
 
@@ -29,6 +29,55 @@ from contarm_sim.solver import Loads, StaticSolver  # noqa: E402
 from sim_speed import _stats_ms  # noqa: E402 (bench/ is on the path under bench/run.py)
 
 SAMPLE = 0.03
+
+
+def crossing_frequency(x: np.ndarray, dt: float) -> float:
+    """Frequency [Hz] from the mean-crossings of a sampled oscillation (first and last crossing)."""
+    crossings = np.flatnonzero(np.diff(np.sign(x - x.mean())) != 0)
+    t_cross = (crossings + 0.5) * dt
+    return (len(t_cross) - 1) / (2 * (t_cross[-1] - t_cross[0]))
+
+
+def first_mode_shape(s: np.ndarray, L: float) -> np.ndarray:
+    """Euler-Bernoulli clamped-free first mode, 1 at the tip."""
+    b = 1.8751040687 / L
+    sigma = (np.cosh(b * L) + np.cos(b * L)) / (np.sinh(b * L) + np.sin(b * L))
+    phi = np.cosh(b * s) - np.cos(b * s) - sigma * (np.sinh(b * s) - np.sin(b * s))
+    return phi / phi[-1]
+
+
+def pyelastica_cantilever(config, dt: float = 1e-7, duration: float = 0.25, elements: int = 40) -> dict:
+    """PyElastica's released cantilever (no gravity, no damping): first frequency and wall time.
+    dt: 1e-7 s is the largest step tried that stays stable for this rod (2.5e-7 and 1e-6 diverge:
+    the explicit step is bound by the axial and shear waves, c = sqrt(E / rho) = 5 km/s, over 7 mm)."""
+    import elastica as ea
+
+    bb, L = config.backbone, config.length
+
+    class Cantilever(ea.BaseSystemCollection, ea.Constraints):
+        pass
+
+    system = Cantilever()
+    radius = float(np.sqrt(bb.area / np.pi))   # the solid round rod of the config
+    rod = ea.CosseratRod.straight_rod(elements, np.zeros(3), np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]),
+                                      L, radius, bb.density, youngs_modulus=bb.youngs_modulus,
+                                      shear_modulus=bb.shear_modulus)
+    system.append(rod)
+    system.constrain(rod).using(ea.OneEndFixedBC, constrained_position_idx=(0,), constrained_director_idx=(0,))
+    rod.velocity_collection[0, :] = 0.01 * first_mode_shape(np.linspace(0.0, L, elements + 1), L)  # m/s at the tip
+    system.finalize()
+    stepper = ea.PositionVerlet()
+    steps = int(round(duration / dt))
+    tip = np.empty(steps)
+    t = 0.0
+    start = time.perf_counter()
+    for i in range(steps):
+        t = stepper.step(system, t, dt)
+        tip[i] = rod.position_collection[0, -1]
+    wall = time.perf_counter() - start
+    return {"measured_f1_hz": crossing_frequency(tip, dt), "time_step_s": dt, "elements": elements,
+            "simulated_s": duration, "wall_s_per_simulated_s": round(wall / duration, 2),
+            "finite": bool(np.all(np.isfinite(tip)))}
 
 
 def run() -> dict:
@@ -94,9 +143,13 @@ def run() -> dict:
     start = time.perf_counter()
     x = np.array([cantilever.step(free).tip_position[0] for _ in range(600)])
     wall = time.perf_counter() - start
-    crossings = np.flatnonzero(np.diff(np.sign(x - x.mean())) != 0)
-    t_cross = (crossings + 0.5) * dt
-    measured_f1 = (len(t_cross) - 1) / (2 * (t_cross[-1] - t_cross[0]))
+    measured_f1 = crossing_frequency(x, dt)
+    try:
+        peer = pyelastica_cantilever(rod_only)
+        peer.update(relative_error=round(peer["measured_f1_hz"] / f1 - 1, 5),
+                    measured_f1_hz=round(peer["measured_f1_hz"], 4))
+    except Exception as error:  # the peer's failure is a result beside ours
+        peer = {"error": repr(error)}
 
     step_stats = _stats_ms(steps)
     return {
@@ -114,7 +167,7 @@ def run() -> dict:
                                 "relative_error": round(measured_f1 / f1 - 1, 5),
                                 "time_step_s": dt, "nodes": 41,
                                 "wall_s_per_simulated_s": round(wall / (600 * dt), 3)},
-        "pyelastica": "not on this machine's package index: no side-by-side figure",
+        "pyelastica_released_cantilever": {**peer, "closed_form_f1_hz": round(f1, 4)},
         "dominates": "Newton on the multiple-shooting unknowns: each step needs about "
                      f"{passes_per_step:.0f} residual passes (Broyden steps converge linearly), each one "
                      "RK4 pass over the rod with a tendon strain solve at every evaluation",

@@ -38,85 +38,29 @@ def _axis_max_pct(estimate, measured, length):
 
 
 def _sysidentpy(data, split) -> dict:
+    """sysidentpy's FROLS (degree 2) and NARXNN (40 tanh units, Adam) with lags 2, as
+    identification.py runs them (one MISO model per axis)."""
     import torch
+    from identification import frols, narxnn
 
     torch.set_num_threads(1)
     fit_end = split.validation.stop
     x_fit, y_fit = data.u[:fit_end], data.y[:fit_end]
     x_test, y_test = data.u[split.test], data.y[split.test]
-    out = {}
-    try:
-        out["frols_polynomial"] = _frols(data, x_fit, y_fit, x_test, y_test)
-    except Exception as error:  # report it beside the other results
-        out["frols_polynomial"] = {"error": repr(error)}
-    try:
-        out["narxnn_adam"] = _narxnn(data, x_fit, y_fit, x_test, y_test)
-    except Exception as error:
-        out["narxnn_adam"] = {"error": repr(error)}
+    lag, out = 2, {}
+    for key, call, extra in (("frols_polynomial", lambda: frols(x_fit, y_fit, x_test, y_test, lag, 2),
+                              {"degree": 2, "lags": lag}),
+                             ("narxnn_adam", lambda: narxnn(x_fit, y_fit, x_test, y_test, lag, 40),
+                              {"epochs": 200, "hidden": 40})):
+        try:
+            estimate, seconds = call()
+        except Exception as error:  # report it beside the other results
+            out[key] = {"error": repr(error)}
+            continue
+        out[key] = {"seconds": round(seconds, 2), **extra,
+                    "test_free_run_rmse_mm": _axis_rmse_mm(estimate, y_test[lag:]),
+                    "test_free_run_max_pct_L": _axis_max_pct(estimate, y_test[lag:], data.arm_length)}
     return out
-
-
-def _frols(data, x_fit, y_fit, x_test, y_test) -> dict:
-    from sysidentpy.basis_function import Polynomial
-    from sysidentpy.model_structure_selection import FROLS
-    from sysidentpy.parameter_estimation import LeastSquares
-
-    # FROLS polynomial NARX, degree 2, lags 2 (a MISO model per axis)
-    started = time.perf_counter()
-    predictions = []
-    for k in range(3):
-        model = FROLS(order_selection=True, n_info_values=30, ylag=2, xlag=[[1, 2]] * 6, info_criteria="aic",
-                      estimator=LeastSquares(), basis_function=Polynomial(degree=2))
-        model.fit(X=x_fit, y=y_fit[:, k:k + 1])
-        predictions.append(model.predict(X=x_test, y=y_test[:model.max_lag, k:k + 1]).ravel())
-    seconds = time.perf_counter() - started
-    estimate = np.stack(predictions, axis=1)
-    lag = 2
-    return {"seconds": round(seconds, 2), "degree": 2, "lags": 2,
-            "test_free_run_rmse_mm": _axis_rmse_mm(estimate[lag:], y_test[lag:]),
-            "test_free_run_max_pct_L": _axis_max_pct(estimate[lag:], y_test[lag:], data.arm_length)}
-
-
-def _narxnn(data, x_fit, y_fit, x_test, y_test) -> dict:
-    import torch
-    from sysidentpy.basis_function import Polynomial
-    from sysidentpy.neural_network import NARXNN
-
-    lag = 2
-    # NARXNN: 2 output lags + 2 input lags per tendon, one hidden layer of 40 tanh units, Adam
-    n_features = 2 + 2 * 6
-
-    class Net(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.l1 = torch.nn.Linear(n_features, 40)
-            self.l2 = torch.nn.Linear(40, 1)
-
-        def forward(self, x):
-            return self.l2(torch.tanh(self.l1(x)))
-
-    mean_u, std_u = x_fit.mean(0), x_fit.std(0)
-    mean_y, std_y = y_fit.mean(0), y_fit.std(0)
-    started = time.perf_counter()
-    predictions = []
-    for k in range(3):
-        torch.manual_seed(0)
-        model = NARXNN(net=Net(), ylag=2, xlag=2, basis_function=Polynomial(degree=1), model_type="NARMAX",
-                       loss_func="mse_loss", optimizer="Adam", epochs=200, verbose=False,
-                       optim_params={"betas": (0.9, 0.999), "eps": 1e-05})
-        # sysidentpy 0.9.0: NARXNN's parameter check rejects the nested xlag that its lag
-        # builder requires for several inputs; set it after the check (what 0.8 accepted)
-        model.xlag = [[1, 2]] * 6
-        xs, ys = (x_fit - mean_u) / std_u, (y_fit[:, k:k + 1] - mean_y[k]) / std_y[k]
-        model.fit(X=xs, y=ys)
-        yt = (y_test[:, k:k + 1] - mean_y[k]) / std_y[k]
-        predicted = model.predict(X=(x_test - mean_u) / std_u, y=yt[:model.max_lag], steps_ahead=None)
-        predictions.append(predicted.ravel() * std_y[k] + mean_y[k])
-    seconds = time.perf_counter() - started
-    estimate = np.stack(predictions, axis=1)
-    return {"seconds": round(seconds, 2), "epochs": 200, "hidden": 40,
-            "test_free_run_rmse_mm": _axis_rmse_mm(estimate[lag:], y_test[lag:]),
-            "test_free_run_max_pct_L": _axis_max_pct(estimate[lag:], y_test[lag:], data.arm_length)}
 
 
 def _fk_latency(model_dir: Path) -> dict:

@@ -25,6 +25,7 @@ BENCHMARKS = {
     "sim_speed": "sim_speed",
     "dynamics_speed": "dynamics_speed",
     "model_speed": "model_speed",
+    "identification": "identification",
     "hw_speed": "hw_speed",
     "vision_speed": "vision_speed",
 }

@@ -1,6 +1,7 @@
 """The paper's open-loop pipeline on the dynamic twin (issue 15), beside the paper's RoboArm figures.
 
     scripts/with_env.sh python scripts/twin_pipeline.py [--out runs/twin] [--samples 6000] [--quasi-static]
+        [--config roboarm_twin] [--nb 2 --hidden 20]
 
 1. identification data: `datagen --dynamics` (the demo's protocol: seed 1, amplitude 0.5);
 2. forward and inverse models with the demo's recipe (`demo.TRAINING`), and the forward model's
@@ -18,6 +19,7 @@ import json
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -42,10 +44,15 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("runs/twin"))
     parser.add_argument("--samples", type=int, default=6000)
     parser.add_argument("--quasi-static", action="store_true", help="today's simulator instead of the twin")
+    parser.add_argument("--config", default="roboarm_twin",
+                        help="arm file (default roboarm_twin: roboarm with the servo dynamics)")
+    parser.add_argument("--nb", type=int, help="forward model: output lags fed back (trained on its free run); "
+                                               "default the demo's recipe")
+    parser.add_argument("--hidden", type=int, help="forward model: hidden units (with --nb: one shared network)")
     args = parser.parse_args(argv)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    config_path = resolve_config_path("roboarm")
+    config_path = resolve_config_path(args.config)
     config = load_config(config_path)
     dynamic = not args.quasi_static
     started = time.monotonic()
@@ -57,8 +64,13 @@ def main(argv=None) -> int:
     for direction in ("forward", "inverse"):
         if not (out / direction / "model.json").exists():
             print(f"[twin] train {direction}", flush=True)
+            recipe = demo.TRAINING
+            if direction == "forward" and args.nb is not None:
+                recipe = replace(recipe, nb=args.nb, per_output=False, hidden=(args.hidden or 20,))
+            elif direction == "forward" and args.hidden:
+                recipe = replace(recipe, hidden=(args.hidden,))
             run("contarm_model", "train", "--data", data, "--direction", direction, "--out", out / direction,
-                *demo.TRAINING.args(), "--quiet")
+                *recipe.args(), "--quiet")
     fd = json.loads(run("contarm_model", "evaluate", "--model", out / "forward", "--data", data, "--json"))
     fd_max = [fd["free_run"][a]["max_pct_L"] for a in "xyz"]
     meta = json.loads((out / "forward" / "model.json").read_text())
@@ -82,7 +94,8 @@ def main(argv=None) -> int:
     L = config.length
     circle_max = (np.nanmax(np.abs(result.measured - result.planned), axis=0) / L * 100).tolist()
     closed_max = (np.nanmax(np.abs(closed.measured - closed.planned), axis=0) / L * 100).tolist()
-    figures = {"model": "dynamic twin" if dynamic else "quasi-static", "samples": args.samples,
+    figures = {"model": "dynamic twin" if dynamic else "quasi-static", "config": config.name,
+               "samples": args.samples, "forward_spec": meta["spec"], "forward_training": meta["training"],
                "fd_free_run_max_pct_L": fd_max, "paper_fd_max_pct_L": PAPER_FD_MAX_PCT_L,
                "circle_open_loop_max_pct_L": circle_max, "paper_circle_max_pct_L": PAPER_CIRCLE_MAX_PCT_L,
                "circle_success": result.success, "circle_message": result.message,

@@ -10,6 +10,7 @@ from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from rclpy.duration import Duration
 from ros_harness import reliable
 from sensor_msgs.msg import JointState
 
@@ -114,6 +115,35 @@ def test_bad_commands_are_refused_and_the_node_keeps_its_state(sim, probe):
         probe.spin_until(lambda: len(topics["ee"]) >= count + 10, 10, f"more ee_position after {reason!r}")
         assert np.linalg.norm(xyz(topics["ee"][-1]) - expected_tip(good)) < 1e-6, reason
         assert node.running and reason in node.log()
+
+
+def test_a_command_acts_from_the_first_sample_at_or_after_its_stamp(sim, probe):
+    """DESIGN.md, "Stamps": a command stamped 0.4 s ahead leaves every ee_position stamped before that
+    instant on the old shape and every one stamped at or after it on the new one."""
+    node, commands, topics = sim
+    home = expected_tip([CONFIG.actuation.pretension] * 6)
+    settle_on(probe, topics["ee"], home, "the home position")
+    pulled = [1.5, 0.05, 0.3, 0.05, 0.8, 0.05]
+    act_at = probe.node.get_clock().now() + Duration(seconds=0.4)
+    msg = TendonCommand(values=pulled)
+    msg.header.stamp = act_at.to_msg()
+    first = len(topics["ee"])
+    commands.publish(msg)
+    act_ns = act_at.nanoseconds
+
+    def stamp_ns(m):
+        return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+
+    probe.spin_until(lambda: any(stamp_ns(m) > act_ns + 100_000_000 for m in topics["ee"][first:]), 10,
+                     "ee_position stamped 0.1 s after the command's stamp")
+    after = topics["ee"][first:]
+    before = [m for m in after if stamp_ns(m) < act_ns]
+    assert len(before) >= 10                       # 0.4 s at 50 Hz: the command waited for its stamp
+    assert all(np.linalg.norm(xyz(m) - home) < 1e-9 for m in before)
+    target = expected_tip(pulled)
+    assert all(np.linalg.norm(xyz(m) - target) < 1e-6 for m in after if stamp_ns(m) >= act_ns)
+    steps = np.diff([stamp_ns(m) for m in after]) * 1e-9
+    assert np.all(steps > 0) and abs(float(np.median(steps)) - 0.02) < 0.002   # stamps are the sample instants
 
 
 def test_tip_mass_changes_at_run_time(sim, probe):

@@ -61,3 +61,35 @@ class CommandAgeGate:
         """The one line an arm node logs and puts in its COMMAND_STALE event."""
         return (f"dropped a tendon_command {verdict.age * 1000:.0f} ms old (max_command_age "
                 f"{self.max_age * 1000:.0f} ms, judged by {self.judged_by})")
+
+
+class CommandSchedule:
+    """Commands applied at the arm's first sample instant at or after their stamp (DESIGN.md, "Stamps").
+
+    `add(stamp, value)` files an accepted command (stamp [s] on the arm's clock; 0: on arrival);
+    `due(now)` at a sample instant returns the command to act from it: of those stamped at or before
+    `now`, the latest stamp (the later arrival on a tie), or None when nothing new is due. Commands
+    stamped in the future wait; at most `capacity` do (a sender streaming far-future stamps is refused)."""
+
+    def __init__(self, capacity: int = 1000) -> None:
+        if capacity < 1:
+            raise ValueError("capacity must be >= 1")
+        self.capacity = capacity
+        self._pending: list[tuple[float, int, object]] = []
+        self._arrivals = 0
+
+    def __len__(self) -> int:
+        return len(self._pending)
+
+    def add(self, stamp: float, value) -> None:
+        if len(self._pending) >= self.capacity:
+            raise OverflowError(f"{self.capacity} commands already wait for their stamps")
+        self._arrivals += 1
+        self._pending.append((float(stamp) if stamp else float("-inf"), self._arrivals, value))
+
+    def due(self, now: float):
+        ready = [entry for entry in self._pending if entry[0] <= now]
+        if not ready:
+            return None
+        self._pending = [entry for entry in self._pending if entry[0] > now]
+        return max(ready, key=lambda entry: (entry[0], entry[1]))[2]

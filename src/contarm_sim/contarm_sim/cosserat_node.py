@@ -23,7 +23,11 @@ tensions measured on `measured_tensions` (JointState effort) instead of
 emulator, the hardware graph drives the simulated arm. On its clock (not
 lockstep) a tendon_command older than `max_command_age` on arrival is dropped
 with a COMMAND_STALE event, as roboarm_node does (contarm_common/command_age.py),
-and only the newest queued command is kept. With `dynamics:=true` the rod is
+and only the newest queued command is kept. Stamps (DESIGN.md): on its clock a
+command acts from the first sample instant at or after its stamp (zero: the next
+one; contarm_common.command_age.CommandSchedule), and every sample's messages are
+stamped with that sample's instant, taken before the solve, so `ee_position`
+stamped t shows the latest command stamped at or before t that had arrived by t. With `dynamics:=true` the rod is
 the dynamic one (contarm_sim/dynamics.py: inertia, Kelvin-Voigt damping, air
 drag, the arm file's `dynamics` and `backbone.damping`), advanced in whole
 sub-steps of each sample (on the clock, or one sample per command in lockstep);
@@ -36,7 +40,7 @@ import sys
 
 import numpy as np
 from contarm_common.arm import ConfigError, load_config
-from contarm_common.command_age import JUDGEMENTS, CommandAgeGate
+from contarm_common.command_age import JUDGEMENTS, CommandAgeGate, CommandSchedule
 from contarm_common.commands import CommandError, in_arm_order
 from contarm_common.ros.node_main import run_node
 from contarm_common.ros.params import DYNAMIC, EMPTY_DOUBLES, ParameterError, declare_validated
@@ -130,6 +134,7 @@ class CosseratNode(Node):
         self.lag = (ServoActuator(self.config, np.full(len(self.names), pre)) if self.config.actuation.servo
                     else ActuatorLag(tc, np.full(len(self.names), pre)))
         self.commanded = np.full(len(self.names), pre)
+        self.schedule = CommandSchedule()
         self.dt = 1.0 / p["rate"]
         self.gravity = p["gravity"]
         self.frame_id = p["frame_id"]
@@ -187,7 +192,7 @@ class CosseratNode(Node):
             self.render_leds = render_leds
             self.image_pubs = {side: self.create_publisher(Image, f"camera/{side}/image_raw", qos_profile_sensor_data)
                                for side in ("left", "right")}
-        self.timer = None if self.lockstep else self.create_timer(self.dt, self._tick)
+        self.timer = None if self.lockstep else self.create_timer(self.dt, self._on_clock)
         self.get_logger().info(
             f"simulating {self.config.name} ({len(self.names)} tendons, L = {self.config.length:.3f} m) "
             f"at {p['rate']:g} Hz" + (" (lockstep: one sample per command)" if self.lockstep else "")
@@ -253,10 +258,18 @@ class CosseratNode(Node):
                         values=[verdict.age, self.age_gate.max_age])
             return
         try:
-            self.commanded = command_tensions(msg, self.names, self.config, self.servo)
+            tensions = command_tensions(msg, self.names, self.config, self.servo)
+            if not self.lockstep:   # on the clock: from the first sample instant at or after its stamp
+                # judged by arrival the sender's clock is not ours: its stamps say nothing of when to act
+                self.schedule.add(stamp if self.age_gate.judged_by == "stamp" else 0.0, tensions)
+                return
         except CommandError as error:
             self._refuse("tendon_command", error)
             return
+        except OverflowError as error:
+            self._refuse("tendon_command", CommandError(f"dropped: {error}"))
+            return
+        self.commanded = tensions
         self._accepted(msg.header.stamp)
 
     def _on_measured(self, msg: JointState) -> None:
@@ -285,6 +298,16 @@ class CosseratNode(Node):
         """A new input is in: with lockstep it advances the arm one sample, answered with its stamp."""
         if self.lockstep:
             self._tick(stamp if (stamp.sec or stamp.nanosec) else None)
+
+    def _on_clock(self) -> None:
+        """A sample instant on the timer: the state at this instant, stamped with it (taken before the
+        solve, so a command arriving during the solve is not in a state stamped after it), from the
+        command due by now (CommandSchedule)."""
+        now = self.get_clock().now()
+        due = self.schedule.due(now.nanoseconds * 1e-9)
+        if due is not None:
+            self.commanded = due
+        self._tick(now.to_msg())
 
     def _tick(self, stamp=None) -> None:
         previous = self.lag.state.copy()

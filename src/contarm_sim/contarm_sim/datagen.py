@@ -27,7 +27,7 @@ import numpy as np
 from contarm_common.arm import ArmConfig, ConfigError, load_config
 from contarm_common.cli import OneLineParser
 
-from contarm_sim.actuation import ActuatorLag, Excitation, MomentDistributor
+from contarm_sim.actuation import ActuatorLag, Excitation, MomentDistributor, ServoActuator
 from contarm_sim.solver import ConvergenceError, Loads, StaticSolver
 
 CHUNK = 100  # samples per work item (progress granularity)
@@ -61,11 +61,13 @@ def excitation_tensions(config: ArmConfig, t: np.ndarray, seed: int, excitation:
     return excitation.tensions(MomentDistributor(config), t, seed)
 
 
-def applied_tensions(commands: np.ndarray, dt: float, time_constant: float, pretension: float) -> np.ndarray:
+def applied_tensions(commands: np.ndarray, dt: float, time_constant: float, pretension: float,
+                     actuator=None) -> np.ndarray:
     """Tensions acting at each sample time t_k, from rest (pre-tension): command k is
-    sent at t_k and acts over [t_k, t_k+1] through the first-order lag, so the shape
+    sent at t_k and acts over [t_k, t_k+1] through the first-order lag (or `actuator`, e.g. the
+    config's servo dynamics: contarm_sim.actuation.ServoActuator), so the shape
     measured at t_k depends on commands 0..k-1 only (a causal, one-sample-delay plant)."""
-    lag = ActuatorLag(time_constant, np.full(commands.shape[1], pretension))
+    lag = actuator if actuator is not None else ActuatorLag(time_constant, np.full(commands.shape[1], pretension))
     applied = np.empty_like(commands)
     applied[0] = lag.state
     for k in range(1, len(commands)):
@@ -123,7 +125,10 @@ def generate(config: ArmConfig, samples: int, dt: float, seed: int, excitation: 
     """Returns (t, commands, applied, tips, backbones); with `dynamics` the dynamic rod (one process)."""
     t = np.arange(samples) * dt
     commands = excitation_tensions(config, t, seed, excitation)
-    applied = applied_tensions(commands, dt, time_constant, config.actuation.pretension)
+    # the arm file's servo dynamics if it has them (as cosserat_node), else the first-order lag
+    servo = ServoActuator(config, np.full(config.n_tendons, config.actuation.pretension)) \
+        if config.actuation.servo else None
+    applied = applied_tensions(commands, dt, time_constant, config.actuation.pretension, servo)
     if dynamics:
         tips, backbones = generate_dynamic(config, applied, dt, gravity, tip_mass, with_backbone, progress)
         return t, commands, applied, tips, backbones
@@ -266,6 +271,7 @@ def main(argv=None) -> int:
         "excitation": {"kind": "sum_of_sines_moment_least_tension", "sines": args.sines, "f_min": args.f_min,
                        "f_max": args.f_max, "amplitude": args.amplitude},
         "time_constant": time_constant,
+        "actuator": "servo dynamics (actuation.servo)" if config.actuation.servo else "first-order lag",
         "gravity": not args.no_gravity,
         "tip_mass": args.tip_mass,
         "model": "dynamic" if args.dynamics else "quasi-static",

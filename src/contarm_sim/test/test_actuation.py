@@ -132,3 +132,33 @@ def test_the_servo_actuator_ramps_a_tension_step_at_the_spring_rate_of_the_speed
     assert np.allclose(tensions[rising], pre + rate * t[rising], rtol=1e-9)
     assert abs(tensions[-1] - 1.05) <= 200 * 0.01 * np.radians(300 / 1023) + 1e-12   # within one tick
     assert np.allclose(actuator.state[1:], pre)
+
+
+def test_the_twin_config_is_roboarm_with_the_servo_dynamics():
+    """roboarm_twin.yaml: only the name and the actuation.servo block differ from roboarm.yaml."""
+    import yaml
+
+    arm, twin = load_config("roboarm"), load_config("roboarm_twin")
+    assert twin.actuation.servo is not None and arm.actuation.servo is None
+    assert twin.actuation.servo.max_speed_rpm == 59.0 and twin.actuation.servo.compliance_margin == 1.0
+    arm_yaml, twin_yaml = yaml.safe_load(arm.source), yaml.safe_load(twin.source)
+    del twin_yaml["actuation"]["servo"]
+    twin_yaml["name"] = arm_yaml["name"]
+    assert twin_yaml == arm_yaml
+
+
+def test_datagen_drives_the_arm_through_the_servo_dynamics_of_the_twin():
+    """With actuation.servo the applied tensions follow the servos: no tension changes faster in a
+    sample than the spring at the spool's speed limit allows, k r (59 rpm) dt, plus the backlash."""
+    from contarm_sim.datagen import generate
+
+    twin, arm = load_config("roboarm_twin"), load_config("roboarm")
+    dt = 0.03
+    _, commands, applied, _, _ = generate(twin, 120, dt, 4, Excitation(amplitude=0.9), 0.02)
+    _, _, lagged, _, _ = generate(arm, 120, dt, 4, Excitation(amplitude=0.9), 0.02)
+    act = twin.actuation
+    speed_rad_s = 59.0 * 2 * math.pi / 60
+    bound = act.tendon_stiffness * act.spool_radius * (speed_rad_s * dt + twin.actuation.servo.backlash) + 1e-9
+    assert np.max(np.abs(np.diff(applied, axis=0))) <= bound
+    assert np.max(np.abs(np.diff(lagged, axis=0))) > bound        # the lag alone would move faster
+    assert np.max(np.abs(applied - lagged)) > 0.05                # the servos trail the commands [N]

@@ -1,0 +1,35 @@
+"""CommandSchedule: a command acts from the first sample instant at or after its stamp (DESIGN.md, "Stamps")."""
+from __future__ import annotations
+
+import pytest
+from contarm_common.command_age import CommandSchedule
+
+
+def test_a_command_waits_for_its_stamp_and_the_latest_due_one_wins():
+    schedule = CommandSchedule()
+    schedule.add(10.05, "future")
+    schedule.add(10.00, "now")
+    assert schedule.due(9.99) is None                      # nothing stamped at or before 9.99
+    assert schedule.due(10.00) == "now" and len(schedule) == 1
+    assert schedule.due(10.03) is None                     # the future one still waits
+    schedule.add(10.04, "sooner")
+    assert schedule.due(10.06) == "future" and len(schedule) == 0   # both due: the later stamp acts
+
+
+def test_an_unstamped_command_acts_at_the_next_instant_and_ties_go_to_the_later_arrival():
+    schedule = CommandSchedule()
+    schedule.add(0.0, "unstamped")
+    assert schedule.due(-1e9) == "unstamped"
+    schedule.add(5.0, "first")
+    schedule.add(5.0, "second")
+    assert schedule.due(5.0) == "second"
+
+
+def test_the_schedule_is_bounded():
+    schedule = CommandSchedule(capacity=2)
+    schedule.add(100.0, 1)
+    schedule.add(101.0, 2)
+    with pytest.raises(OverflowError, match="2 commands already wait"):
+        schedule.add(102.0, 3)
+    with pytest.raises(ValueError):
+        CommandSchedule(capacity=0)
