@@ -4,8 +4,8 @@ Two systems, each split as for the arm (contarm_model.data.contiguous_split: tra
 end of the first 90 %, test = the last 10 %; no method sees the test block):
 - duffing: the Duffing oscillator of contarm_model.oscillator (8000 samples, 5 mV output noise,
   seed 1): a lightly damped, hardening resonance, a standard nonlinear benchmark;
-- twin: the dynamic twin's identification data (`datagen --dynamics`, roboarm.yaml, 6000 samples,
-  seed 1: inertia, damping, tendon friction).
+- twin: the dynamic twin's identification data (`datagen --config roboarm_twin --dynamics`, 6000
+  samples, seed 1: inertia, damping, tendon friction, the servos' speed limit and backlash).
 
 Methods, every one judged by its free run (simulation from the inputs alone; the NARX ones start
 from the measured outputs before the test block):
@@ -38,7 +38,7 @@ RECIPES = {
 }
 GRIDS = {
     "duffing": {"na=nb": [2, 4, 8], "hidden": [10, 20]},
-    "twin": {"na=nb": [1, 2, 3], "hidden": [20, 40]},
+    "twin": {"na=nb": [1, 2, 3], "hidden": [20]},
 }
 # sysidentpy structures: lags, FROLS polynomial degree (the Duffing spring is cubic), NARXNN width
 PEERS = {"duffing": {"lags": 4, "degree": 3, "hidden": 15}, "twin": {"lags": 2, "degree": 2, "hidden": 40}}
@@ -221,7 +221,7 @@ def datasets(work: Path) -> dict:
     twin = work / "twin.npz"
     print(f"[identification] twin data: datagen --dynamics, {TWIN_SAMPLES} samples (minutes)", file=sys.stderr,
           flush=True)
-    subprocess.run([_exe("contarm_sim", "datagen"), "--config", "roboarm", "--samples", str(TWIN_SAMPLES),
+    subprocess.run([_exe("contarm_sim", "datagen"), "--config", "roboarm_twin", "--samples", str(TWIN_SAMPLES),
                     "--seed", str(SEED), "--dynamics", "--out", str(twin), "--quiet"], check=True)
     return {"duffing": simulate(DuffingOscillator(noise_rms=DUFFING_NOISE), DUFFING_SAMPLES, seed=SEED),
             "twin": load_npz(twin)}

@@ -17,6 +17,9 @@ a failed step is reported and the rest still run):
                rig calibrated from rendered checkerboards first
   hardware     the circle through roboarm_node against `emulate` on a pty, the simulated rod driven
                by the load cells' tensions (cosserat_node tension_source:=measured)
+  twin         the paper's open-loop pipeline on the dynamic twin (roboarm_twin: rod dynamics, tendon
+               friction, servo dynamics; cosserat_node dynamics:=true, lockstep): data through the graph,
+               a forward model with output feedback, the circle open loop, beside the paper's RoboArm
 
 Writes runs/report-<timestamp>/: report.md and report.html (one table per paper table: ours, the
 paper's, the ratio), figures/*.png, metrics.json (every number), logs/ and the bags. --fast runs
@@ -49,7 +52,7 @@ from contarm_bringup import demo
 from contarm_bringup.graph import ProcessGroup, ros_args
 from contarm_bringup.recipes import TrainingRecipe
 
-STEPS = ("data", "models", "disturbance", "scalability", "tracking", "load", "vision", "hardware")
+STEPS = ("data", "models", "disturbance", "scalability", "tracking", "load", "vision", "hardware", "twin")
 SEED = 1
 # the paper's numbers (paper-notes.md), [x, y, z] unless said
 PAPER_TABLES = {
@@ -86,6 +89,11 @@ class Profile:
     demo_samples: int
     demo_train: TrainingRecipe = demo.TRAINING
     hardware_samples: int = 6000
+    twin_samples: int = 6000
+    # the twin's forward model: output feedback, trained on its free run (contarm train's default for nb > 0)
+    twin_forward: TrainingRecipe = TrainingRecipe(na=2, nb=2, hidden=(20,), max_fail=10, weight_decay=1e-3)
+    twin_circle_radius: float = demo.CIRCLE_RADIUS   # [m]; --fast: smaller, inside its few samples' workspace
+    twin_ik_tolerance: float | None = None           # [m] planner ik_tolerance (None: the demo's); --fast: loose
     # a model identified on disturbed inputs: more input lags to average the noise out
     disturbance: TrainingRecipe = TrainingRecipe(na=6, nb=0, hidden=(20,), per_output=True, max_fail=25,
                                                  weight_decay=1e-3)
@@ -106,7 +114,9 @@ FAST = Profile(
     inverse=TrainingRecipe(na=2, nb=1, hidden=(4,), max_fail=4, epochs=40, output_space="moments"),
     scalability_samples=400, circle_points=50, obstacle_points=30, demo_samples=3000,
     demo_train=TrainingRecipe(na=2, nb=0, hidden=(8,), max_fail=6, epochs=60),
-    hardware_samples=300, disturbance=TrainingRecipe(na=3, nb=0, hidden=(4,), max_fail=4, epochs=40))
+    hardware_samples=300, disturbance=TrainingRecipe(na=3, nb=0, hidden=(4,), max_fail=4, epochs=40),
+    twin_samples=450, twin_forward=TrainingRecipe(na=2, nb=1, hidden=(4,), max_fail=4, epochs=40),
+    twin_circle_radius=0.05, twin_ik_tolerance=0.1)
 
 
 class StepFailed(RuntimeError):
@@ -263,7 +273,8 @@ class Report:
             args += ["--config", config]
         return json.loads(self.run("contarm_model", "evaluate", *args, capture=True))
 
-    def record_excitation(self, group: ProcessGroup, bag: Path, n: int, topics: list, where: str) -> None:
+    def record_excitation(self, group: ProcessGroup, bag: Path, n: int, topics: list, where: str,
+                          config_path: Path | None = None) -> None:
         """recorder_node on `topics`, then excitation_node's n samples (the paper's protocol, seed SEED) into
         the arm already running in `group`; returns once the bag is closed."""
         recorder = group.start([find_executable("contarm_bringup", "recorder_node"),
@@ -278,7 +289,8 @@ class Report:
                 recorder.wait_for_log(re.escape(f"recording {topic} ["), 30)
         # min_subscribers: the arm and the recorder matched before the first command, so none is lost
         excitation = group.start([find_executable("contarm_model", "excitation_node"),
-                                  *ros_args({"config": str(self.config_path), "samples": n, "seed": SEED,
+                                  *ros_args({"config": str(config_path or self.config_path), "samples": n,
+                                             "seed": SEED,
                                              "start_delay": 2.0, "min_subscribers": 2})], "excitation")
         say(f"{self.current}: {n} samples at 0.03 s {where} (about {n * 0.03 + 3:.0f} s)")
         t0 = time.monotonic()
@@ -465,17 +477,19 @@ class Report:
         obstacle["num_points"] = self.profile.obstacle_points
         return {"circle": circle, "obstacle": obstacle}
 
-    def graph_session(self, name: str, body, *, cosserat=None, cosserat_remaps=None, planner=None, extra=None):
-        """Start the tracking graph (plus `extra(group)` nodes), run body(runs, cases), stop it all."""
-        models = self.tracking_models()
-        cases = self.cases(models)
+    def graph_session(self, name: str, body, *, cosserat=None, cosserat_remaps=None, planner=None, extra=None,
+                      models: Path | None = None, config_path: Path | None = None):
+        """Start the tracking graph (plus `extra(group)` nodes), run body(runs, cases), stop it all; the
+        demo's models and the report's arm unless given."""
+        models = models or self.tracking_models()
+        cases = self.cases(self.tracking_models())   # every step tracks the same paths
         group = ProcessGroup(self.logs_dir / f"{name}_graph")
         client = None
         sub = {"cases": cases, "runs": {}}
         try:
             if extra:
                 extra(group)
-            demo.start_graph(group, self.config_path, models, self.out / name, cosserat=cosserat,
+            demo.start_graph(group, config_path or self.config_path, models, self.out / name, cosserat=cosserat,
                              cosserat_remaps=cosserat_remaps, planner=planner, record=False)
             client = demo.Commander()
             client.wait_until_ready()
@@ -709,6 +723,79 @@ class Report:
             self.figure(f"Forward model identified through the hardware path: {path.stem}", path)
         return {"samples": len(data), "free_run": metrics["free_run"],
                 "max_pct_L": [metrics["free_run"][a]["max_pct_L"] for a in AXES]}
+
+    # -- 9. the dynamic twin -------------------------------------------------------------------------------------
+    def twin_config(self) -> Path:
+        """The report's arm as a twin: its own file if that has servo dynamics, roboarm_twin for roboarm,
+        else the report's arm with the dynamic rod and its first-order lag."""
+        from contarm_common.arm import resolve_config_path
+
+        if self.config.actuation.servo is None and self.config.name == "roboarm":
+            return resolve_config_path("roboarm_twin")
+        return self.config_path
+
+    def step_twin(self) -> dict:
+        twin = self.twin_config()
+        n = self.profile.twin_samples
+        bag = self.out / "twin_bag"
+        group = ProcessGroup(self.logs_dir / "twin_data_graph")
+        try:
+            sim = group.start([find_executable("contarm_sim", "cosserat_node"),
+                               *ros_args({"config": str(twin), "lockstep": True, "dynamics": True,
+                                          "rate": 1.0 / 0.03})], "cosserat")
+            sim.wait_for_log("simulating", 60)
+            self.record_excitation(group, bag, n, ["/tendon_command", "/ee_position"], "through the dynamic twin",
+                                   config_path=twin)
+        finally:
+            self.record_graph(group)
+            group.stop_all()
+        from contarm_model.data import save_npz
+        from contarm_model.datasets import load_dataset
+
+        data = load_dataset(str(bag), arm_length=self.L, lockstep=True)
+        dataset = save_npz(data, self.out / "twin_data.npz")
+        # the planner's models (the demo's recipe: no output feedback, so its IK inverts a static map) and
+        # the identification figure's model with output feedback, trained on its free run
+        models = self.out / "models" / "twin"
+        planner_forward = self.train(dataset, "forward", models / "forward", self.profile.demo_train, config=str(twin))
+        self.train(dataset, "inverse", models / "inverse", self.profile.demo_train, config=str(twin))
+        forward = self.train(dataset, "forward", self.out / "models" / "twin-feedback", self.profile.twin_forward,
+                             config=str(twin))
+        fd = self.evaluate(self.out / "models" / "twin-feedback", dataset, plots=self.figures_dir / "twin_forward",
+                           config=str(twin))
+        for path in sorted((self.figures_dir / "twin_forward").glob("*.png")):
+            self.figure(f"Forward model of the dynamic twin (output feedback): {path.stem}", path)
+        radius = self.profile.twin_circle_radius
+        sub = self.graph_session("twin", lambda runs, cases: runs.tracked(
+            "twin_circle_open_loop", demo.circle_goal(dict(cases["circle"], radius=radius))),
+            cosserat={"dynamics": True}, models=models, config_path=twin,
+            planner={**demo.PLANNER_PARAMS, **({"ik_tolerance": self.profile.twin_ik_tolerance}
+                                               if self.profile.twin_ik_tolerance else {})})
+        run = sub["runs"]["twin_circle_open_loop"]
+        fd_max = [fd["free_run"][a]["max_pct_L"] for a in AXES]
+        training = forward["meta"]["training"]
+        t = self.table("twin", Table(f"The dynamic twin ({Path(twin).stem}: rod dynamics, tendon friction, servo "
+                                     f"dynamics), circle r = {radius * 1000:.0f} mm, x / y / z [% L]",
+                                     ["quantity", "ours (twin)", "paper (RoboArm, the real arm)", "ours / paper"]))
+        fd_static_max = [planner_forward["meta"]["metrics"]["test"]["free_run"][a]["max_pct_L"] for a in AXES]
+        t.add("forward model with output feedback, free-run max error (test block)", fd_max,
+              PAPER_TABLES["roboarm_fd_max_pct_L"], ratio(fd_max, PAPER_TABLES["roboarm_fd_max_pct_L"]))
+        t.add("forward model without output feedback (the planner's), free-run max error", fd_static_max,
+              PAPER_TABLES["roboarm_fd_max_pct_L"], ratio(fd_static_max, PAPER_TABLES["roboarm_fd_max_pct_L"]))
+        t.add("circle, open loop, max error", run["max_pct_L"], PAPER_TABLES["roboarm_circle_max_pct_L"],
+              ratio(run["max_pct_L"], PAPER_TABLES["roboarm_circle_max_pct_L"]))
+        t.add("circle, open loop (planner on the model without feedback), MAE", run["mae_pct_L"], None, None)
+        t.notes.append(f"data: excitation_node -> cosserat_node (dynamics:=true, lockstep) -> recorder_node, {n} "
+                       f"samples; forward model {forward['meta']['spec']['na']} input / "
+                       f"{forward['meta']['spec']['nb']} output lags, trained {training.get('training')} "
+                       f"({training.get('simulation_epochs', 0)} simulation-error epochs)")
+        t.notes.append("the twin's damping, friction and servo values are assumed (roboarm_twin.yaml says which); "
+                       "the paper's figures are the physical arm's")
+        out = {"config": str(twin), "samples": len(data), "fd_max_pct_L": fd_max,
+               "fd_without_feedback_max_pct_L": fd_static_max, "circle": run,
+               "forward_training": training}
+        self.metrics["twin"] = out
+        return out
 
     # -- writing ------------------------------------------------------------------------------------------------
     def goals(self) -> Table:
