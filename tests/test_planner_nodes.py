@@ -121,12 +121,15 @@ BAD_PLAN_REQUESTS = [
 ]
 
 
-def test_plan_path_refuses_bad_requests(graph, probe):
-    """Each bad request in turn on one planner: refused, its reason named."""
+def test_bad_plans_unreachable_paths_and_bad_goals_are_refused(graph, probe):
+    """On one planner: each bad plan_path request refused with its reason named, reachability checked
+    whatever the flag and named in the user's terms, each bad track_path goal refused."""
     plan, _, _ = graph
     for spec, obstacles, words in BAD_PLAN_REQUESTS:
         response = probe.call(plan, PlanPath.Request(spec=spec, obstacles=obstacles), timeout=60.0)
         assert not response.success and words in response.message, (words, response.message)
+    check_reachability(graph, probe)
+    check_bad_goals(graph, probe)
 
 
 def test_track_path_open_and_closed_loop(graph, probe):
@@ -160,7 +163,7 @@ def test_track_path_open_and_closed_loop(graph, probe):
     assert all(c.mode == TendonCommand.MODE_TENSION and len(c.values) == 3 for c in commands)
 
 
-def test_reachability_is_checked_whatever_the_flag_and_named_in_the_users_terms(graph, probe):
+def check_reachability(graph, probe):
     plan, _, workspace = graph
     start = [0.0, 0.0, ring_height(workspace, RADIUS)]
     far = PathSpec(type=PathSpec.TYPE_LINE, start=point(start), target=point([0.0, 2.0, 0.3]), num_points=100)
@@ -191,7 +194,7 @@ def test_inverse_kinematics_above_its_tolerance_is_no_success(graph, probe):
     assert refined.success == (refined.predicted_errors[0] <= 0.001), refined.message
 
 
-def test_track_path_refuses_bad_goals(graph, probe):
+def check_bad_goals(graph, probe):
     _, track, workspace = graph
     result, _ = run_goal(probe, track, TrackPath.Goal(spec=PathSpec(type=PathSpec.TYPE_CIRCLE, radius=-1.0)))
     assert not result.success and "radius" in result.message

@@ -103,7 +103,17 @@ def test_lockstep_bag_pairs_each_answer_with_the_next_command(tmp_path):
         dataset_from_bag(tmp_path / "real", arm_length=0.3, lockstep=True)
 
 
-def test_train_and_evaluate(tmp_path, small_data):
+def test_train_and_evaluate(tmp_path, small_data, capsys):
+    """The installed train and evaluate executables, then (in process: the same main(), without a
+    second torch start-up each) a bag's data, an input disturbance and an inverse model."""
+    from contarm_model import evaluate_cli, train_cli
+
+    def in_process(main, *args) -> str:
+        code = main([str(a) for a in args])
+        captured = capsys.readouterr()
+        assert code == 0, captured.err
+        return captured.out
+
     npz, bag = small_data
     model = tmp_path / "fk"
     result = run("contarm_model", "train", "--data", npz, "--direction", "forward", "--out", model, "--na", 2,
@@ -125,19 +135,16 @@ def test_train_and_evaluate(tmp_path, small_data):
     assert metrics["free_run"] == meta["metrics"]["test"]["free_run"]  # the same held-out block
     assert len(list((tmp_path / "plots").glob("*.png"))) == 6
     # from the bag, with L from the arm config
-    from_bag = run("contarm_model", "evaluate", "--model", model, "--data", bag, "--config", "roboarm_1section",
-                   "--json", "--input-disturbance", 0.11)
-    assert from_bag.returncode == 0, from_bag.stderr
-    assert json.loads(from_bag.stdout)["input_disturbance"] == 0.11
+    from_bag = in_process(evaluate_cli.main, "--model", model, "--data", bag, "--config", "roboarm_1section",
+                          "--json", "--input-disturbance", 0.11)
+    assert json.loads(from_bag)["input_disturbance"] == 0.11
 
     # an inverse model, checked with the forward one
     inverse = tmp_path / "ik"
-    result = run("contarm_model", "train", "--data", npz, "--direction", "inverse", "--out", inverse, "--na", 2,
-                 "--nb", 1, "--hidden", 8, "--epochs", 30, "--quiet")
-    assert result.returncode == 0, result.stderr
-    out = run("contarm_model", "evaluate", "--model", inverse, "--data", npz, "--forward", model, "--json")
-    assert out.returncode == 0, out.stderr
-    inverse_metrics = json.loads(out.stdout)
+    in_process(train_cli.main, "--data", npz, "--direction", "inverse", "--out", inverse, "--na", 2, "--nb", 1,
+               "--hidden", 8, "--epochs", 30, "--quiet")
+    inverse_metrics = json.loads(in_process(evaluate_cli.main, "--model", inverse, "--data", npz, "--forward",
+                                            model, "--json"))
     assert set(inverse_metrics["free_run"]) == {"s1_t1", "s1_t2", "s1_t3"}
     assert set(inverse_metrics["forward_check"]) == {"x", "y", "z"}
 
