@@ -250,6 +250,28 @@ def test_commands_older_than_max_command_age_are_dropped_with_an_event(processes
         server.close()
 
 
+def test_a_command_stamped_ahead_acts_from_the_first_cycle_at_or_after_its_stamp(processes, probe):
+    """DESIGN.md, "Stamps": a goal stamped 0.4 s ahead reaches the bus no earlier than its stamp (and
+    within a cycle or two of it); one without a stamp goes out on arrival."""
+    server = _in_process_bus(start_position=500.0)
+    try:
+        processes.start_node("contarm_hw", "roboarm_node", label="roboarm",
+                             params={"port": server.port, **FAST, "watchdog_hold": 5.0,
+                                     "watchdog_home": 10.0}).wait_for_log("driving")
+        pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
+        probe.wait_for_subscribers(pub)
+        pub.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[510.0] * 6))
+        probe.spin_until(lambda: server.emulator.servos[1].word(ct.GOAL_POSITION) == 510, 5.0, "the unstamped goal")
+        ahead = _stamped(probe, [530.0] * 6, -0.4)            # an age of -0.4 s: 0.4 s in the future
+        due = time.monotonic() + 0.4                            # the same instant on the bus's clock
+        pub.publish(ahead)
+        probe.spin_until(lambda: server.emulator.servos[1].word(ct.GOAL_POSITION) == 530, 5.0, "the stamped goal")
+        first = min(at for at, goal in _goal_writes(server.emulator) if goal == 530)
+        assert due - 0.01 <= first <= due + 0.15, first - due   # 10 ms: the two clocks read apart
+    finally:
+        server.close()
+
+
 def test_the_measured_tension_is_the_hard_stop_with_a_stiffer_spring(processes, probe):
     """Load cells on a spring 60 % stiffer than the config's: the model's position limit would reach
     6.4 N against a 4 N maximum. The node stops tightening at the measured maximum and loosens a

@@ -21,7 +21,9 @@ ticks per cycle (TENSION_LIMIT event). Stale commands: a command older than
 its stamp, which needs synchronised clocks across machines, or by
 `command_age_by:=arrival`, contarm_common/command_age.py). The subscription
 keeps one command (reliable, depth 1): after an outage only the newest queued
-command can arrive, and it too is judged by its age.
+command can arrive, and it too is judged by its age. A command stamped ahead
+(judged by stamp) waits and acts from the first cycle at or after its stamp
+(DESIGN.md, "Stamps"; contarm_common.command_age.CommandSchedule).
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ import time
 from collections import deque
 
 import numpy as np
-from contarm_common.command_age import JUDGEMENTS, CommandAgeGate
+from contarm_common.command_age import JUDGEMENTS, CommandAgeGate, CommandSchedule
 from contarm_common.commands import CommandError, in_arm_order
 from contarm_common.ros.node_main import log_at_severity, run_node
 from contarm_common.ros.params import ParameterError, declare_validated
@@ -136,6 +138,7 @@ class RoboArmNode(Node):
         # the last accepted command, by its mode: servo goals [ticks] or target tensions [N] (the other None)
         self.goal_ticks: np.ndarray | None = None
         self.target_tensions: np.ndarray | None = None
+        self.schedule = CommandSchedule()   # commands stamped ahead, until their stamp
         self.link_up = True
         self.cycles = 0
         self.command_latency = deque(maxlen=1000)  # [s] message arrival -> its SYNC_WRITE written
@@ -186,17 +189,28 @@ class RoboArmNode(Node):
         elif msg.mode == TendonCommand.MODE_TENSION:
             if np.any(values < 0) or np.any(values > self.p["tension_max"]):
                 return self._refuse(f"tensions outside [0, {self.p['tension_max']:g}] N")
-            if self.mode != msg.mode:
-                self.tension_loop.reset()
         else:
             return self._refuse(f"unknown mode {msg.mode}")
-        self.mode = msg.mode
-        servo_mode = msg.mode == TendonCommand.MODE_SERVO_POSITION
+        if self.age_gate.judged_by == "stamp" and stamp > self.get_clock().now().nanoseconds * 1e-9:
+            # stamped ahead: it acts from the first cycle at or after its stamp (DESIGN.md, "Stamps")
+            try:
+                self.schedule.add(stamp, (msg.mode, values))
+            except OverflowError as error:
+                return self._refuse(str(error))
+            return
+        self._apply(msg.mode, values, arrived)
+
+    def _apply(self, mode: int, values: np.ndarray, arrived: float) -> None:
+        """A checked command takes over: the goals (servo mode: written at once) or the tension targets."""
+        if mode == TendonCommand.MODE_TENSION and self.mode != mode:
+            self.tension_loop.reset()
+        self.mode = mode
+        servo_mode = mode == TendonCommand.MODE_SERVO_POSITION
         self.goal_ticks, self.target_tensions = (values, None) if servo_mode else (None, values)
         if self.watchdog.state in ("hold", "home"):
             self.driver.set_speed(self.p["run_speed"])
         self.watchdog.command(time.monotonic())
-        if msg.mode == TendonCommand.MODE_SERVO_POSITION and self.link_up:
+        if mode == TendonCommand.MODE_SERVO_POSITION and self.link_up:
             # position mode: the goals go out at once, not at the next cycle
             try:
                 decision, _ = self.driver.command(values)
@@ -231,6 +245,9 @@ class RoboArmNode(Node):
         return self.tension_loop.goals(base, self.target_tensions, tensions)
 
     def _cycle(self) -> None:
+        due = self.schedule.due(self.get_clock().now().nanoseconds * 1e-9)
+        if due is not None:
+            self._apply(*due, time.perf_counter())
         try:
             if not self.link_up:
                 self.link.reconnect()
