@@ -254,23 +254,22 @@ def _train_lm_module(net: torch.nn.Module, features: torch.Tensor, targets: torc
             for name, value in _unflat(flat_w, params).items():
                 net.get_parameter(name).copy_(value)
 
-    def jacobian(flat_w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def jacobian(flat_w: torch.Tensor) -> tuple[torch.Tensor, None]:
         fast = mlp_jacobian(net, features)  # the net holds flat_w already (see load)
-        J = (fast if fast is not None else per_sample_jacobian(flat_w, features)).reshape(n_rows, -1)
-        with torch.no_grad():
-            return J, errors(flat_w)
+        return (fast if fast is not None else per_sample_jacobian(flat_w, features)).reshape(n_rows, -1), None
 
     return _levenberg_marquardt(_flat(params), errors, jacobian, load, validation, epochs, mu, mu_dec, mu_inc,
                                 mu_max, max_fail, min_grad, weight_decay, time_limit, progress)
 
 
 def _levenberg_marquardt(w: torch.Tensor, errors: Callable[[torch.Tensor], torch.Tensor],
-                         jacobian: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+                         jacobian: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor | None]],
                          load: Callable[[torch.Tensor], None], validation: Callable[[], float], epochs: int,
                          mu: float, mu_dec: float, mu_inc: float, mu_max: float, max_fail: int, min_grad: float,
                          weight_decay: float, time_limit: float | None, progress) -> TrainResult:
     """The LM loop (module doc) on flat weights w: `errors(w)` the residual vector, `jacobian(w)` its
-    Jacobian with the residuals at w (the model holds w when it is called: see `load`)."""
+    Jacobian and the residuals at w if it computed them on the way (None: the loop's are current);
+    the model holds w when it is called (see `load`)."""
     started = time.perf_counter()
     decay = float(weight_decay)
 
@@ -288,7 +287,9 @@ def _levenberg_marquardt(w: torch.Tensor, errors: Callable[[torch.Tensor], torch
     epoch = 0
     eye = torch.eye(w.numel(), dtype=DTYPE)
     for epoch in range(1, epochs + 1):
-        J, e = jacobian(w)
+        J, at_w = jacobian(w)
+        if at_w is not None:
+            e = at_w
         JtJ = gram(J)
         g = J.T @ e + decay * w
         if float(g.abs().max()) < min_grad:
