@@ -7,9 +7,12 @@
 Starts at rest: under --tip-force with --release (the static shape under that force, let go at
 t = 0: free vibration), else at pretension (the inputs then act from t = 0: a step response).
 Inputs: --tensions (held), or --input CSV (a header row, then t [s] and one tension per tendon
-[N] per row, held from each row's t to the next). Writes the dataset schema (DESIGN.md, "Dataset
-files": t, u tensions [N], y tip positions [m], meta) plus backbone snapshots (`backbone`: the
-base, spacer and tip positions at every sample). Exit status 2 with one line for bad input or a
+[N] per row, held from each row's t to the next). With an arm file that has servo dynamics
+(`actuation.servo`, roboarm_twin) the inputs are the tensions commanded to the servos, and the rod
+feels what the servos make of them (`u_applied`); otherwise they act at the tendons as given.
+Writes the dataset schema (DESIGN.md, "Dataset files": t, u tensions [N], y tip positions [m],
+meta) plus `u_applied` and backbone snapshots (`backbone`: the base, spacer and tip positions at
+every sample). Exit status 2 with one line for bad input or a
 step that does not converge.
 """
 from __future__ import annotations
@@ -25,6 +28,7 @@ import numpy as np
 from contarm_common.arm import ConfigError, load_config
 from contarm_common.cli import OneLineParser
 
+from contarm_sim.actuation import ServoActuator
 from contarm_sim.dynamics import DynamicRod, DynamicsSettings
 from contarm_sim.solve_cli import _finite_float as _finite
 from contarm_sim.solver import ConvergenceError, Loads, StaticSolver
@@ -106,15 +110,22 @@ def main(argv=None) -> int:
     t = np.arange(samples + 1) * args.dt
     u = table[np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 1)]
     started = time.perf_counter()
+    start_tensions = u[0] if args.release else pre
+    # the arm file's servo dynamics, if it has them, between the commanded and the acting tensions
+    # (stepped with the rod's sub-steps, as cosserat_node does); else the tensions act as given
+    servos = ServoActuator(config, start_tensions) if config.actuation.servo else None
+    applied = [np.array(start_tensions, float)]
     try:
-        first = rod.rest(Loads(u[0] if args.release else pre, tip_force if args.release else np.zeros(3),
+        first = rod.rest(Loads(start_tensions, tip_force if args.release else np.zeros(3),
                                np.zeros(3), args.tip_mass, gravity))
         acting_force = np.zeros(3) if args.release else tip_force
         states = [first]
         for k in range(1, samples + 1):
             for _ in range(substeps):
-                state = rod.step(Loads(u[k - 1], acting_force, np.zeros(3), args.tip_mass, gravity))
+                acting = servos.step(u[k - 1], args.dt / substeps) if servos else u[k - 1]
+                state = rod.step(Loads(acting, acting_force, np.zeros(3), args.tip_mass, gravity))
             states.append(state)
+            applied.append(np.array(acting, float))
             if not args.quiet and (k % 20 == 0 or k == samples):
                 print(f"\rsimulate: {k * args.dt:.2f} / {args.duration:g} s", end="", file=sys.stderr, flush=True)
     except ConvergenceError as error:
@@ -132,9 +143,11 @@ def main(argv=None) -> int:
             "dynamics": {"time_step": settings.time_step, "alpha": settings.alpha,
                          "bending_damping": settings.bending_damping, "shear_damping": settings.shear_damping,
                          "drag": settings.drag, "intervals": rod.intervals},
+            "actuator": "servo dynamics (actuation.servo): u commanded, u_applied acting" if servos else
+            "none: u acts at the tendons",
             "release": bool(args.release), "tip_force": tip_force.tolist(), "tip_mass": args.tip_mass,
             "gravity": gravity, "wall_seconds": round(elapsed, 3)}
-    np.savez(out, t=t, u=u, y=y, backbone=backbone, meta=json.dumps(meta))
+    np.savez(out, t=t, u=u, u_applied=np.array(applied), y=y, backbone=backbone, meta=json.dumps(meta))
     if args.plot:
         try:    # where the arm comes to rest under the last inputs: the static solver's shape
             rest = StaticSolver(config, step=args.step).solve(

@@ -138,6 +138,26 @@ def test_simulate_writes_the_dataset_schema_and_releases_a_tip_force(tmp_path):
         assert refused.returncode == 2 and complaint in refused.stderr and "Traceback" not in refused.stderr
 
 
+def test_simulate_drives_the_twin_through_its_servos(tmp_path, capsys):
+    """roboarm_twin: a commanded tension step reaches the tendon no faster than the spring at the
+    servo's speed limit, k r (59 rpm) per second; roboarm (no servo block) takes it at once."""
+    from contarm_sim import simulate_cli
+
+    for name in ("roboarm_twin", "roboarm"):
+        code = simulate_cli.main(["--config", name, "--duration", "0.3", "--tensions", "2.0", "0.05", "0.05",
+                                  "0.05", "0.05", "0.05", "--out", str(tmp_path / f"{name}.npz"), "--quiet"])
+        assert code == 0, capsys.readouterr().err
+    twin, arm = np.load(tmp_path / "roboarm_twin.npz"), np.load(tmp_path / "roboarm.npz")
+    config = load_config("roboarm_twin")
+    act = config.actuation
+    rate = act.tendon_stiffness * act.spool_radius * 59.0 * 2 * np.pi / 60      # [N/s]
+    rise = np.diff(twin["u_applied"][:, 0]) / 0.03
+    assert np.all(rise <= rate * 1.0001) and rise[:4].min() > 0.9 * rate      # the speed limit, reached
+    assert abs(twin["u_applied"][-1, 0] - 2.0) < 0.011                        # there, within a tick's spring
+    assert np.allclose(arm["u_applied"][1:, 0], 2.0) and np.all(twin["u"][:, 0] == 2.0)
+    assert "servo dynamics" in json.loads(str(twin["meta"]))["actuator"]
+
+
 def test_datagen_dynamics_is_the_dynamic_rods_answer_to_each_sample(tmp_path):
     """--dynamics: sample k is the dynamic rod after the lagged tensions of sample k acted for 0.03 s
     (what cosserat_node -p dynamics:=true -p lockstep:=true answers); the quasi-static data differ."""
