@@ -1,6 +1,8 @@
 """cosserat_node at the topic level: commands in, the core's solution out, bad input refused."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from contarm_common.arm import load_config
@@ -228,15 +230,17 @@ def test_a_stale_command_is_dropped_on_the_clock_with_an_event(sim, probe):
     node, commands, topics = sim
     home = expected_tip([CONFIG.actuation.pretension] * 6)
     settle_on(probe, topics["ee"], home, "the home position")
-    for _ in range(3):
+    # a stream of them until three were judged: the depth-1 subscription keeps only the newest, so on
+    # a busy machine one may be overwritten before its callback runs (CI: 2 events for 3 commands)
+    deadline = time.monotonic() + 10.0
+    while sum(e.kind == ArmEvent.KIND_COMMAND_STALE for e in topics["events"]) < 3:
+        assert time.monotonic() < deadline, "fewer than 3 COMMAND_STALE events in 10 s"
         stale = TendonCommand(mode=TendonCommand.MODE_TENSION, values=[1.5, 0.05, 0.3, 0.05, 0.8, 0.05])
         stale.header.stamp = (probe.node.get_clock().now() - rclpy.duration.Duration(seconds=0.3)).to_msg()
         commands.publish(stale)
         probe.spin_for(0.05)
-    probe.spin_until(lambda: sum(e.kind == ArmEvent.KIND_COMMAND_STALE for e in topics["events"]) >= 3, 10,
-                     "COMMAND_STALE events")
-    event = next(e for e in topics["events"] if e.kind == ArmEvent.KIND_COMMAND_STALE)
-    assert 0.25 < event.values[0] < 1.0 and event.values[1] == pytest.approx(0.1)
+    events = [e for e in topics["events"] if e.kind == ArmEvent.KIND_COMMAND_STALE]
+    assert all(0.25 < e.values[0] < 1.0 and e.values[1] == pytest.approx(0.1) for e in events)
     probe.spin_for(0.2)
     assert np.linalg.norm(xyz(topics["ee"][-1]) - home) < 1e-6   # never applied
     fresh = TendonCommand(mode=TendonCommand.MODE_TENSION, values=[1.5, 0.05, 0.3, 0.05, 0.8, 0.05])

@@ -478,9 +478,9 @@ class Report:
         return {"circle": circle, "obstacle": obstacle}
 
     def graph_session(self, name: str, body, *, cosserat=None, cosserat_remaps=None, planner=None, extra=None,
-                      models: Path | None = None, config_path: Path | None = None, after=None):
-        """Start the tracking graph (plus `extra(group)` nodes), run body(runs, cases) and then `after(group)`
-        on the same graph, stop it all; the demo's models and the report's arm unless given."""
+                      models: Path | None = None, config_path: Path | None = None):
+        """Start the tracking graph (plus `extra(group)` nodes), run body(runs, cases), stop it all; the
+        demo's models and the report's arm unless given."""
         models = models or self.tracking_models()
         cases = self.cases(self.tracking_models())   # every step tracks the same paths
         group = ProcessGroup(self.logs_dir / f"{name}_graph")
@@ -495,8 +495,6 @@ class Report:
             client.wait_until_ready()
             runs = demo.Runs(client, sub, self.L)
             body(runs, cases)
-            if after:
-                after(group)
             sub["snapshots"] = runs.snapshots
             sub["events"] = [{"kind": int(e.kind), "source": e.source, "message": e.message} for e in client.events]
         except (RuntimeError, TimeoutError) as error:
@@ -661,28 +659,28 @@ class Report:
         return out
 
     # -- 8. hardware path ----------------------------------------------------------------------------------------
-    def hardware_graph(self, group: ProcessGroup) -> None:
-        """emulate on a pty and roboarm_node on it (graph_session adds cosserat_node following the load
-        cells' tensions, narx_node and planner_node)."""
+    def hardware_graph(self, group: ProcessGroup, planner: bool) -> None:
+        """emulate on a pty, roboarm_node on it, cosserat_node following the load cells' tensions."""
         cfg = str(self.config_path)
         emulator = group.start([find_executable("contarm_hw", "emulate"), "--config", cfg], "emulate")
         port = emulator.wait_for_log(r"(/dev/\S+)", 30).group(1)
         group.start([find_executable("contarm_hw", "roboarm_node"),
                      *ros_args({"port": port, "config": cfg, "rate": 100.0})], "roboarm").wait_for_log("driving", 30)
+        if not planner:  # graph_session starts its own cosserat_node
+            group.start([find_executable("contarm_sim", "cosserat_node"),
+                         *ros_args({"config": cfg, **HARDWARE_SIM}, HARDWARE_SIM_REMAPS)],
+                        "cosserat").wait_for_log("simulating", 30)  # publishing before the recorder starts
 
     def step_hardware(self) -> dict:
         planner = {**demo.PLANNER_PARAMS, "pace": "clock"}
-        bag = self.out / "hardware_bag"
-        # the circle, then the identification's excitation through the same graph (the planner idle)
         sub = self.graph_session("hardware", lambda runs, cases: runs.tracked(
             "hardware_circle_open_loop", demo.circle_goal(cases["circle"])),
-            extra=self.hardware_graph, planner=planner,
-            cosserat=HARDWARE_SIM, cosserat_remaps=HARDWARE_SIM_REMAPS,
-            after=lambda group: self.record_excitation(group, bag, self.profile.hardware_samples,
-                                                       ["/tendon_command", "/ee_position"],
-                                                       "through roboarm_node and the emulator"))
+            extra=lambda group: self.hardware_graph(group, planner=True), planner=planner,
+            cosserat=HARDWARE_SIM, cosserat_remaps=HARDWARE_SIM_REMAPS)
         run = sub["runs"]["hardware_circle_open_loop"]
-        identification = self.hardware_identification(bag)
+        # on a graph of its own: on the circle's, roboarm_node's watchdog relaxed the arm to home during
+        # the excitation's start (no command for 5 s after the circle) and ee_position missed 6 samples
+        identification = self.hardware_identification()
         t = self.table("hardware", Table("Hardware path: through roboarm_node and the emulator, x / y / z [% L]",
                                          ["quantity", "ours (emulator)", "paper (RoboArm, the real arm)"]))
         t.add("circle, max error", run["max_pct_L"], PAPER_TABLES["roboarm_circle_max_pct_L"])
@@ -700,9 +698,18 @@ class Report:
         self.metrics["hardware"] = {"run": run, "identification": identification}
         return run
 
-    def hardware_identification(self, bag: Path) -> dict:
-        """A forward model from the paper's protocol recorded through the hardware graph (`bag`)."""
+    def hardware_identification(self) -> dict:
+        """The paper's protocol through the hardware graph, recorded, then a forward model from it."""
+        bag = self.out / "hardware_bag"
         n = self.profile.hardware_samples
+        group = ProcessGroup(self.logs_dir / "hardware_identification")
+        try:
+            self.hardware_graph(group, planner=False)
+            self.record_excitation(group, bag, n, ["/tendon_command", "/ee_position"],
+                                   "through roboarm_node and the emulator")
+        finally:
+            self.record_graph(group)
+            group.stop_all()
         from contarm_model.data import save_npz
         from contarm_model.datasets import load_dataset
 
@@ -756,10 +763,12 @@ class Report:
         self.train(dataset, "inverse", models / "inverse", self.profile.demo_train, config=str(twin))
         forward = self.train(dataset, "forward", self.out / "models" / "twin-feedback", self.profile.twin_forward,
                              config=str(twin))
-        fd = self.evaluate(self.out / "models" / "twin-feedback", dataset, plots=self.figures_dir / "twin_forward",
-                           config=str(twin))
-        for path in sorted((self.figures_dir / "twin_forward").glob("*.png")):
-            self.figure(f"Forward model of the dynamic twin (output feedback): {path.stem}", path)
+        fd = forward["meta"]["metrics"]["test"]   # train's own evaluation of the test block
+        if not self.fast:   # the plots (--fast: the tables only, the test's time)
+            self.evaluate(self.out / "models" / "twin-feedback", dataset, plots=self.figures_dir / "twin_forward",
+                          config=str(twin))
+            for path in sorted((self.figures_dir / "twin_forward").glob("*.png")):
+                self.figure(f"Forward model of the dynamic twin (output feedback): {path.stem}", path)
         radius = self.profile.twin_circle_radius
         sub = self.graph_session("twin", lambda runs, cases: runs.tracked(
             "twin_circle_open_loop", demo.circle_goal(dict(cases["circle"], radius=radius))),
