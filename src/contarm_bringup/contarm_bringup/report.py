@@ -112,9 +112,9 @@ FULL = Profile(
 FAST = Profile(
     samples=300, forward=TrainingRecipe(na=2, nb=0, max_fail=4, epochs=40), grid=["hidden=4,6"],
     inverse=TrainingRecipe(na=2, nb=1, hidden=(4,), max_fail=4, epochs=40, output_space="moments"),
-    scalability_samples=400, circle_points=50, obstacle_points=30, demo_samples=3000,
+    scalability_samples=300, circle_points=50, obstacle_points=30, demo_samples=3000,
     demo_train=TrainingRecipe(na=2, nb=0, hidden=(8,), max_fail=6, epochs=60),
-    hardware_samples=300, disturbance=TrainingRecipe(na=3, nb=0, hidden=(4,), max_fail=4, epochs=40),
+    hardware_samples=200, disturbance=TrainingRecipe(na=3, nb=0, hidden=(4,), max_fail=4, epochs=40),
     twin_samples=450, twin_forward=TrainingRecipe(na=2, nb=1, hidden=(4,), max_fail=4, epochs=40),
     twin_circle_radius=0.05, twin_ik_tolerance=0.1)
 

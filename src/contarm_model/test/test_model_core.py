@@ -97,7 +97,7 @@ def test_free_run_differs_from_one_step_and_is_what_a_simulation_gives():
     dd = direction_data(data, "forward")
     # a deliberately small model of a slow system: its one-step errors are small, but fed back
     # through the pole (gain 1 / (1 - 0.95)) they pile up in free run
-    result = fit(dd, split, na=1, nb=1, hidden=(1,), options=TrainOptions(epochs=15, seed=0))
+    result = fit(dd, split, na=1, nb=1, hidden=(1,), options=TrainOptions(simulation_epochs=5, epochs=15, seed=0))
     test_u, test_y = dd.inputs[split.test], dd.outputs[split.test]
     metrics = evaluate(result.model, test_u, test_y, 0.5, ["y1"])
     assert metrics["free_run"]["y1"]["rmse"] > 3 * metrics["one_step"]["y1"]["rmse"]
@@ -116,8 +116,8 @@ def test_training_is_reproducible_for_a_seed():
     data = toy_dataset(800)
     split = contiguous_split(len(data))
     dd = direction_data(data, "forward")
-    a = fit(dd, split, 2, 1, (4,), options=TrainOptions(epochs=20, seed=5))
-    b = fit(dd, split, 2, 1, (4,), options=TrainOptions(epochs=20, seed=5))
+    a = fit(dd, split, 2, 1, (4,), options=TrainOptions(simulation_epochs=5, epochs=20, seed=5))
+    b = fit(dd, split, 2, 1, (4,), options=TrainOptions(simulation_epochs=5, epochs=20, seed=5))
     for (_, pa), (_, pb) in zip(a.model.net.named_parameters(), b.model.net.named_parameters()):
         assert torch.equal(pa, pb)
 
@@ -127,7 +127,7 @@ def test_grid_chooses_by_validation_only():
     split = contiguous_split(len(data))
     best, rows = grid_search(direction_data(data, "forward"), split, parse_grid(["hidden=2,6", "nb=0,1"]),
                              {"hidden": (4,), "na": 2, "nb": 1, "form": "lagged", "activation": "tanh"},
-                             TrainOptions(epochs=30))
+                             TrainOptions(simulation_epochs=5, epochs=30))
     assert len(rows) == 4 and sum(r["chosen"] for r in rows) == 1
     chosen = next(r for r in rows if r["chosen"])
     assert chosen["validation_free_run_rmse"] == min(r["validation_free_run_rmse"] for r in rows)
@@ -147,7 +147,7 @@ def test_normaliser_is_fitted_on_training_data_only():
     data = toy_dataset(1000)
     split = contiguous_split(len(data))
     dd = direction_data(data, "forward")
-    result = fit(dd, split, 1, 1, (2,), options=TrainOptions(epochs=2))
+    result = fit(dd, split, 1, 1, (2,), options=TrainOptions(simulation_epochs=5, epochs=2))
     train_y = dd.outputs[split.train]
     assert np.allclose(result.model.y_norm.mean, train_y.mean(axis=0))
     assert not np.allclose(result.model.y_norm.mean, dd.outputs.mean(axis=0))
@@ -163,7 +163,7 @@ def test_inverse_direction_pairs_each_tension_with_the_position_it_caused():
 def test_save_load_round_trip_and_refusal_of_tampering(tmp_path):
     data = toy_dataset(600)
     split = contiguous_split(len(data))
-    result = fit(direction_data(data, "forward"), split, 2, 1, (3,), options=TrainOptions(epochs=5))
+    result = fit(direction_data(data, "forward"), split, 2, 1, (3,), options=TrainOptions(simulation_epochs=5, epochs=5))
     directory = save_model(result.model, tmp_path / "m", direction="forward", actuation_mode="tension",
                            arm_length=0.5, input_names=["u1"], output_names=["y1"], dt=0.03,
                            data_hash=data.digest(), metrics={"a": 1})
@@ -233,7 +233,7 @@ def test_per_output_networks_train_each_output_and_round_trip(tmp_path):
     data = Dataset(np.arange(n) * 0.03, u, y, meta)
     split = contiguous_split(n)
     result = fit(direction_data(data, "forward"), split, 1, 0, (6,), per_output=True,
-                 options=TrainOptions(epochs=80, restarts=2, seed=1))
+                 options=TrainOptions(simulation_epochs=5, epochs=80, restarts=2, seed=1))
     net = result.model.net
     assert len(net.heads) == 2 and result.model.n_parameters == 2 * (2 * 6 + 6 + 6 + 1)
     assert result.record["stop"].count(",") == 1  # one stop reason per head

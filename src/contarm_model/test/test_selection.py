@@ -42,7 +42,7 @@ def test_the_grid_ranks_each_direction_by_its_own_criterion(arm_data, direction,
     data, split = arm_data
     dd = direction_data(data, direction)
     base = {"hidden": 4, "na": 2, "nb": 1, "form": "lagged", "activation": "tanh"}
-    best, rows = grid_search(dd, split, {"hidden": [2, 6], "nb": [0, 1]}, base, TrainOptions(epochs=30))
+    best, rows = grid_search(dd, split, {"hidden": [2, 6], "nb": [0, 1]}, base, TrainOptions(simulation_epochs=5, epochs=30))
     chosen = [row for row in rows if row["chosen"]]
     assert len(chosen) == 1 and len(rows) == 4
     assert chosen[0][criterion] == min(row[criterion] for row in rows)
