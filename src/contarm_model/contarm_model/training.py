@@ -6,7 +6,9 @@ one-step errors e(w); each epoch forms the Jacobian J = de/dw, then tries steps
 by mu_dec after a success; it stops at `epochs`, mu > mu_max, a vanishing
 gradient, or after `max_fail` epochs without a better validation error, and
 keeps the weights of the best validation error. The validation error is a
-callback, so it can be the free-run error.
+callback, so it can be the free-run error. Simulation-error training
+(train_simulation_error) runs the same loop on the free-run errors of windows
+of the data, with the trajectories' Jacobian by forward sensitivities.
 
 Why our own LM: scipy's MINPACK `lm` re-forms the Jacobian by finite
 differences and took 0.31 s per evaluation on this problem size, and no
