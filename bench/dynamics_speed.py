@@ -55,7 +55,7 @@ def pyelastica_cantilever(config, dt: float = 1e-7, duration: float = 0.25, elem
     bb, L = config.backbone, config.length
 
     class Cantilever(ea.BaseSystemCollection, ea.Constraints):
-        pass
+        """PyElastica's system collection with boundary conditions (its mixin idiom)."""
 
     system = Cantilever()
     radius = float(np.sqrt(bb.area / np.pi))   # the solid round rod of the config

@@ -311,21 +311,25 @@ class Report:
         recorder.send_signal(signal.SIGINT)
         recorder.wait(30)
 
+    def record_from_simulator(self, graph: str, simulator: dict, bag: Path, n: int, topics: list, where: str,
+                              config_path: Path | None = None) -> None:
+        """cosserat_node with the `simulator` parameters, and record_excitation's n samples into it."""
+        group = ProcessGroup(self.logs_dir / graph)
+        try:
+            sim = group.start([find_executable("contarm_sim", "cosserat_node"), *ros_args(simulator)], "cosserat")
+            sim.wait_for_log("simulating", 60)
+            self.record_excitation(group, bag, n, topics, where, config_path=config_path)
+        finally:
+            self.record_graph(group)
+            group.stop_all()
+
     # -- 1. data through the graph ------------------------------------------------------------------
     def step_data(self) -> dict:
         bag = self.out / "data_bag"
         n = self.profile.samples
-        group = ProcessGroup(self.logs_dir / "data_graph")
         cfg = str(self.config_path)
-        try:
-            sim = group.start([find_executable("contarm_sim", "cosserat_node"),
-                               *ros_args({"config": cfg, "lockstep": True, "rate": 1.0 / 0.03})], "cosserat")
-            sim.wait_for_log("simulating", 30)
-            self.record_excitation(group, bag, n, ["/tendon_command", "/ee_position", "/actuator_state"],
-                                   "through the graph")
-        finally:
-            self.record_graph(group)
-            group.stop_all()
+        self.record_from_simulator("data_graph", {"config": cfg, "lockstep": True, "rate": 1.0 / 0.03}, bag, n,
+                                   ["/tendon_command", "/ee_position", "/actuator_state"], "through the graph")
         from contarm_model.data import save_npz
         from contarm_model.datasets import load_dataset
 
@@ -740,17 +744,9 @@ class Report:
         twin = self.twin_config()
         n = self.profile.twin_samples
         bag = self.out / "twin_bag"
-        group = ProcessGroup(self.logs_dir / "twin_data_graph")
-        try:
-            sim = group.start([find_executable("contarm_sim", "cosserat_node"),
-                               *ros_args({"config": str(twin), "lockstep": True, "dynamics": True,
-                                          "rate": 1.0 / 0.03})], "cosserat")
-            sim.wait_for_log("simulating", 60)
-            self.record_excitation(group, bag, n, ["/tendon_command", "/ee_position"], "through the dynamic twin",
-                                   config_path=twin)
-        finally:
-            self.record_graph(group)
-            group.stop_all()
+        self.record_from_simulator("twin_data_graph", {"config": str(twin), "lockstep": True, "dynamics": True,
+                                                       "rate": 1.0 / 0.03}, bag, n,
+                                   ["/tendon_command", "/ee_position"], "through the dynamic twin", config_path=twin)
         from contarm_model.data import save_npz
         from contarm_model.datasets import load_dataset
 
