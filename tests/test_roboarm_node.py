@@ -169,8 +169,9 @@ def _goal_writes(emulator):
 def test_the_step_limit_holds_per_cycle_period_whatever_the_command_rate(processes, probe):
     """A 200 Hz stream of one far goal against a 30 ms cycle and max_step 30: on the wire, the goal of
     servo 1 never moves more than max_step per elapsed cycle period (a whole step for writes within one
-    period; 1 tick of rounding and 10 ms of pty/scheduling jitter allowed, a loaded 2-core machine's: the
-    defect was 2x)."""
+    period; 1 tick of rounding and 20 ms of pty/scheduling jitter allowed, a loaded 2-core machine's: CI
+    once saw 1.003x the allowance with 10 ms over a long span; the defect, a whole step per write at the
+    command rate, was 2x and more)."""
     server = _in_process_bus(start_position=500.0)
     try:
         max_step, period = 30.0, 0.030
@@ -190,7 +191,7 @@ def test_the_step_limit_holds_per_cycle_period_whatever_the_command_rate(process
         for i in range(len(writes)):
             for j in range(i + 1, len(writes)):
                 span = writes[j][0] - writes[i][0]
-                allowed = max_step * max(1.0, (span + 0.010) / period) + 1.0
+                allowed = max_step * max(1.0, (span + 0.020) / period) + 1.0
                 worst = max(worst, abs(writes[j][1] - writes[i][1]) / allowed)
         in_one_period = max(abs(writes[j][1] - writes[i][1]) for i in range(len(writes))
                             for j in range(i + 1, len(writes)) if writes[j][0] - writes[i][0] <= period)
