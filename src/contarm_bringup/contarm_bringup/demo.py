@@ -22,7 +22,6 @@ import hashlib
 import json
 import os
 import signal
-import subprocess
 import sys
 import time
 from dataclasses import replace
@@ -33,7 +32,7 @@ import numpy as np
 from contarm_common.cli import OneLineParser
 from contarm_common.domains import use_own_domain as claim_own_domain
 from contarm_common.domains import watch_hint
-from contarm_common.executables import find_executable
+from contarm_common.executables import run_in_process
 from contarm_planner.cases import PAPER, circle_case, obstacle_case
 
 from contarm_bringup.commander import Commander, point_msg, xyz
@@ -77,6 +76,20 @@ def model_key(config_text: str, data: DataRecipe, training: TrainingRecipe) -> s
     return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:12]
 
 
+class ToolFailed(RuntimeError):
+    """A project tool run by the demo exited non-zero (its own output says why)."""
+
+    def __init__(self, tool: str, status: int) -> None:
+        super().__init__(f"{tool} exited with {status}")
+        self.tool, self.status = tool, status
+
+
+def run_tool(package: str, executable: str, *args) -> None:
+    status = run_in_process(package, executable, args)
+    if status != 0:
+        raise ToolFailed(executable, status)
+
+
 def ensure_models(config_path: Path, name: str, cache: Path, samples: int, quiet: bool,
                   training: TrainingRecipe = TRAINING) -> Path:
     """The forward and inverse models of DATA (with `samples` samples) trained by `training`, from the
@@ -92,14 +105,14 @@ def ensure_models(config_path: Path, name: str, cache: Path, samples: int, quiet
     extra = ["--quiet"] if quiet else []
     data = home / "data.npz"
     step(f"models: generating {samples} identification samples -> {data}")
-    subprocess.run([find_executable("contarm_sim", "datagen"), "--config", str(config_path), *data_recipe.args(),
-                    "--out", str(data), *extra], check=True)
+    # the tools' own mains, in this process (another interpreter's imports cost about 2 s a tool)
+    run_tool("contarm_sim", "datagen", "--config", config_path, *data_recipe.args(), "--out", data, *extra)
     timings = {}
     for direction in ("forward", "inverse"):
         step(f"models: training the {direction} model")
         started = time.monotonic()
-        subprocess.run([find_executable("contarm_model", "train"), "--data", str(data), "--direction", direction,
-                        "--out", str(home / direction), *training.args(), *extra], check=True)
+        run_tool("contarm_model", "train", "--data", data, "--direction", direction, "--out", home / direction,
+                 *training.args(), *extra)
         timings[direction] = round(time.monotonic() - started, 1)
     done.write_text(json.dumps({"key": key, "train_seconds": timings, "data": data_recipe.to_json(),
                                 "train": training.to_json()}, indent=2))
@@ -288,9 +301,8 @@ def run_demo(args) -> int:
     started = time.monotonic()
     try:
         models = ensure_models(config_path, config.name, args.models, args.samples, args.quiet)
-    except subprocess.CalledProcessError as error:
-        tool = Path(error.cmd[0]).name
-        print(f"demo: {tool} failed (exit {error.returncode}) while making the models; its output is above",
+    except ToolFailed as error:
+        print(f"demo: {error.tool} failed (exit {error.status}) while making the models; its output is above",
               file=sys.stderr)
         return 2
     forward_meta = json.loads((models / "forward" / "model.json").read_text())

@@ -28,6 +28,7 @@ small data and small models (the test of this command); its numbers mean nothing
 from __future__ import annotations
 
 import html
+import io
 import json
 import math
 import os
@@ -35,7 +36,6 @@ import platform
 import re
 import shlex
 import signal
-import subprocess
 import sys
 import time
 import traceback
@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 from contarm_common.cli import OneLineParser
-from contarm_common.executables import find_executable
+from contarm_common.executables import find_executable, run_in_process
 from contarm_planner.cases import PAPER, circle_case, obstacle_case
 
 from contarm_bringup import demo
@@ -189,21 +189,27 @@ class Report:
 
     # -- plumbing ---------------------------------------------------------------------------------
     def run(self, package: str, executable: str, *args: str, capture: bool = False) -> str:
-        """Run one command line tool of the project; its stdout is returned (capture) or logged."""
-        command = [find_executable(package, executable), *map(str, args)]
+        """Run one command line tool of the project; its stdout is returned (capture) or logged. In this
+        process (the installed executable's own main: 26 tools in --fast, each another interpreter's 2 s
+        of imports otherwise); the commands are logged as a user would type them."""
         shown = f"{executable} " + " ".join(shlex.quote(str(a)) for a in args)
         self.commands.append({"step": self.current, "command": shown})
         log = self.logs_dir / f"{self.current}.log"
-        with log.open("a") as handle:
+        with log.open("a") as handle, open(os.devnull, "w") as devnull:
             handle.write(f"$ {shown}\n")
             handle.flush()
             started = time.monotonic()
-            result = subprocess.run(command, stdout=subprocess.PIPE if capture else handle,
-                                    stderr=subprocess.DEVNULL if self.quiet else None, text=True)
-            handle.write(f"(exit {result.returncode}, {time.monotonic() - started:.1f} s)\n")
-        if result.returncode != 0:
-            raise StepFailed(f"`{shown}` exited with {result.returncode} (log: {log})")
-        return result.stdout if capture else ""
+            captured = io.StringIO()
+            try:
+                status = run_in_process(package, executable, args, stdout=captured if capture else handle,
+                                        stderr=devnull if self.quiet else None)
+            except Exception as error:  # noqa: BLE001 (the tool's failure is the step's, with its traceback)
+                handle.write(traceback.format_exc())
+                raise StepFailed(f"`{shown}` raised {type(error).__name__}: {error} (log: {log})") from error
+            handle.write(f"(exit {status}, {time.monotonic() - started:.1f} s)\n")
+        if status != 0:
+            raise StepFailed(f"`{shown}` exited with {status} (log: {log})")
+        return captured.getvalue() if capture else ""
 
     def record_graph(self, group: ProcessGroup) -> None:
         """The command line of every node a graph step started (for the report's Commands)."""

@@ -1,13 +1,14 @@
 """The solve and datagen executables, run as a user runs them (installed console scripts)."""
 from __future__ import annotations
 
+import io
 import json
 import subprocess
 
 import numpy as np
 import pytest
 from contarm_common.arm import load_config
-from contarm_common.executables import find_executable
+from contarm_common.executables import find_executable, run_in_process
 from contarm_sim.reference import ReferenceSolver
 from contarm_sim.solver import Loads, StaticSolver
 from rosbags.highlevel import AnyReader
@@ -79,12 +80,18 @@ def test_datagen_writes_the_dataset_and_bag(tmp_path):
 
 
 def test_datagen_is_deterministic_for_a_seed(tmp_path):
+    """Twice alike, the second time in process (run_in_process: what demo and report do) and again on
+    two workers."""
     outs = []
     for name, workers in (("a", 1), ("b", 1), ("c", 2)):
         out = tmp_path / f"{name}.npz"
-        result = run("datagen", "--config", "roboarm_1section", "--samples", 300, "--seed", 9, "--out", out,
-                     "--workers", workers, "--quiet")
-        assert result.returncode == 0, result.stderr
+        args = ["--config", "roboarm_1section", "--samples", 300, "--seed", 9, "--out", out, "--workers", workers,
+                "--quiet"]
+        if name == "b":
+            assert run_in_process("contarm_sim", "datagen", args) == 0
+        else:
+            result = run("datagen", *args)
+            assert result.returncode == 0, result.stderr
         outs.append(np.load(out))
     assert np.array_equal(outs[0]["y"], outs[1]["y"]) and np.array_equal(outs[0]["u"], outs[1]["u"])
     assert np.allclose(outs[0]["y"], outs[2]["y"], rtol=0, atol=2e-6)  # other workers: same within the solver tolerance
@@ -98,6 +105,13 @@ def test_datagen_is_deterministic_for_a_seed(tmp_path):
 def test_datagen_errors(tmp_path, args, complaint):
     result = run("datagen", "--config", "roboarm", "--out", tmp_path / "x.npz", *args)
     assert result.returncode == 2 and complaint in result.stderr
+    # in process: the same status, the complaint on the stderr given (argparse's exit included)
+    stderr = io.StringIO()
+    assert run_in_process("contarm_sim", "datagen", ["--config", "roboarm", "--out", tmp_path / "x.npz", *args],
+                          stderr=stderr) == 2 and complaint in stderr.getvalue()
+    assert run_in_process("contarm_sim", "datagen", ["--no-such-option"], stderr=stderr) == 2
+    with pytest.raises(FileNotFoundError, match="no console script"):
+        run_in_process("contarm_sim", "no_such_tool", [])
 
 
 def test_compiled_solver_agrees_with_the_plain_scipy_version():
