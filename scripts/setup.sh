@@ -59,6 +59,11 @@ if [ "$(cat "$src_stamp" 2>/dev/null)" != "$src_hash" ]; then
       --event-handlers console_direct- \
       --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
     || die "colcon build failed (see log/latest_build/<package>/stdout_stderr.log)"
+  # numba compiles the simulator's kernels on first use and caches them beside install/: once here,
+  # not in the first node or test that simulates (about 15 s on 2 cores)
+  echo "contarm setup: compiling the simulator's kernels"
+  "$ROOT/scripts/with_env.sh" python -m contarm_sim.warm_kernels \
+    || die "the simulator's kernels did not compile (the error above says why)"
   echo "$src_hash" > "$src_stamp"
 fi
 # The commands a user types after `source env.sh`: the node executables (the direct form of

@@ -27,6 +27,8 @@ def test_fast_report_writes_every_table_and_figure(tmp_path):
                       "--models", str(tmp_path / "models"), timeout=1200)  # inside the test's: stopped cleanly
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     metrics = json.loads((out / "metrics.json").read_text())
+    print("report --fast, each step's wall time [s]:", {name: entry.get("wall_s")
+                                                        for name, entry in metrics["steps"].items()})
     assert {name: entry["status"] for name, entry in metrics["steps"].items()} == {
         name: "ok" for name in ("data", "models", "disturbance", "scalability", "tracking", "load", "vision",
                                 "hardware", "twin")}
