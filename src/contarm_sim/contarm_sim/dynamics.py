@@ -20,8 +20,9 @@ of y_t known from earlier steps, y_h = c1 y(i-1) + c2 y(i-2) + d1 y_t(i-1), is k
 point where the spatial RK4 evaluates the right-hand side (4 per step: each evaluation point
 has its own time history), for p, p_t, u, v and w. Each time step is then a boundary-value
 problem in s: the base force and moment N(0), M(0) are shot so that the tip's free-end
-conditions N(L) = F_tip + m_tip (g - p_tt), M(L) = L_tip hold (Newton on 6 unknowns, Broyden
-updates of a finite-difference Jacobian, warm from the last step). A step converges or raises
+conditions N(L) = F_tip + m_tip (g - p_tt), M(L) = L_tip hold (Newton on N(0), M(0) and the
+inner junctions' states, Broyden updates of the inverse of a finite-difference Jacobian kept
+from step to step, warm from the last step; the converged pass is the step's record). A step converges or raises
 ConvergenceError; the state is then left at the last converged step.
 
 With c0 = 0 and no history the same equations are the statics: `DynamicRod.rest` starts from
@@ -206,15 +207,15 @@ def integrate_range(y, k_start, k_end, step_seg, step_h, step_first, seg_mass, s
 @njit(cache=True)
 def residuals(z, bounds, p0, q0, step_seg, step_h, step_first, seg_mass, seg_active, c0, hist, g_vec, rho_a,
               rho_j, drag, rs, taus, kbt_eff, kse_eff, bbt, bse, inextensible, xs, y_scale, tip_scale, tip_force,
-              tip_moment, tip_mass, out_r, nf, sigma, seg_mu):
+              tip_moment, tip_mass, out_r, nf, sigma, seg_mu, out, nodes):
     """The multiple-shooting residual of z = (N(0), M(0), y at each inner junction) into out_r:
     scaled (end of piece j - start of piece j+1), then the scaled tip conditions. Returns 0, or
-    j + 1 for an integration that failed in piece j."""
+    j + 1 for an integration that failed in piece j. Every evaluation point's record goes into out
+    and every node's state into nodes on the way (integrate_range's `record`): the converged z's
+    pass is then the step's record, with no pass of its own."""
     pieces = bounds.shape[0] - 1
     ny = NY + nf
     y = np.empty(ny)
-    out = np.zeros((1, NREC))
-    nodes = np.zeros((1, ny))
     for j in range(pieces):
         if j == 0:
             for i in range(ny):
@@ -226,7 +227,7 @@ def residuals(z, bounds, p0, q0, step_seg, step_h, step_first, seg_mass, seg_act
             y[:] = z[6 + ny * (j - 1): 6 + ny * j]
         if integrate_range(y, bounds[j], bounds[j + 1], step_seg, step_h, step_first, seg_mass, seg_active, c0,
                            hist, g_vec, rho_a, rho_j, drag, rs, taus, kbt_eff, kse_eff, bbt, bse, inextensible,
-                           xs[j], False, out, nodes, nf, sigma, seg_mu) != 0:
+                           xs[j], True, out, nodes, nf, sigma, seg_mu) != 0:
             return j + 1
         if j < pieces - 1:
             for i in range(ny):
@@ -239,6 +240,11 @@ def residuals(z, bounds, p0, q0, step_seg, step_h, step_first, seg_mass, seg_act
                 out_r[ny * j + i] = (y[7 + i] - (tip_force[i] + tip_mass * (g_vec[i] - acc))) * tip_scale[i]
                 out_r[ny * j + 3 + i] = (y[10 + i] - tip_moment[i]) * tip_scale[3 + i]
     return 0
+
+
+def _norm(v: np.ndarray) -> float:
+    """The 2-norm of a vector (np.linalg.norm's checks cost more than the sum at this size)."""
+    return math.sqrt(float(v @ v))
 
 
 @dataclass(frozen=True)
@@ -326,6 +332,8 @@ class DynamicRod:
         v = e3 (no shear, no extension).
     tolerance : float
         On the scaled residual (tip: |dN| L^2/EI, |dM| L/EI; junctions: |dp|/L, |dq|, and the same).
+        The default, 1e-6, is the statics' (|dM| below 1e-6 EI/L): on RoboArm 3e-8 N at the tip and
+        0.6 um at a junction; 1e-8 moves the tip by 4e-8 m and costs 1.2 more passes a step.
     intervals : int, optional
         Shooting pieces; default from kappa L / 4.
 
@@ -336,7 +344,7 @@ class DynamicRod:
     """
 
     def __init__(self, config: ArmConfig, settings: DynamicsSettings = DynamicsSettings(), step: float = 0.01,
-                 inextensible: bool = False, tolerance: float = 1e-8, max_iterations: int = 40,
+                 inextensible: bool = False, tolerance: float = 1e-6, max_iterations: int = 40,
                  intervals: int | None = None) -> None:
         self.config, self.settings = config, settings
         self.inextensible, self.tolerance, self.max_iterations = bool(inextensible), tolerance, max_iterations
@@ -390,7 +398,7 @@ class DynamicRod:
                                         np.full(3, settings.time_step), np.ones(self._nf)])
         self._tip_scale = np.concatenate([np.full(3, L * L / EI), np.full(3, L / EI)])
         self._x = np.tile(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0]), (self.intervals, 1))
-        self._jacobian: np.ndarray | None = None
+        self._inverse_jacobian: np.ndarray | None = None   # of the residual in z, kept between steps
         self.t = 0.0
         self.state: DynamicState | None = None
         self.integrations = 0     # rod lengths integrated (a piece counts its fraction)
@@ -433,9 +441,11 @@ class DynamicRod:
         return r * self._tip_scale
 
     def _residual(self, z, loads, c0, hist):
-        """The scaled residual of z (one compiled pass over every piece), or None."""
+        """The scaled residual of z (one compiled pass over every piece) and the pass's record
+        (out, nodes: what `_state` and the next step's history read), or None."""
         g = self.config.gravity if loads.gravity else np.zeros(3)
         r = np.empty(len(z))
+        out, nodes = np.empty((self._n_slots, NREC)), np.empty((self._n_steps + 1, self._ny))
         self.integrations += self.intervals
         status = residuals(
             np.asarray(z, float), self._bounds, self._p0, self._q0, self._step_seg, self._step_h, self._step_first,
@@ -444,8 +454,8 @@ class DynamicRod:
             self._kbt + c0 * self._bbt, self._kse + c0 * self._bse, self._bbt, self._bse, self.inextensible,
             self._x, self._y_scale, self._tip_scale, np.asarray(loads.tip_force, float),
             np.asarray(loads.tip_moment, float), float(loads.tip_mass) + self._tip_spacer, r, self._nf, self._sigma,
-            self._seg_mu)
-        return None if status else r
+            self._seg_mu, out, nodes)
+        return None if status else (r, out, nodes)
 
     def _unknown_scale(self) -> np.ndarray:
         return np.concatenate([self._tip_scale, np.tile(self._y_scale, self.intervals - 1)])
@@ -473,54 +483,58 @@ class DynamicRod:
                 J[rows[j], nxt] = -np.diag(self._y_scale)
         return J
 
-    def _solve(self, guess, loads: Loads, c0: float, hist, r=None):
-        """Newton (Broyden between Jacobian estimates) on z from `guess` (whose residual `r` may be
-        known); the converged z and the records, or raises ConvergenceError."""
+    def _solve(self, guess, loads: Loads, c0: float, hist, evaluated=None):
+        """Newton (Broyden between Jacobian estimates) on z from `guess` (whose `_residual` may be
+        `evaluated` already); the converged z and its pass's records, or raises ConvergenceError.
+
+        Broyden's update is applied to the inverse Jacobian H (Sherman-Morrison: H += (s - H y)
+        s^T H / (s^T H y), s the step, y the residual's change; the same iterates as updating J),
+        so that an iteration costs one residual pass and a matrix-vector product, not a solve."""
         z = np.array(guess, float)
-        if r is None:
-            r = self._residual(z, loads, c0, hist)
-        if r is None:
+        evaluated = self._residual(z, loads, c0, hist) if evaluated is None else evaluated
+        if evaluated is None:
             raise ConvergenceError(f"dynamic step at t = {self.t:.4f} s: the integration failed at the guess")
-        J, fresh = self._jacobian, False
+        r = evaluated[0]
+        H, fresh = self._inverse_jacobian, False
         for _ in range(self.max_iterations):
-            norm = float(np.linalg.norm(r))
+            norm = _norm(r)
             if norm < self.tolerance:
                 break
-            if J is None:
-                J, fresh = self._fd_jacobian(z, r, loads, c0, hist), True
+            if H is None:
+                J = self._fd_jacobian(z, r, loads, c0, hist)
                 if J is None:
                     break
-            try:
-                delta = -np.linalg.solve(J, r)
-            except np.linalg.LinAlgError:
-                if fresh:
+                try:
+                    H, fresh = np.linalg.inv(J), True
+                except np.linalg.LinAlgError:
                     break
-                J = None
-                continue
+            delta = -(H @ r)
             accepted, lam = False, 1.0
             for _ in range(6):          # backtracking: the first step that reduces the residual
                 trial = z + lam * delta
-                r_trial = self._residual(trial, loads, c0, hist)
-                if r_trial is not None and np.linalg.norm(r_trial) < norm:
+                result = self._residual(trial, loads, c0, hist)
+                if result is not None and _norm(result[0]) < norm:
                     accepted = True
                     break
                 lam *= 0.5
             if not accepted:
                 if fresh:
                     break
-                J = None                # a stale Jacobian: estimate it afresh
+                H = None                # a stale Jacobian: estimate it afresh
                 continue
-            step = lam * delta
-            J = J + np.outer(r_trial - r - J @ step, step) / float(step @ step)   # Broyden
-            z, r, fresh = trial, r_trial, False
-        if np.linalg.norm(r) >= self.tolerance:
+            step, change = lam * delta, result[0] - r
+            h_change = H @ change
+            denominator = float(step @ h_change)
+            if abs(denominator) > 1e-14 * _norm(step) * _norm(h_change):
+                H += np.outer((step - h_change) / denominator, step @ H)   # Broyden, on the inverse
+            else:
+                H = None                # the update is singular: estimate afresh at the next iteration
+            z, r, evaluated, fresh = trial, result[0], result, False
+        if _norm(r) >= self.tolerance:
             raise ConvergenceError(f"dynamic step at t = {self.t:.4f} s did not converge "
-                                   f"(scaled residual {np.linalg.norm(r):.2e})")
-        self._jacobian = J
-        out, nodes = np.zeros((self._n_slots, NREC)), np.zeros((self._n_steps + 1, self._ny))
-        for j in range(self.intervals):
-            self._piece(z, j, loads, c0, hist, True, out, nodes)
-        return z, out, nodes
+                                   f"(scaled residual {_norm(r):.2e})")
+        self._inverse_jacobian = H
+        return z, evaluated[1], evaluated[2]
 
     # -- public -------------------------------------------------------------------------
     def rest(self, loads: Loads) -> DynamicState:
@@ -532,9 +546,9 @@ class DynamicRod:
             z.append(np.concatenate([static.positions[k], quaternion_from_matrix(static.rotations[k]),
                                      static.combined_force[k], static.combined_moment[k], np.zeros(3),
                                      np.zeros(self._nf)]))
-        self._jacobian = None
+        self._inverse_jacobian = None
         z, out, nodes = self._solve(np.concatenate(z), loads, 0.0, np.zeros((self._n_slots, 15)))
-        self._jacobian = None   # the static Jacobian says nothing about a dynamic step
+        self._inverse_jacobian = None   # the static Jacobian says nothing about a dynamic step
         self.t = 0.0
         for rec in (out,):      # at rest: every rate zero (p_t, p_tt, u_t, v_t, w, w_t)
             rec[:, 3:9] = 0.0
@@ -608,11 +622,11 @@ class DynamicRod:
         # step's own if the extrapolation cannot even be integrated
         z1, z2, z3 = self._unknowns[-1], self._unknowns[-2], self._unknowns[-3]
         guess = 3.0 * z1 - 3.0 * z2 + z3 if self.settings.extrapolation == 2 else 2.0 * z1 - z2
-        r = self._residual(guess, loads, c0, hist)
-        if r is None:
-            guess, r = z1, None
+        evaluated = self._residual(guess, loads, c0, hist)
+        if evaluated is None:
+            guess = z1
         try:
-            z, out, nodes = self._solve(guess, loads, c0, hist, r)
+            z, out, nodes = self._solve(guess, loads, c0, hist, evaluated)
         except ConvergenceError:
             self.t -= self.settings.time_step
             raise
@@ -643,8 +657,12 @@ class DynamicRod:
         """(r,) path length of each tendon from the base to its end [m]: |v + u x r_i| integrated
         over the nodes it passes (trapezoid)."""
         st = self.state
-        a = st.strain[:, None, :] + np.cross(st.curvature[:, None, :], self._rs[None, :, :])
-        lengths = np.linalg.norm(a, axis=2)                      # (nodes, r)
+        u, v, r = st.curvature[:, None, :], st.strain[:, None, :], self._rs[None, :, :]
+        # v + u x r_i, by components (np.cross's broadcasting costs more than the arithmetic here)
+        a0 = v[..., 0] + u[..., 1] * r[..., 2] - u[..., 2] * r[..., 1]
+        a1 = v[..., 1] + u[..., 2] * r[..., 0] - u[..., 0] * r[..., 2]
+        a2 = v[..., 2] + u[..., 0] * r[..., 1] - u[..., 1] * r[..., 0]
+        lengths = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)           # (nodes, r)
         passes = st.s[:, None] <= self._ends[None, :] + 1e-12
         ds = np.diff(st.s)[:, None]
         segment = 0.5 * (lengths[1:] + lengths[:-1]) * ds * (passes[1:] & passes[:-1])
