@@ -273,6 +273,38 @@ def test_a_command_stamped_ahead_acts_from_the_first_cycle_at_or_after_its_stamp
         server.close()
 
 
+def test_actuator_state_is_stamped_within_the_reads_it_shows(processes, probe):
+    """DESIGN.md, "Stamps": a state is stamped with the instant it shows. Each actuator_state lies
+    inside one cycle's reads on the wire (servo 1's READ to the load cell's, as the bus received
+    them), not at the cycle's end after the last reply was parsed."""
+    server = _in_process_bus(start_position=500.0)
+    try:
+        states = probe.collector(JointState, "actuator_state", reliable())
+        processes.start_node("contarm_hw", "roboarm_node", label="roboarm",
+                             params={"port": server.port, **FAST, "watchdog_hold": 5.0,
+                                     "watchdog_home": 10.0}).wait_for_log("driving")
+        probe.spin_until(lambda: len(states) >= 40, 10.0, "40 actuator states")
+        # ROS stamps are the system clock; the bus's arrival times time.monotonic(): one offset
+        offset = min(time.time() - time.monotonic() for _ in range(5))
+        emulator = server.emulator
+        arrivals = [(packet.ident, at) for packet, at in zip(list(emulator.received), list(emulator.received_at))
+                    if packet.code == p.READ]
+        windows, start = [], None
+        for ident, at in arrivals:
+            if ident == 1:
+                start = at
+            elif ident == emulator.loadcell_id and start is not None:
+                windows.append((start, at))
+                start = None
+        stamps = [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 - offset for s in list(states)[5:]]
+        assert len(windows) >= 40
+        tolerance = 0.0005   # [s] the two clocks' reads apart
+        outside = [t for t in stamps if not any(a - tolerance <= t <= b + tolerance for a, b in windows)]
+        assert not outside, f"{len(outside)} of {len(stamps)} stamps outside every cycle's reads"
+    finally:
+        server.close()
+
+
 def test_the_measured_tension_is_the_hard_stop_with_a_stiffer_spring(processes, probe):
     """Load cells on a spring 60 % stiffer than the config's: the model's position limit would reach
     6.4 N against a 4 N maximum. The node stops tightening at the measured maximum and loosens a

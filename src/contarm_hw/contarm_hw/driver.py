@@ -44,6 +44,15 @@ class CycleResult:
     tensions: np.ndarray | None      # [N]
     write_seconds: float = 0.0
     new_alarms: list[int] = field(default_factory=list)   # servo indices
+    # [s, time.monotonic()] the reads' span: the first request sent, the last reply in. The state
+    # they show is of the midpoint (what actuator_state is stamped with), not of the cycle's end
+    read_started: float = float("nan")
+    read_finished: float = float("nan")
+
+    @property
+    def read_instant(self) -> float:
+        """[s, time.monotonic()] the instant the readings stand for: the middle of their span."""
+        return 0.5 * (self.read_started + self.read_finished)
 
 
 class RoboArmDriver:
@@ -147,8 +156,10 @@ class RoboArmDriver:
         if requested is None and self.tensions is not None and np.any(self.tensions > self.safety.tension_max):
             requested = self.goals.copy()  # holding, but a tendon is over its maximum: the safety loosens it
         decision, write_seconds = self.command(requested) if requested is not None else (None, 0.0)
+        read_started = time.monotonic()
         servos = [self.read_servo(i) for i in self.ids]
         tensions = self.read_tensions()
+        read_finished = time.monotonic()
         if tensions is not None:
             self.tensions = tensions
         new_alarms = []
@@ -157,4 +168,4 @@ class RoboArmDriver:
                 self.alarmed.add(k)
                 self.goals[k] = reading.position if np.isfinite(reading.position) else self.goals[k]
                 new_alarms.append(k)
-        return CycleResult(decision, servos, tensions, write_seconds, new_alarms)
+        return CycleResult(decision, servos, tensions, write_seconds, new_alarms, read_started, read_finished)

@@ -39,6 +39,7 @@ from contarm_common.ros.node_main import log_at_severity, run_node
 from contarm_common.ros.params import ParameterError, declare_validated
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -336,7 +337,10 @@ class RoboArmNode(Node):
                            velocity=[float(r.speed) for r in result.servos],
                            effort=[float(v) for v in (result.tensions if result.tensions is not None
                                                       else np.full(len(self.names), np.nan))])
-        state.header.stamp = self.get_clock().now().to_msg()
+        # stamped with the instant the readings stand for (DESIGN.md, "Stamps"), the middle of the
+        # reads, not the cycle's end: on this clock, that many monotonic seconds ago
+        ago = max(0.0, time.monotonic() - result.read_instant) if np.isfinite(result.read_instant) else 0.0
+        state.header.stamp = (self.get_clock().now() - Duration(seconds=ago)).to_msg()
         self.state_pub.publish(state)
 
     def _publish_diagnostics(self, result) -> None:
