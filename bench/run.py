@@ -26,6 +26,7 @@ BENCHMARKS = {
     "dynamics_speed": "dynamics_speed",
     "model_speed": "model_speed",
     "identification": "identification",
+    "vibration": "vibration",
     "hw_speed": "hw_speed",
     "vision_speed": "vision_speed",
 }

@@ -1,0 +1,84 @@
+"""Input shaping against independent references: a second-order mode simulated exactly under a
+zero-order hold (scipy's matrix exponential), and the shapers' closed-form residual vibration."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from contarm_planner.shaping import Mode, Shaper, identify_mode, residual_amplitude, residual_vibration_ratio
+from scipy.signal import cont2discrete
+
+DT = 0.03          # [s] the arm's sample time
+MODE = Mode(frequency=1.3, damping=0.05)   # RoboArm's first mode, as roboarm.yaml assumes it
+
+
+def second_order(u: np.ndarray, mode: Mode, dt: float = DT) -> np.ndarray:
+    """x'' + 2 zeta w x' + w^2 x = w^2 u, u held over each sample, from rest: x at each sample."""
+    w = 2 * math.pi * mode.frequency
+    a = np.array([[0.0, 1.0], [-w * w, -2 * mode.damping * w]])
+    b = np.array([[0.0], [w * w]])
+    ad, bd, *_ = cont2discrete((a, b, np.eye(2), np.zeros((2, 1))), dt, method="zoh")
+    x, out = np.zeros(2), []
+    for value in u:
+        out.append(x[0])
+        x = ad @ x + bd[:, 0] * value
+    return np.array(out)
+
+
+def test_the_mode_of_a_step_response_is_identified():
+    for mode in (MODE, Mode(0.7, 0.01), Mode(3.0, 0.15)):
+        found = identify_mode(second_order(np.ones(400), mode), DT)
+        assert found.frequency == pytest.approx(mode.frequency, rel=0.01), (mode, found)
+        assert found.damping == pytest.approx(mode.damping, abs=0.005), (mode, found)
+    with pytest.raises(ValueError, match="does not ring|too few"):
+        identify_mode(1.0 - np.exp(-np.arange(200) * DT), DT)      # a first-order lag: no mode
+
+
+@pytest.mark.parametrize("kind", ["zv", "zvd"])
+@pytest.mark.parametrize("frequency_error", [0.0, 0.1, -0.1])
+def test_a_shaped_step_leaves_the_closed_forms_residual_vibration(kind, frequency_error):
+    """The shaper designed for a mode off by frequency_error: the vibration left after it (against an
+    unshaped step's at the same time) is the closed form's V, within the sampling's split impulses."""
+    n = 400
+    shaper = Shaper.for_mode(Mode(MODE.frequency * (1 + frequency_error), MODE.damping), kind)
+    step = np.ones((n, 1))
+    shaped = shaper.shape(step, DT, initial=np.zeros(1))[:n]
+    after = int(round(shaper.duration / DT)) + 2
+    ratio = residual_amplitude(second_order(shaped[:, 0], MODE), after)[0] / \
+        residual_amplitude(second_order(step[:, 0], MODE), after)[0]
+    expected = residual_vibration_ratio(shaper, MODE)
+    assert abs(ratio - expected) <= 0.3 * expected + 0.005, (ratio, expected)
+    if frequency_error == 0:
+        assert ratio < 0.005
+    # ZVD's zero derivative: 10 % off in frequency still leaves under 4 % (ZV: about 15 %)
+    assert ratio < (0.04 if kind == "zvd" else 0.25)
+
+
+def test_shaped_commands_are_weighted_means_of_the_commands():
+    rng = np.random.default_rng(0)
+    low, high = np.zeros(3), np.array([1.0, 2.0, 4.0])
+    commands = rng.uniform(low, high, size=(50, 3))
+    shaper = Shaper.for_mode(MODE, "zvd")
+    assert shaper.amplitudes.sum() == pytest.approx(1.0) and np.all(shaper.amplitudes > 0)
+    taps = shaper.taps(DT)
+    assert taps.sum() == pytest.approx(1.0) and np.all(taps >= 0)
+    shaped = shaper.shape(commands, DT, initial=low)
+    assert len(shaped) == len(commands) + len(taps) - 1
+    assert np.all(shaped >= low - 1e-12) and np.all(shaped <= high + 1e-12)      # never outside the limits
+    assert np.allclose(shaped[-1], commands[-1])                                  # ends where the move ends
+    assert np.allclose(shaped[0], taps[0] * commands[0] + (1 - taps[0]) * low)    # starts from the held input
+    # one impulse between samples is split in proportion: its centre of mass is where it belongs
+    assert float(np.arange(len(taps)) @ taps) * DT == pytest.approx(float(shaper.times @ shaper.amplitudes))
+
+
+def test_bad_modes_and_shapers_are_refused():
+    for frequency, damping in ((0.0, 0.05), (1.0, 1.0), (1.0, -0.1), (float("nan"), 0.0)):
+        with pytest.raises(ValueError):
+            Mode(frequency, damping)
+    with pytest.raises(ValueError, match="shaper must be one of"):
+        Shaper.for_mode(MODE, "zvdd")
+    with pytest.raises(ValueError, match="dt must be"):
+        Shaper.for_mode(MODE).taps(0.0)
+    with pytest.raises(ValueError, match="finite"):
+        Shaper.for_mode(MODE).shape(np.array([[np.nan]]), DT)
