@@ -24,6 +24,7 @@ import os
 import signal
 import sys
 import time
+import traceback
 from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
@@ -85,7 +86,13 @@ class ToolFailed(RuntimeError):
 
 
 def run_tool(package: str, executable: str, *args) -> None:
-    status = run_in_process(package, executable, args)
+    """A project tool's main in this process; ToolFailed when it exits non-zero or raises (its
+    traceback then printed: a tool's own errors are one line and an exit status)."""
+    try:
+        status = run_in_process(package, executable, args)
+    except Exception:  # noqa: BLE001 (the demo names the tool and stops, as for an exit status)
+        traceback.print_exc()
+        status = 1
     if status != 0:
         raise ToolFailed(executable, status)
 

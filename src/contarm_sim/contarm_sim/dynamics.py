@@ -22,8 +22,14 @@ has its own time history), for p, p_t, u, v and w. Each time step is then a boun
 problem in s: the base force and moment N(0), M(0) are shot so that the tip's free-end
 conditions N(L) = F_tip + m_tip (g - p_tt), M(L) = L_tip hold (Newton on N(0), M(0) and the
 inner junctions' states, Broyden updates of the inverse of a finite-difference Jacobian kept
-from step to step, warm from the last step; the converged pass is the step's record). A step converges or raises
-ConvergenceError; the state is then left at the last converged step.
+from step to step, warm from the last step; the converged pass is the step's record). A step
+converges or raises ConvergenceError; the state is then left at the last converged step.
+
+Spatial convergence (measured, roboarm, 1.2 s of the identification excitation, tip against a
+3.75 mm step): 0.36 / 1.2 / 2.6 mm at 7.5 / 15 / 30 mm without friction, about first order,
+where the statics agree to 1e-5 mm at 15 mm. A likely cause: RK4's midpoint stage states are
+only second-order approximations of the rod there, while their time histories are interpolated
+from the nodes, and the implicit inertia (c0^2 ~ 1e5 s^-2) weighs the mismatch. Not resolved.
 
 With c0 = 0 and no history the same equations are the statics: `DynamicRod.rest` starts from
 that equilibrium (p_t = 0 everywhere).
@@ -333,7 +339,7 @@ class DynamicRod:
     tolerance : float
         On the scaled residual (tip: |dN| L^2/EI, |dM| L/EI; junctions: |dp|/L, |dq|, and the same).
         The default, 1e-6, is the statics' (|dM| below 1e-6 EI/L): on RoboArm 3e-8 N at the tip and
-        0.6 um at a junction; 1e-8 moves the tip by 4e-8 m and costs 1.2 more passes a step.
+        0.6 um at a junction; 1e-8 moves the tip by under 1e-7 m and costs 1.2 more passes a step.
     intervals : int, optional
         Shooting pieces; default from kappa L / 4.
 
