@@ -24,8 +24,7 @@ from contarm_common.arm import load_config  # noqa: E402
 from contarm_common.executables import run_in_process  # noqa: E402
 from contarm_planner.shaping import (Shaper, identify_mode, model_step_response,  # noqa: E402
                                      residual_amplitude)
-from contarm_sim.dynamics import DynamicRod, DynamicsSettings  # noqa: E402
-from contarm_sim.solver import Loads  # noqa: E402
+from contarm_sim.datagen import generate_dynamic  # noqa: E402
 
 DT = 0.03
 SAMPLES = 3000
@@ -33,16 +32,12 @@ SEED = 1
 MOVE_SAMPLES = 120          # 3.6 s after the move starts
 
 
-def tip_response(config, settings, rest, commands) -> np.ndarray:
-    rod = DynamicRod(config, settings, step=0.015)
-    rod.rest(Loads(rest))
-    substeps = round(DT / settings.time_step)
-    tips = []
-    for command in commands:
-        for _ in range(substeps):
-            state = rod.step(Loads(command))
-        tips.append(state.tip_position.copy())
-    return np.array(tips)
+def tip_response(config, rest: np.ndarray, commands: np.ndarray) -> np.ndarray:
+    """(n, 3) the dynamic rod's tip after each command, from rest at `rest` (datagen's dynamic run,
+    its first sample the rest input held)."""
+    tips, _ = generate_dynamic(config, np.vstack([rest[None], commands]), DT, gravity=True, tip_mass=0.0,
+                               with_backbone=False)
+    return tips[1:]
 
 
 def say(text: str) -> None:
@@ -56,7 +51,6 @@ def run() -> dict:
 
     limit_threads(1)
     config = load_config("roboarm")
-    settings = DynamicsSettings.from_config(config)
     with tempfile.TemporaryDirectory() as work:
         data_path = Path(work) / "dynamic.npz"
         say(f"data: datagen --config roboarm --dynamics, {SAMPLES} samples (about a minute)")
@@ -77,7 +71,7 @@ def run() -> dict:
     target[0] = 1.3                      # [N] tendon 1: the arm swings in x
     step = np.repeat(target[None], MOVE_SAMPLES, axis=0)
     model_mode = identify_mode(model_step_response(model, rest, target, samples=MOVE_SAMPLES), DT)
-    unshaped = tip_response(config, settings, rest, step)
+    unshaped = tip_response(config, rest, step)
     rod_mode = identify_mode(unshaped, DT)
     say(f"modes: the model's {model_mode}, the rod's {rod_mode}")
     shapers = {"zv (model's mode)": Shaper.for_mode(model_mode, "zv"),
@@ -86,7 +80,7 @@ def run() -> dict:
     after = int(round(max(s.duration for s in shapers.values()) / DT)) + 2
     responses = {"unshaped": unshaped}
     for name, shaper in shapers.items():
-        responses[name] = tip_response(config, settings, rest, shaper.shape(step, DT, initial=rest)[:MOVE_SAMPLES])
+        responses[name] = tip_response(config, rest, shaper.shape(step, DT, initial=rest)[:MOVE_SAMPLES])
     results = {}
     for name, response in responses.items():
         amplitude = residual_amplitude(response, after)

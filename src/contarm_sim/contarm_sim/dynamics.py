@@ -418,18 +418,18 @@ class DynamicRod:
         ny = self._ny
         return z[6 + ny * (j - 1): 6 + ny * j].copy()
 
-    def _piece(self, z, j, loads, c0, hist, record=False, out=None, nodes=None):
-        """Integrate piece j from its start in z: the end state, or None."""
+    def _piece(self, z, j, loads, c0, hist):
+        """Integrate piece j from its start in z, unrecorded (the finite-difference Jacobian's
+        columns): the end state, or None."""
         g = self.config.gravity if loads.gravity else np.zeros(3)
         y = self._start_of(z, j)
         k0, k1 = self._bounds[j], self._bounds[j + 1]
-        if out is None:
-            out, nodes = np.zeros((1, NREC)), np.zeros((1, self._ny))
+        out, nodes = np.zeros((1, NREC)), np.zeros((1, self._ny))
         status = integrate_range(
             y, k0, k1, self._step_seg, self._step_h, self._step_first, self._seg_mass, self._seg_active, c0, hist,
             np.asarray(g, float), self._rho_a, self._rho_j, self.settings.drag if c0 > 0 else 0.0, self._rs,
             np.ascontiguousarray(loads.tensions, dtype=float), self._kbt + c0 * self._bbt, self._kse + c0 * self._bse,
-            self._bbt, self._bse, self.inextensible, self._x[j], record, out, nodes, self._nf, self._sigma,
+            self._bbt, self._bse, self.inextensible, self._x[j], False, out, nodes, self._nf, self._sigma,
             self._seg_mu)
         self.integrations += 1
         return None if status else y
