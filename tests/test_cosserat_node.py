@@ -283,3 +283,40 @@ def test_dynamics_in_lockstep_answers_each_command_with_the_dynamic_rods_next_sa
     travel = np.linalg.norm(static - start)
     assert np.linalg.norm(got[0] - start) < 0.5 * travel          # it takes time to get there
     assert max(np.dot(p - start, static - start) / travel for p in got) > 1.05 * travel   # and overshoots
+
+
+def test_dynamics_with_an_obstacle_the_tip_stops_on_it_and_swings_on_once_it_is_removed(processes, probe):
+    """dynamics:=true with `obstacle` on the swing of a pulled tendon (lockstep): no answer shows the
+    tip inside the sphere, it comes to rest on its surface far from the free static shape, and with
+    the obstacle removed (`ros2 param set`) the tip swings on toward that shape."""
+    config = load_config("roboarm_1section")
+    tensions = [1.5, 0.05, 0.05]
+    start = StaticSolver(config).solve(Loads(np.full(3, config.actuation.pretension))).tip_position
+    free = StaticSolver(config).solve(Loads(np.array(tensions))).tip_position
+    radius = 0.01
+    centre = 0.5 * (start + free) + radius * (free - start) / np.linalg.norm(free - start)
+    processes.start_node("contarm_sim", "cosserat_node", label="cosserat",
+                         params={"config": "roboarm_1section", "dynamics": True, "lockstep": True,
+                                 "time_constant": 0.0, "rate": 1 / 0.03, "obstacle": [*centre, radius]})
+    ee = probe.collector(PointStamped, "ee_position", reliable(100))
+    commands = probe.node.create_publisher(TendonCommand, "tendon_command", reliable(100))
+    probe.wait_for_subscribers(commands)
+
+    def answers(first, count):
+        for k in range(first, first + count):
+            msg = TendonCommand(mode=TendonCommand.MODE_TENSION, names=config.tendon_names, values=tensions)
+            msg.header.stamp.sec = k + 1
+            commands.publish(msg)
+            probe.spin_until(lambda: len(ee) == k + 1, 20, f"the answer to command {k}")
+        return np.array([xyz(m) for m in ee[first:]])
+
+    held = answers(0, 40)                  # 1.2 s
+    distance = np.linalg.norm(held - centre, axis=1)
+    assert distance.min() > radius - 1e-6, radius - distance.min()
+    assert abs(distance[-1] - radius) < 1e-6 and np.abs(held[-5:] - held[-1]).max() < 1e-6   # at rest on it
+    assert np.linalg.norm(held[-1] - free) > 0.02
+    client = probe.node.create_client(SetParameters, "/cosserat/set_parameters")
+    probe.wait_for_service(client)
+    assert _set(probe, client, "obstacle", [0.0, 0.0, 0.0, 0.0]).successful
+    released = answers(40, 10)
+    assert np.linalg.norm(released[-1] - free) < 0.5 * np.linalg.norm(held[-1] - free)

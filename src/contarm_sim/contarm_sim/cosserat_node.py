@@ -31,7 +31,8 @@ stamped t shows the latest command stamped at or before t that had arrived by t.
 the dynamic one (contarm_sim/dynamics.py: inertia, Kelvin-Voigt damping, air
 drag, the arm file's `dynamics` and `backbone.damping`), advanced in whole
 sub-steps of each sample (on the clock, or one sample per command in lockstep);
-the rigid obstacle is quasi-static only and refused with it.
+the rigid obstacle is then the dynamic rod's (the tip sticks where it met the
+sphere, its momentum taken by the impact; DynamicRod.step).
 """
 from __future__ import annotations
 
@@ -142,18 +143,16 @@ class CosseratNode(Node):
         self.tip_mass = p["tip_mass"]
         self.tip_force = np.array(p["tip_force"], float)
         self.rng = np.random.default_rng(p["seed"])
-        self.contact = self._contact_for(p["obstacle"])
         self.rod = None
+        self.contact = self._contact_for(p["obstacle"]) if not p["dynamics"] else None
         if p["dynamics"]:
-            if self.contact is not None:
-                raise ParameterError("parameter 'obstacle': contact is modelled quasi-statically only; "
-                                     "not with dynamics:=true")
             # sub-steps of the arm file's time_step or shorter, a whole number per sample
             substeps = max(1, math.ceil(self.dt / self.config.dynamics.time_step - 1e-9))
             self.substeps = substeps
             self.rod = DynamicRod(self.config, DynamicsSettings.from_config(self.config, time_step=self.dt / substeps),
                                   step=p["integration_step"])
             self.solution = self.rod.rest(self._loads(self.lag.state))
+            self.rod.obstacle = self._sphere(p["obstacle"])
         else:
             self.solution = self._solve(self._loads(self.lag.state))
         self.add_on_set_parameters_callback(self._on_parameters)
@@ -200,10 +199,15 @@ class CosseratNode(Node):
             + (f", dynamics in {self.substeps} sub-steps of {self.dt / self.substeps * 1000:.2f} ms"
                if self.rod is not None else ", quasi-static"))
 
-    def _contact_for(self, obstacle) -> StickingContact | None:
+    @staticmethod
+    def _sphere(obstacle) -> SphereObstacle | None:
         if len(obstacle) == 0 or obstacle[3] <= 0:
             return None
-        return StickingContact(self.solver, SphereObstacle(tuple(float(v) for v in obstacle[:3]), float(obstacle[3])))
+        return SphereObstacle(tuple(float(v) for v in obstacle[:3]), float(obstacle[3]))
+
+    def _contact_for(self, obstacle) -> StickingContact | None:
+        sphere = self._sphere(obstacle)
+        return None if sphere is None else StickingContact(self.solver, sphere)
 
     def _solve(self, loads: Loads):
         return self.contact.solve(loads) if self.contact is not None else self.solver.solve(loads)
@@ -226,10 +230,10 @@ class CosseratNode(Node):
                 value = list(param.value) if param.value is not None else []
                 if not (valid_obstacle(value) and all(isinstance(v, float) for v in value)):
                     return SetParametersResult(successful=False, reason=f"obstacle {OBSTACLE_NEEDS}")
-                if self.rod is not None and len(value) and value[3] > 0:
-                    return SetParametersResult(successful=False, reason="contact is modelled quasi-statically "
-                                               "only; not with dynamics:=true")
-                updates["contact"] = self._contact_for(value)
+                if self.rod is not None:
+                    updates["obstacle"] = self._sphere(value)   # the dynamic rod's next step meets it
+                else:
+                    updates["contact"] = self._contact_for(value)
             elif param.name == "tip_force":
                 value = list(param.value) if param.value is not None else []
                 if len(value) != 3 or not all(isinstance(v, float) and math.isfinite(v) for v in value):
@@ -238,7 +242,7 @@ class CosseratNode(Node):
             else:
                 return SetParametersResult(successful=False, reason=f"{param.name} is read-only")
         for name, value in updates.items():
-            setattr(self, name, value)
+            setattr(self.rod if name == "obstacle" else self, name, value)
             self.get_logger().info(f"{name} set to {value}")
         return SetParametersResult(successful=True)
 

@@ -34,6 +34,11 @@ from the nodes, and the implicit inertia (c0^2 ~ 1e5 s^-2) weighs the mismatch. 
 With c0 = 0 and no history the same equations are the statics: `DynamicRod.rest` starts from
 that equilibrium (p_t = 0 everywhere).
 
+Contact (`DynamicRod.obstacle`, a rigid sphere): the tip sticks where its path met the surface,
+as in the statics' StickingContact. While pinned, the tip's free-end force condition gains the
+obstacle's force f as three more unknowns and p(L) = pin as three more conditions; the pin holds
+until f would pull and the free step stays outside (see `step`).
+
 Tendon-spacer friction (the arm file's sections[].friction, mu): a tendon sliding over the
 spacers loses tension by the capstan law, tau(s) = tau(0) exp(-sigma mu theta(s)), theta(s) the
 turning of its tangent from the base (here int |u_perp| ds, exact for a planar bend), sigma the
@@ -53,6 +58,7 @@ from contarm_common.arm import ArmConfig
 from numba import njit
 
 from contarm_sim import rod
+from contarm_sim.contact import SphereObstacle
 from contarm_sim.solver import ConvergenceError, Loads, StaticSolver, _quat_to_matrices, quaternion_from_matrix
 
 NY = 16          # p(3), q(4), N(3), M(3), w(3)
@@ -213,13 +219,18 @@ def integrate_range(y, k_start, k_end, step_seg, step_h, step_first, seg_mass, s
 @njit(cache=True)
 def residuals(z, bounds, p0, q0, step_seg, step_h, step_first, seg_mass, seg_active, c0, hist, g_vec, rho_a,
               rho_j, drag, rs, taus, kbt_eff, kse_eff, bbt, bse, inextensible, xs, y_scale, tip_scale, tip_force,
-              tip_moment, tip_mass, out_r, nf, sigma, seg_mu, out, nodes):
+              tip_moment, tip_mass, out_r, nf, sigma, seg_mu, out, nodes, pinned, pin):
     """The multiple-shooting residual of z = (N(0), M(0), y at each inner junction) into out_r:
     scaled (end of piece j - start of piece j+1), then the scaled tip conditions. Returns 0, or
     j + 1 for an integration that failed in piece j. Every evaluation point's record goes into out
     and every node's state into nodes on the way (integrate_range's `record`): the converged z's
-    pass is then the step's record, with no pass of its own."""
+    pass is then the step's record, with no pass of its own.
+
+    With `pinned` the tip is held at `pin` by an obstacle: z ends with the obstacle's force f on
+    the tip (3 more unknowns), the force condition becomes N(L) = F_tip + f + m (g - p_tt) and
+    p(L) = pin (3 more conditions, scaled by 1/L)."""
     pieces = bounds.shape[0] - 1
+    last = z.shape[0] - 3
     ny = NY + nf
     y = np.empty(ny)
     for j in range(pieces):
@@ -243,8 +254,11 @@ def residuals(z, bounds, p0, q0, step_seg, step_h, step_first, seg_mass, seg_act
             for i in range(3):
                 pt = c0 * y[i] + hist[tip, i]
                 acc = c0 * pt + hist[tip, 3 + i]
-                out_r[ny * j + i] = (y[7 + i] - (tip_force[i] + tip_mass * (g_vec[i] - acc))) * tip_scale[i]
+                held = z[last + i] if pinned else 0.0
+                out_r[ny * j + i] = (y[7 + i] - (tip_force[i] + held + tip_mass * (g_vec[i] - acc))) * tip_scale[i]
                 out_r[ny * j + 3 + i] = (y[10 + i] - tip_moment[i]) * tip_scale[3 + i]
+                if pinned:
+                    out_r[ny * j + 6 + i] = (y[i] - pin[i]) * y_scale[i]
     return 0
 
 
@@ -405,6 +419,9 @@ class DynamicRod:
         self._tip_scale = np.concatenate([np.full(3, L * L / EI), np.full(3, L / EI)])
         self._x = np.tile(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0]), (self.intervals, 1))
         self._inverse_jacobian: np.ndarray | None = None   # of the residual in z, kept between steps
+        self.obstacle: SphereObstacle | None = None   # a rigid sphere the tip sticks to (see `step`)
+        self._pin: np.ndarray | None = None           # where the obstacle holds the tip [m], or None
+        self.contact_tolerance = 1e-6                 # [m] a released tip deeper than this re-enters
         self.t = 0.0
         self.state: DynamicState | None = None
         self.integrations = 0     # rod lengths integrated (a piece counts its fraction)
@@ -442,9 +459,12 @@ class DynamicRod:
         pt = c0 * y_end[0:3] + hist[tip, 0:3]
         acc = c0 * pt + hist[tip, 3:6]
         mass = float(loads.tip_mass) + self._tip_spacer
-        r = np.concatenate([y_end[7:10] - (np.asarray(loads.tip_force, float) + mass * (g - acc)),
+        held = z[-3:] if self._pin is not None else np.zeros(3)
+        r = np.concatenate([y_end[7:10] - (np.asarray(loads.tip_force, float) + held + mass * (g - acc)),
                             y_end[10:13] - np.asarray(loads.tip_moment, float)])
-        return r * self._tip_scale
+        if self._pin is None:
+            return r * self._tip_scale
+        return np.concatenate([r * self._tip_scale, (y_end[0:3] - self._pin) * self._y_scale[0:3]])
 
     def _residual(self, z, loads, c0, hist):
         """The scaled residual of z (one compiled pass over every piece) and the pass's record
@@ -460,11 +480,12 @@ class DynamicRod:
             self._kbt + c0 * self._bbt, self._kse + c0 * self._bse, self._bbt, self._bse, self.inextensible,
             self._x, self._y_scale, self._tip_scale, np.asarray(loads.tip_force, float),
             np.asarray(loads.tip_moment, float), float(loads.tip_mass) + self._tip_spacer, r, self._nf, self._sigma,
-            self._seg_mu, out, nodes)
+            self._seg_mu, out, nodes, self._pin is not None, self._pin if self._pin is not None else np.zeros(3))
         return None if status else (r, out, nodes)
 
     def _unknown_scale(self) -> np.ndarray:
-        return np.concatenate([self._tip_scale, np.tile(self._y_scale, self.intervals - 1)])
+        scale = [self._tip_scale, np.tile(self._y_scale, self.intervals - 1)]
+        return np.concatenate(scale + ([self._tip_scale[0:3]] if self._pin is not None else []))
 
     def _fd_jacobian(self, z, r0, loads, c0, hist):
         """Block-bidiagonal: piece j's residual depends on its start (integrated) and the next start (-I)."""
@@ -472,7 +493,8 @@ class DynamicRod:
         J = np.zeros((size, size))
         scale = self._unknown_scale()
         ny = self._ny
-        rows = [slice(ny * j, ny * (j + 1)) if j < self.intervals - 1 else slice(ny * j, ny * j + 6)
+        tip_rows = 9 if self._pin is not None else 6
+        rows = [slice(ny * j, ny * (j + 1)) if j < self.intervals - 1 else slice(ny * j, ny * j + tip_rows)
                 for j in range(self.intervals)]
         for j in range(self.intervals):
             cols = range(0, 6) if j == 0 else range(6 + ny * (j - 1), 6 + ny * j)
@@ -487,6 +509,9 @@ class DynamicRod:
             if j < self.intervals - 1:
                 nxt = slice(6 + ny * j, 6 + ny * (j + 1))
                 J[rows[j], nxt] = -np.diag(self._y_scale)
+        if self._pin is not None:     # the obstacle's force enters the tip's force condition linearly
+            first = ny * (self.intervals - 1)
+            J[first:first + 3, size - 3:] = -np.diag(self._tip_scale[0:3])
         return J
 
     def _solve(self, guess, loads: Loads, c0: float, hist, evaluated=None):
@@ -552,7 +577,7 @@ class DynamicRod:
             z.append(np.concatenate([static.positions[k], quaternion_from_matrix(static.rotations[k]),
                                      static.combined_force[k], static.combined_moment[k], np.zeros(3),
                                      np.zeros(self._nf)]))
-        self._inverse_jacobian = None
+        self._inverse_jacobian, self._pin = None, None
         z, out, nodes = self._solve(np.concatenate(z), loads, 0.0, np.zeros((self._n_slots, 15)))
         self._inverse_jacobian = None   # the static Jacobian says nothing about a dynamic step
         self.t = 0.0
@@ -618,23 +643,38 @@ class DynamicRod:
         return hist
 
     def step(self, loads: Loads) -> DynamicState:
-        """Advance one time step under `loads` (held over the step); raises ConvergenceError."""
+        """Advance one time step under `loads` (held over the step); raises ConvergenceError.
+
+        With an `obstacle` (a rigid sphere, contact.py) the contact sticks, as in the statics'
+        StickingContact: a step whose free tip would end inside the sphere is solved again with the
+        tip pinned where its path over the step met the surface (the tip's momentum taken by the
+        obstacle: an inelastic impact), and the pin holds, the obstacle supplying whatever force f
+        keeps it there, until f would pull (f . n < 0, n the outward normal) and the free step stays
+        outside (the statics' rule: a pin whose free step would enter holds, whatever f's sign).
+        `contact_force` is f [N] (zero when free)."""
         if self.state is None:
             raise RuntimeError("call rest() first")
         c0 = self.settings.coefficients[0]
         self.t += self.settings.time_step
         hist = self._history()
-        # the unknowns extrapolated from the last steps (quadratic once there are three); the last
-        # step's own if the extrapolation cannot even be integrated
-        z1, z2, z3 = self._unknowns[-1], self._unknowns[-2], self._unknowns[-3]
-        guess = 3.0 * z1 - 3.0 * z2 + z3 if self.settings.extrapolation == 2 else 2.0 * z1 - z2
-        evaluated = self._residual(guess, loads, c0, hist)
-        if evaluated is None:
-            guess = z1
+        saved = (self._pin, self._unknowns, self._inverse_jacobian)
         try:
-            z, out, nodes = self._solve(guess, loads, c0, hist, evaluated)
+            z, out, nodes = self._advance(loads, c0, hist)
+            if self.obstacle is not None and self._pin is None and self.obstacle.inside(nodes[-1, 0:3]):
+                z, out, nodes = self._impact(loads, c0, hist, z, nodes[-1, 0:3].copy())
+            elif self._pin is not None and (self.obstacle is None
+                                            or z[-3:] @ self.obstacle.normal(self._pin) < 0):
+                held = (z, out, nodes, self._pin, self._unknowns, self._inverse_jacobian)
+                self._release(z)
+                z, out, nodes = self._advance(loads, c0, hist)
+                if self.obstacle is not None and self.obstacle.depth(nodes[-1, 0:3]) > self.contact_tolerance:
+                    # released, the tip would enter again: still held (the force's sign was noise;
+                    # the depth's tolerance: the pin is held to the solver's tolerance, the tip may
+                    # start a fraction of a micrometre within)
+                    z, out, nodes, self._pin, self._unknowns, self._inverse_jacobian = held
         except ConvergenceError:
             self.t -= self.settings.time_step
+            self._pin, self._unknowns, self._inverse_jacobian = saved
             raise
         self._previous, self._current = self._current, out
         self._unknowns = [*self._unknowns[-2:], z]
@@ -647,6 +687,80 @@ class DynamicRod:
             self._sigma = np.tanh(speed / self.sliding_scale)
             self._lengths = lengths
         return self.state
+
+    def _advance(self, loads: Loads, c0: float, hist) -> tuple:
+        """The step's z and records from the unknowns extrapolated from the last steps (quadratic
+        once there are three; the last step's own if the extrapolation cannot even be integrated)."""
+        z1, z2, z3 = self._unknowns[-1], self._unknowns[-2], self._unknowns[-3]
+        guess = 3.0 * z1 - 3.0 * z2 + z3 if self.settings.extrapolation == 2 else 2.0 * z1 - z2
+        evaluated = self._residual(guess, loads, c0, hist)
+        if evaluated is None:
+            guess = z1
+        return self._solve(guess, loads, c0, hist, evaluated)
+
+    def _impact(self, loads: Loads, c0: float, hist, z_free, free_tip) -> tuple:
+        """The step on which the tip meets the obstacle, pinned at the touch point. The pin stops the
+        tip's momentum within one step: the axial stiffness of the nearly inextensible rod makes that
+        a stiff, strongly coupled change, from which the first Newton step overshoots (the residual
+        grows tenfold before it converges quadratically), so the backtracking of `_solve` would
+        refuse it. Plain Newton, with the Jacobian estimated afresh at every iterate, takes it (about
+        5 iterations, once per contact); its last Jacobian starts the next steps' Broyden updates."""
+        touch = self._touch_point(self.state.tip_position, free_tip)
+        self._hold(touch, z_free)
+        z = self._unknowns[-1].copy()
+        for _ in range(self.max_iterations):
+            evaluated = self._residual(z, loads, c0, hist)
+            if evaluated is None:
+                break
+            r = evaluated[0]
+            if _norm(r) < self.tolerance:
+                return self._solve(z, loads, c0, hist, evaluated)   # converged: records, H kept
+            J = self._fd_jacobian(z, r, loads, c0, hist)
+            if J is None:
+                break
+            try:
+                self._inverse_jacobian = np.linalg.inv(J)
+            except np.linalg.LinAlgError:
+                break
+            z = z - self._inverse_jacobian @ r
+        raise ConvergenceError(f"dynamic step at t = {self.t:.4f} s: the tip's impact on the obstacle at "
+                               f"{np.round(touch * 1000, 2).tolist()} mm did not converge")
+
+    def _hold(self, pin: np.ndarray, z_free: np.ndarray) -> None:
+        """Pin the tip at `pin`: the obstacle's force joins the unknowns (zero to start), the free
+        step's z the guess; the Jacobian is estimated afresh for the larger system."""
+        self._pin = np.asarray(pin, float).copy()
+        start = np.concatenate([z_free, np.zeros(3)])
+        self._unknowns = [start, start, start]
+        self._inverse_jacobian = None
+
+    def _release(self, z_pinned: np.ndarray) -> None:
+        self._pin = None
+        start = z_pinned[:-3].copy()
+        self._unknowns = [start, start, start]
+        self._inverse_jacobian = None
+
+    def _touch_point(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """Where the segment from the tip's last position `start` to its free `end` (inside) meets the
+        sphere: |start + t (end - start) - c| = R for the smallest t in [0, 1] (start, if it lies
+        within already: an obstacle placed on the tip holds it where it is)."""
+        if self.obstacle.inside(start):
+            return np.asarray(start, float).copy()
+        d, m = np.asarray(end, float) - start, np.asarray(start, float) - np.asarray(self.obstacle.center, float)
+        a, b, c = d @ d, 2.0 * (m @ d), m @ m - self.obstacle.radius ** 2
+        t = (-b - math.sqrt(max(b * b - 4 * a * c, 0.0))) / (2 * a)
+        return start + float(np.clip(t, 0.0, 1.0)) * d
+
+    @property
+    def in_contact(self) -> bool:
+        return self._pin is not None
+
+    @property
+    def contact_force(self) -> np.ndarray:
+        """The obstacle's force on the tip [N] at the last step (zeros when free)."""
+        if self._pin is None or self.state is None:
+            return np.zeros(3)
+        return self._unknowns[-1][-3:].copy()
 
     def _state(self, out, nodes, z, loads) -> DynamicState:
         self._node_states = nodes.copy()

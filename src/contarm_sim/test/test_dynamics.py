@@ -266,3 +266,96 @@ def test_friction_makes_pull_and_release_a_loop_that_widens_with_mu():
                                                                               x[down][order])).max()))
     assert widths[0] < 5e-5, widths                     # [m]: no friction, no loop
     assert widths[1] > 10 * widths[0] and np.all(np.diff(widths) > 0), widths
+
+
+# -- contact with a rigid obstacle ---------------------------------------------------------------------
+def test_the_tip_sticks_to_an_obstacle_settles_on_the_static_contact_and_lets_go():
+    """roboarm_1section, damped: one tendon ramped up swings the tip into a sphere on its free path,
+    held, ramped down. The tip never enters the sphere; once it stays, it stays where it met it; the
+    settled contact force and shape are the static equilibrium with the tip held at that point (found
+    independently: scipy's least_squares on a dead tip force through the static solver); relaxed,
+    the arm is released and settles on the free static shape."""
+    from contarm_sim.contact import SphereObstacle
+
+    config = load_config("roboarm_1section")
+    pre = config.actuation.pretension
+
+    def pulled(amount):
+        return Loads(np.array([pre + amount, pre, pre]))
+
+    static = StaticSolver(config, step=0.01)
+    free_start, free_end = (static.solve(pulled(a)).tip_position.copy() for a in (0.0, 1.0))
+    direction = (free_end - free_start) / np.linalg.norm(free_end - free_start)
+    radius = 0.015
+    ball = SphereObstacle(tuple(0.5 * (free_start + free_end) + radius * direction), radius)
+    rod = DynamicRod(config, DynamicsSettings(time_step=0.004, alpha=-0.2, bending_damping=5e-4), step=0.01)
+    rod.rest(pulled(0.0))
+    rod.obstacle = ball
+    tips, held, forces = [], [], []
+    for k in range(700):       # 0.2 s up, held to 1.4 s, 0.2 s down, 1.0 s to settle
+        amount = min(1.0, k / 50) if k < 350 else max(0.0, 1.0 - (k - 350) / 50)
+        tips.append(rod.step(pulled(amount)).tip_position.copy())
+        held.append(rod.in_contact)
+        forces.append(rod.contact_force)
+        if k == 349:
+            settled = rod.state
+    tips, held = np.array(tips), np.array(held)
+    depth = radius - np.linalg.norm(tips - np.asarray(ball.center), axis=1)
+    assert depth.max() < 1e-6, depth.max()
+    assert held[100:350].all() and not held[-1]
+    # held from the last touch on, at one point (the first touches may bounce off: no adhesion)
+    last_touch = np.flatnonzero(~held[:350])[-1] + 1
+    assert np.abs(tips[last_touch:350] - tips[349]).max() < 1e-6
+    assert np.linalg.norm(free_end - tips[349]) > 0.01          # the free arm would have gone on
+
+    def miss(force):
+        return (static.solve(Loads(pulled(1.0).tensions, np.asarray(force))).tip_position - tips[349]) * 1e3
+
+    fit = least_squares(miss, np.zeros(3), diff_step=1e-4, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    expected = static.solve(Loads(pulled(1.0).tensions, fit.x))
+    assert np.linalg.norm(fit.fun) < 1e-5                        # the static reference holds the tip [mm]
+    assert np.linalg.norm(forces[349] - fit.x) < 1e-3 * np.linalg.norm(fit.x), (forces[349], fit.x)
+    assert np.abs(settled.positions - expected.positions).max() < 1e-5
+    assert forces[349] @ ball.normal(tips[349]) > 0                # the obstacle pushes
+    np.testing.assert_allclose(tips[-1], free_start, atol=1e-6)
+
+
+def test_forces_and_moments_balance_with_inertia_and_the_obstacles_force_at_every_step():
+    """The swinging arm of the balance test hits a sphere on its way: at every step, the impact's
+    included, the base reaction balances gravity, the d'Alembert forces and the obstacle's force on
+    the tip (forces, and moments about the base), accelerations differenced from positions alone."""
+    from contarm_sim.contact import SphereObstacle
+
+    config = load_config("roboarm_1section")
+    dt = 0.002
+    rod = DynamicRod(config, DynamicsSettings(time_step=dt, alpha=-0.5), step=0.005)
+    n = config.n_tendons
+    start = rod.rest(Loads(np.zeros(n), np.array([0.004, 0.0, 0.0]))).tip_position.copy()
+    radius = 0.01
+    rod.obstacle = SphereObstacle((-0.5 * start[0] - radius, 0.0, start[2]), radius)   # met halfway across
+    loads = Loads(np.zeros(n))
+    states, forces = [rod.state], [np.zeros(3)]
+    for _ in range(150):
+        states.append(rod.step(loads))
+        forces.append(rod.contact_force)
+    g, rho_a = config.gravity, config.backbone.mass_per_length
+    ds = np.diff(states[0].s)
+    masses = rho_a * (np.concatenate([[0.0], ds]) + np.concatenate([ds, [0.0]])) / 2
+    masses += rod._node_mass
+    masses[-1] += rod._tip_spacer
+    velocity = np.zeros_like(states[0].positions)
+    acceleration = np.zeros_like(velocity)
+    worst_force = worst_moment = inertia = 0.0
+    for before, now, force in zip(states[:-1], states[1:], forces[1:]):
+        new_velocity = 2 * (now.positions - before.positions) / dt - velocity
+        acceleration = 2 * (new_velocity - velocity) / dt - acceleration
+        velocity = new_velocity
+        dalembert = masses[:, None] * (g - acceleration)
+        inertia = max(inertia, float(np.abs(masses @ acceleration).max()))
+        worst_force = max(worst_force, float(np.abs(dalembert.sum(axis=0) + force - now.base_force).max()))
+        arm = now.positions - config.base_position
+        moments = np.cross(arm, dalembert).sum(axis=0) + np.cross(arm[-1], force)
+        worst_moment = max(worst_moment, float(np.abs(moments - now.base_moment).max()))
+    assert max(np.linalg.norm(f) for f in forces) > 0.5 * inertia    # the impact is no small correction
+    assert worst_force < 1e-3 * inertia and worst_moment < 1e-3 * inertia * config.length, \
+        (worst_force, worst_moment, inertia)
