@@ -1,7 +1,10 @@
 """Speed of the dynamic rod (contarm_sim.dynamics) beside the quasi-static solver, one core.
 
-- roboarm.yaml with its dynamics block (5 ms steps, alpha -0.2, its damping): time per step while
-  the arm follows the identification excitation, and the real-time factor (simulated / wall);
+- roboarm.yaml with its dynamics block (5 ms steps, alpha -0.2, its damping), the rod's default
+  spatial step (30 mm): time per step while the arm follows the identification excitation, the
+  real-time factor (simulated time over the whole run's wall time, every step counted), and the
+  tip's largest difference from the same run at 7.5 mm steps (what the default step costs);
+- the same at 15 mm steps;
 - the quasi-static warm solve of the same samples, in the same run;
 - a released straight cantilever (roboarm_1section's rod, no spacers, no gravity, no damping,
   alpha -0.5, 1 ms): its first frequency against Euler-Bernoulli's, and wall time per simulated second;
@@ -15,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
-import statistics
 import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -24,7 +26,7 @@ import numpy as np  # noqa: E402
 from contarm_common.arm import load_config  # noqa: E402
 from contarm_sim.actuation import Excitation  # noqa: E402
 from contarm_sim.datagen import excitation_tensions  # noqa: E402
-from contarm_sim.dynamics import DynamicRod, DynamicsSettings  # noqa: E402
+from contarm_sim.dynamics import DEFAULT_STEP, DynamicRod, DynamicsSettings  # noqa: E402
 from contarm_sim.solver import Loads, StaticSolver  # noqa: E402
 from sim_speed import _stats_ms  # noqa: E402 (bench/ is on the path under bench/run.py)
 
@@ -88,40 +90,33 @@ def run() -> dict:
     substeps = round(SAMPLE / settings.time_step)
     samples = 100
     commands = excitation_tensions(config, np.arange(samples) * SAMPLE, seed=1, excitation=Excitation())
-    rod = DynamicRod(config, settings, step=0.015)
-    rod.rest(Loads(commands[0]))
-    rod.step(Loads(commands[0]))                      # compiled
-    calls = {"residual": 0}
-    residual = rod._residual
 
-    def counted(*args):
-        calls["residual"] += 1
-        return residual(*args)
+    def timed_run(step):
+        """Wall time of every step of the excitation's run at this spatial step, its tips and residual passes."""
+        rod = DynamicRod(config, settings, step=step)
+        rod.rest(Loads(commands[0]))
+        rod.step(Loads(commands[0]))                      # compiled
+        rod.rest(Loads(commands[0]))
+        start_integrations = rod.integrations
+        walls, tips = [], []
+        for tensions in commands:
+            for _ in range(substeps):
+                start = time.perf_counter()
+                rod.step(Loads(tensions))
+                walls.append(time.perf_counter() - start)
+            tips.append(rod.state.tip_position.copy())
+        passes = (rod.integrations - start_integrations) / rod.intervals / len(walls)
+        return rod, walls, np.array(tips), passes
 
-    rod._residual = counted
-    steps = []
-    for tensions in commands:
-        for _ in range(substeps):
-            start = time.perf_counter()
-            rod.step(Loads(tensions))
-            steps.append(time.perf_counter() - start)
-    passes_per_step = calls["residual"] / len(steps)
+    rod, steps, tips, passes_per_step = timed_run(DEFAULT_STEP)
     hist = rod._history()
     z = rod._unknowns[-1]
     start = time.perf_counter()
     for _ in range(200):
-        residual(z, Loads(commands[-1]), settings.coefficients[0], hist)
+        rod._residual(z, Loads(commands[-1]), settings.coefficients[0], hist)
     per_pass = (time.perf_counter() - start) / 200
-
-    # the same at the spacer spacing as the spatial step (21 nodes instead of 42)
-    coarse = DynamicRod(config, settings, step=0.03)
-    coarse.rest(Loads(commands[0]))
-    coarse_steps = []
-    for tensions in commands:
-        for _ in range(substeps):
-            start = time.perf_counter()
-            coarse.step(Loads(tensions))
-            coarse_steps.append(time.perf_counter() - start)
+    _, fine_steps, fine_tips, fine_passes = timed_run(0.015)
+    _, _, reference_tips, _ = timed_run(0.0075)
 
     static = StaticSolver(config, step=0.015)
     static.solve(Loads(commands[0]))
@@ -152,23 +147,33 @@ def run() -> dict:
         peer = {"error": repr(error)}
 
     step_stats = _stats_ms(steps)
+    simulated = len(steps) * settings.time_step
     return {
         "roboarm_dynamic_step": {**step_stats, "time_step_s": settings.time_step, "alpha": settings.alpha,
-                                 "intervals": rod.intervals, "nodes": rod._n_steps + 1,
-                                 "real_time_factor": round(settings.time_step / (step_stats["median_ms"] / 1e3), 2),
+                                 "spatial_step_m": DEFAULT_STEP, "intervals": rod.intervals,
+                                 "nodes": rod._n_steps + 1, "tolerance": rod.tolerance,
+                                 "jacobian_refresh_steps": rod.jacobian_refresh,
+                                 "real_time_factor": round(simulated / sum(steps), 2),
+                                 "real_time_factor_of_the_median_step": round(
+                                     settings.time_step / (step_stats["median_ms"] / 1e3), 2),
                                  "residual_passes_per_step": round(passes_per_step, 2),
                                  "ms_per_residual_pass": round(per_pass * 1e3, 4),
+                                 "tip_max_difference_to_7p5mm_steps_mm": round(
+                                     float(np.abs(tips - reference_tips).max()) * 1e3, 4),
                                  "goal": "median <= 2 ms, real time x5 (x20 aimed)"},
-        "roboarm_dynamic_step_30mm": {**_stats_ms(coarse_steps),
-                                      "real_time_factor": round(settings.time_step / statistics.median(coarse_steps),
-                                                                2)},
+        "roboarm_dynamic_step_15mm": {**_stats_ms(fine_steps),
+                                      "real_time_factor": round(simulated / sum(fine_steps), 2),
+                                      "residual_passes_per_step": round(fine_passes, 2),
+                                      "tip_max_difference_to_7p5mm_steps_mm": round(
+                                          float(np.abs(fine_tips - reference_tips).max()) * 1e3, 4)},
         "roboarm_static_warm_solve": _stats_ms(warm),
         "released_cantilever": {"closed_form_f1_hz": round(f1, 4), "measured_f1_hz": round(measured_f1, 4),
                                 "relative_error": round(measured_f1 / f1 - 1, 5),
                                 "time_step_s": dt, "nodes": 41,
                                 "wall_s_per_simulated_s": round(wall / (600 * dt), 3)},
         "pyelastica_released_cantilever": {**peer, "closed_form_f1_hz": round(f1, 4)},
-        "dominates": "Newton on the multiple-shooting unknowns: each step needs about "
-                     f"{passes_per_step:.0f} residual passes (Broyden steps converge linearly), each one "
-                     "RK4 pass over the rod with a tendon strain solve at every evaluation",
+        "dominates": "the compiled residual passes: each step needs about "
+                     f"{passes_per_step:.1f} (Broyden from a Jacobian estimated afresh every "
+                     f"{rod.jacobian_refresh} steps, that estimate included), each one RK4 pass over the rod "
+                     "with a tendon strain solve at every evaluation point",
     }

@@ -270,7 +270,7 @@ def test_dynamics_in_lockstep_answers_each_command_with_the_dynamic_rods_next_sa
         commands.publish(msg)
         probe.spin_until(lambda: len(ee) == k + 1, 20, f"the answer to command {k}")
     got = np.array([xyz(m) for m in ee])
-    rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=0.005), step=0.015)
+    rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=0.005))   # the node's default step
     rod.rest(Loads(np.full(3, config.actuation.pretension)))
     expected = []
     for _ in range(samples):

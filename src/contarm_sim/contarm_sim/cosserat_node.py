@@ -56,8 +56,10 @@ from sensor_msgs.msg import Image, JointState
 from contarm_interfaces.msg import ArmEvent, TendonCommand
 from contarm_sim.actuation import ActuatorLag, ServoActuator
 from contarm_sim.contact import SphereObstacle, StickingContact
-from contarm_sim.dynamics import DynamicRod, DynamicsSettings
+from contarm_sim.dynamics import DEFAULT_STEP, DynamicRod, DynamicsSettings
 from contarm_sim.solver import ConvergenceError, Loads, StaticSolver, quaternion_from_matrix
+
+STATIC_STEP = 0.015   # [m] the quasi-static rod's step by default (its tip within 5e-9 m of 3.75 mm steps)
 
 
 def command_tensions(msg: TendonCommand, names: list[str], config, servo: ServoModel) -> np.ndarray:
@@ -99,7 +101,9 @@ class CosseratNode(Node):
                           DYNAMIC),
             "gravity": (True, "apply the config's gravity", None),
             "time_constant": (-1.0, "actuator lag [s]; -1 = the config's, 0 = none", (-1.0, 100.0)),
-            "integration_step": (0.015, "largest integration step of the rod solver [m]", (1e-4, 0.1)),
+            "integration_step": (-1.0, "largest integration step of the rod solver [m]; -1 = the solver's "
+                                 "default (0.015 quasi-static, 0.03 dynamic: contarm_sim.dynamics.DEFAULT_STEP)",
+                                 (-1.0, 0.1)),
             "seed": (0, "seed of the output noise", (0, 2 ** 31 - 1)),
             "cameras": ("none", "publish camera/left|right/image_raw of the tip LED: 'none', 'default' the "
                         "simulated rig of contarm_vision, or a stereo calibration YAML (vision in the loop)",
@@ -128,7 +132,11 @@ class CosseratNode(Node):
             raise ParameterError(f"parameter 'config': {error}") from None
         self.names = self.config.tendon_names
         self.servo = ServoModel(self.config)
-        self.solver = StaticSolver(self.config, step=p["integration_step"])
+        if -1.0 < p["integration_step"] < 1e-4:
+            raise ParameterError(f"parameter 'integration_step': {p['integration_step']} m; it must be -1 (the "
+                                 "solver's default) or within [1e-4, 0.1] m")
+        static_step = STATIC_STEP if p["integration_step"] < 0 else p["integration_step"]
+        self.solver = StaticSolver(self.config, step=static_step)
         tc = self.config.actuation.time_constant if p["time_constant"] < 0 else p["time_constant"]
         pre = self.config.actuation.pretension
         # the actuation box in time: the arm file's servo dynamics if it has them, else the first-order lag
@@ -150,7 +158,7 @@ class CosseratNode(Node):
             substeps = max(1, math.ceil(self.dt / self.config.dynamics.time_step - 1e-9))
             self.substeps = substeps
             self.rod = DynamicRod(self.config, DynamicsSettings.from_config(self.config, time_step=self.dt / substeps),
-                                  step=p["integration_step"])
+                                  step=DEFAULT_STEP if p["integration_step"] < 0 else p["integration_step"])
             self.solution = self.rod.rest(self._loads(self.lag.state))
             self.rod.obstacle = self._sphere(p["obstacle"])
         else:

@@ -105,7 +105,7 @@ def generate_dynamic(config: ArmConfig, applied: np.ndarray, dt: float, gravity:
     from contarm_sim.dynamics import DynamicRod, DynamicsSettings
 
     substeps = max(1, math.ceil(dt / config.dynamics.time_step - 1e-9))
-    rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=dt / substeps), step=0.015)
+    rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=dt / substeps))
     rod.rest(Loads(applied[0], tip_mass=tip_mass, gravity=gravity))
     tips, backbones = np.empty((len(applied), 3)), []
     for k, tau in enumerate(applied):

@@ -25,11 +25,11 @@ inner junctions' states, Broyden updates of the inverse of a finite-difference J
 from step to step, warm from the last step; the converged pass is the step's record). A step
 converges or raises ConvergenceError; the state is then left at the last converged step.
 
-Spatial convergence (measured, roboarm, 1.2 s of the identification excitation, tip against a
-3.75 mm step): 0.36 / 1.2 / 2.6 mm at 7.5 / 15 / 30 mm without friction, about first order,
-where the statics agree to 1e-5 mm at 15 mm. A likely cause: RK4's midpoint stage states are
-only second-order approximations of the rod there, while their time histories are interpolated
-from the nodes, and the implicit inertia (c0^2 ~ 1e5 s^-2) weighs the mismatch. Not resolved.
+Spatial convergence: the time histories live on the nodes; RK4's midpoint stages interpolate
+them (cubic) within the stretch of rod between tendon ends, and where tendons end (the strains
+jump) the node is kept twice, its values from each side (`_midpoint_stencils`). Measured on
+roboarm.yaml, a section-1 tendon's step, tip against 3.75 mm steps: 0.039 / 0.0066 / 0.0011 mm at
+30 / 15 / 7.5 mm (an interpolation across the tendon end made it 2.5 / 1.2 / 0.36 mm: first order).
 
 With c0 = 0 and no history the same equations are the statics: `DynamicRod.rest` starts from
 that equilibrium (p_t = 0 everywhere).
@@ -47,6 +47,10 @@ smoothed as tanh(v / v_s) with v the rate its path shortens at, from the last st
 between tendon and spacer is internal to the combined body, so only the tendon tension in the
 constitutive balance changes. A sticking tendon (|v| << v_s) sees no friction at all, so the
 stick phase's tension is not held between the capstan bounds: hysteresis comes from the sliding.
+Near a reversal (|v| ~ v_s = 1e-4 m/s) the friction's sign hangs on the path length's rate, which
+the spatial step changes by that much: over 3 s of the identification excitation (roboarm.yaml,
+mu 0.1) the tip differs from 3.75 mm steps by 0.34 / 0.25 / 0.15 mm at 30 / 15 / 7.5 mm (without
+friction 0.05 / 0.009 / 0.002 mm; with v_s = 1e-3 m/s 0.22 / 0.08 / 0.02 mm).
 """
 from __future__ import annotations
 
@@ -59,9 +63,10 @@ from numba import njit
 
 from contarm_sim import rod
 from contarm_sim.contact import SphereObstacle
-from contarm_sim.solver import ConvergenceError, Loads, StaticSolver, _quat_to_matrices, quaternion_from_matrix
+from contarm_sim.solver import ConvergenceError, Loads, StaticSolver, quaternion_from_matrix
 
 NY = 16          # p(3), q(4), N(3), M(3), w(3)
+DEFAULT_STEP = 0.03   # [m] the largest spatial step by default (DynamicRod)
 NREC = 27        # per evaluation point: p, p_t, p_tt, u, u_t, v, v_t, w, w_t
 
 
@@ -205,6 +210,19 @@ def integrate_range(y, k_start, k_end, step_seg, step_h, step_first, seg_mass, s
         for i in range(ny):
             if not np.isfinite(y[i]):
                 return k + 1
+        if record and k + 1 < step_seg.shape[0]:
+            # where tendons end at the next node the strains jump there: the node's left-hand values
+            # (this step's tendons) go into the slot of this step's last stage, which keeps nothing
+            # else, for the history's one-sided interpolation (DynamicRod._history)
+            following = step_seg[k + 1]
+            ends_here = False
+            for i in range(nt):
+                if seg_active[following, i] != active[i]:
+                    ends_here = True
+            if ends_here:
+                _rhs(y, k4, slot + 3, c0, hist, g_vec, rho_a, rho_j, drag, rs, taus, active, kbt_eff, kse_eff, bbt,
+                     bse, inextensible, x, J, gg, alen, R, P, A, mb, nb, record, out, nf, sigma, seg_mu[seg],
+                     tau_local)
     if record and k_end == step_seg.shape[0]:
         nodes[k_end, :] = y
         dummy = np.zeros(ny)
@@ -260,6 +278,95 @@ def residuals(z, bounds, p0, q0, step_seg, step_h, step_first, seg_mass, seg_act
                 if pinned:
                     out_r[ny * j + 6 + i] = (y[i] - pin[i]) * y_scale[i]
     return 0
+
+
+@njit(cache=True)
+def broyden_iterations(z, r, out, nodes, H, tolerance, iterations, bounds, p0, q0, step_seg, step_h, step_first,
+                       seg_mass, seg_active, c0, hist, g_vec, rho_a, rho_j, drag, rs, taus, kbt_eff, kse_eff, bbt,
+                       bse, inextensible, xs, y_scale, tip_scale, tip_force, tip_moment, tip_mass, nf, sigma, seg_mu,
+                       pinned, pin):
+    """Up to `iterations` quasi-Newton steps on the residual from z (its residual r and records out,
+    nodes given), in place on z, r, out, nodes and the inverse Jacobian H (DynamicRod._solve):
+    delta = -H r, halved up to 5 times until the residual's norm falls, then Broyden's update of
+    the inverse (Sherman-Morrison). Returns (status, steps accepted, passes): status 0 converged
+    (|r| < tolerance), 1 no step reduced the residual (H is stale), 2 the update was singular (H
+    must be estimated afresh; the step was taken), 3 out of iterations."""
+    size = z.shape[0]
+    trial = np.empty(size)
+    r_trial = np.empty(size)
+    out_trial = np.empty_like(out)
+    nodes_trial = np.empty_like(nodes)
+    passes = 0
+    for it in range(iterations):
+        norm = math.sqrt(r @ r)
+        if norm < tolerance:
+            return 0, it, passes
+        delta = -(H @ r)
+        accepted = False
+        lam = 1.0
+        for _ in range(6):
+            for i in range(size):
+                trial[i] = z[i] + lam * delta[i]
+            status = residuals(trial, bounds, p0, q0, step_seg, step_h, step_first, seg_mass, seg_active, c0, hist,
+                               g_vec, rho_a, rho_j, drag, rs, taus, kbt_eff, kse_eff, bbt, bse, inextensible, xs,
+                               y_scale, tip_scale, tip_force, tip_moment, tip_mass, r_trial, nf, sigma, seg_mu,
+                               out_trial, nodes_trial, pinned, pin)
+            passes += 1
+            if status == 0 and math.sqrt(r_trial @ r_trial) < norm:
+                accepted = True
+                break
+            lam *= 0.5
+        if not accepted:
+            return 1, it, passes
+        step = lam * delta
+        h_change = H @ (r_trial - r)
+        denominator = step @ h_change
+        z[:] = trial
+        r[:] = r_trial
+        out[:, :] = out_trial
+        nodes[:, :] = nodes_trial
+        if abs(denominator) <= 1e-14 * math.sqrt(step @ step) * math.sqrt(h_change @ h_change):
+            return 2, it + 1, passes
+        H += np.outer((step - h_change) / denominator, step @ H)
+    return (0 if math.sqrt(r @ r) < tolerance else 3), iterations, passes
+
+
+@njit(cache=True)
+def rotation_matrices(quaternions):
+    """(n, 3, 3) rotation matrices of (n, 4) quaternions (w, x, y, z), normalised."""
+    out = np.empty((quaternions.shape[0], 3, 3))
+    for k in range(quaternions.shape[0]):
+        rod.quat_to_matrix(quaternions[k], out[k])
+    return out
+
+
+@njit(cache=True)
+def history_table(now, before, slots, c1, c2, d1, index, weight, ending, hist):
+    """DynamicRod._history's arithmetic into hist (slots, 15): at each node-table row (the records
+    at `slots` of this step, `now`, and the last, `before`) the known part c1 y(i-1) + c2 y(i-2) +
+    d1 y_t(i-1) of p, p_t, u, v, w; then per step its node's, two interpolated midpoints' and its
+    end's (`ending`: the near side's row where tendons end)."""
+    rows = slots.shape[0]
+    table = np.empty((rows, 15))
+    for r in range(rows):
+        a, b = slots[r], slots[r]
+        for k in range(5):
+            value = (0, 3, 9, 15, 21)[k]
+            rate = (3, 6, 12, 18, 24)[k]
+            for i in range(3):
+                table[r, 3 * k + i] = c1 * now[a, value + i] + c2 * before[b, value + i] + d1 * now[a, rate + i]
+    n = index.shape[0]
+    for k in range(n):
+        for c in range(15):
+            middle = 0.0
+            for i in range(4):
+                middle += weight[k, i] * table[index[k, i], c]
+            hist[4 * k, c] = table[k, c]
+            hist[4 * k + 1, c] = middle
+            hist[4 * k + 2, c] = middle
+            hist[4 * k + 3, c] = table[ending[k], c]
+    for c in range(15):
+        hist[4 * n, c] = table[n, c]
 
 
 def _norm(v: np.ndarray) -> float:
@@ -347,13 +454,21 @@ class DynamicRod:
     settings : DynamicsSettings
         Time step, alpha, damping, drag.
     step : float
-        Largest spatial RK4 step [m].
+        Largest spatial RK4 step [m]. The default, DEFAULT_STEP (30 mm, about the spacer spacing):
+        on roboarm.yaml a tendon step's tip stays within 0.04 mm of the solution at 3.75 mm (7 um at
+        15 mm; the solution converges at about third order in the step).
     inextensible : bool
         v = e3 (no shear, no extension).
     tolerance : float
         On the scaled residual (tip: |dN| L^2/EI, |dM| L/EI; junctions: |dp|/L, |dq|, and the same).
-        The default, 1e-6, is the statics' (|dM| below 1e-6 EI/L): on RoboArm 3e-8 N at the tip and
-        0.6 um at a junction; 1e-8 moves the tip by under 1e-7 m and costs 1.2 more passes a step.
+        The default, 1e-5, moves RoboArm's tip by under 0.4 um against 1e-6 (the statics'), far
+        below the spatial error at the default step, and saves about one pass a step.
+    jacobian_refresh : int
+        Steps after which the Jacobian is estimated afresh (finite differences, about 18 passes on
+        RoboArm), 0: only when Broyden's updates stop finding a step down. Broyden's rank-one
+        updates keep the inverse Jacobian right along the steps taken, and it drifts in the other
+        directions as the rod moves; a fresh one every 20 steps (0.1 s at 5 ms) saves more passes
+        than it costs (bench/dynamics_speed.py).
     intervals : int, optional
         Shooting pieces; default from kappa L / 4.
 
@@ -363,11 +478,15 @@ class DynamicRod:
         From `rest` or `step` when Newton does not converge (the state stays at the last step).
     """
 
-    def __init__(self, config: ArmConfig, settings: DynamicsSettings = DynamicsSettings(), step: float = 0.01,
-                 inextensible: bool = False, tolerance: float = 1e-6, max_iterations: int = 40,
-                 intervals: int | None = None) -> None:
+    def __init__(self, config: ArmConfig, settings: DynamicsSettings = DynamicsSettings(), step: float = DEFAULT_STEP,
+                 inextensible: bool = False, tolerance: float = 1e-5, max_iterations: int = 40,
+                 intervals: int | None = None, jacobian_refresh: int = 20) -> None:
         self.config, self.settings = config, settings
         self.inextensible, self.tolerance, self.max_iterations = bool(inextensible), tolerance, max_iterations
+        if not (isinstance(jacobian_refresh, int) and jacobian_refresh >= 0):
+            raise ValueError(f"jacobian_refresh must be a whole number of steps >= 0, got {jacobian_refresh}")
+        self.jacobian_refresh = jacobian_refresh
+        self._steps_since_estimate = 0
         layout = StaticSolver(config, step=step, inextensible=inextensible)   # segments and spacers: the statics'
         self._static = layout
         seg_s, seg_steps = layout._seg_s, layout._seg_steps
@@ -419,6 +538,7 @@ class DynamicRod:
         self._tip_scale = np.concatenate([np.full(3, L * L / EI), np.full(3, L / EI)])
         self._x = np.tile(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0]), (self.intervals, 1))
         self._inverse_jacobian: np.ndarray | None = None   # of the residual in z, kept between steps
+        self._pass_key = None     # (loads, c0, pin, hist, the arguments of a pass they make): _pass_arguments
         self.obstacle: SphereObstacle | None = None   # a rigid sphere the tip sticks to (see `step`)
         self._pin: np.ndarray | None = None           # where the obstacle holds the tip [m], or None
         self.contact_tolerance = 1e-6                 # [m] a released tip deeper than this re-enters
@@ -466,21 +586,33 @@ class DynamicRod:
             return r * self._tip_scale
         return np.concatenate([r * self._tip_scale, (y_end[0:3] - self._pin) * self._y_scale[0:3]])
 
+    def _pass_arguments(self, loads, c0, hist) -> tuple:
+        """What a pass needs besides z and its outputs, in `residuals`' order, split where the
+        residual goes (before, between, after); kept while the loads, c0 and the pin are the same
+        (every pass of a step: the key holds the loads, so their identity cannot be reused)."""
+        key = self._pass_key
+        if key is None or key[0] is not loads or key[1] != c0 or key[2] is not self._pin or key[3] is not hist:
+            g = self.config.gravity if loads.gravity else np.zeros(3)
+            pinned = self._pin is not None
+            before = (self._bounds, self._p0, self._q0, self._step_seg, self._step_h, self._step_first, self._seg_mass,
+                      self._seg_active, float(c0), hist, np.asarray(g, float), self._rho_a, self._rho_j,
+                      self.settings.drag if c0 > 0 else 0.0, self._rs, np.ascontiguousarray(loads.tensions, dtype=float),
+                      self._kbt + c0 * self._bbt, self._kse + c0 * self._bse, self._bbt, self._bse, self.inextensible,
+                      self._x, self._y_scale, self._tip_scale, np.asarray(loads.tip_force, float),
+                      np.asarray(loads.tip_moment, float), float(loads.tip_mass) + self._tip_spacer)
+            between = (self._nf, self._sigma, self._seg_mu)
+            after = (pinned, self._pin if pinned else np.zeros(3))
+            self._pass_key = key = (loads, c0, self._pin, hist, before, between, after)
+        return key[4], key[5], key[6]
+
     def _residual(self, z, loads, c0, hist):
         """The scaled residual of z (one compiled pass over every piece) and the pass's record
         (out, nodes: what `_state` and the next step's history read), or None."""
-        g = self.config.gravity if loads.gravity else np.zeros(3)
+        before, between, after = self._pass_arguments(loads, c0, hist)
         r = np.empty(len(z))
         out, nodes = np.empty((self._n_slots, NREC)), np.empty((self._n_steps + 1, self._ny))
         self.integrations += self.intervals
-        status = residuals(
-            np.asarray(z, float), self._bounds, self._p0, self._q0, self._step_seg, self._step_h, self._step_first,
-            self._seg_mass, self._seg_active, c0, hist, np.asarray(g, float), self._rho_a, self._rho_j,
-            self.settings.drag if c0 > 0 else 0.0, self._rs, np.ascontiguousarray(loads.tensions, dtype=float),
-            self._kbt + c0 * self._bbt, self._kse + c0 * self._bse, self._bbt, self._bse, self.inextensible,
-            self._x, self._y_scale, self._tip_scale, np.asarray(loads.tip_force, float),
-            np.asarray(loads.tip_moment, float), float(loads.tip_mass) + self._tip_spacer, r, self._nf, self._sigma,
-            self._seg_mu, out, nodes, self._pin is not None, self._pin if self._pin is not None else np.zeros(3))
+        status = residuals(np.ascontiguousarray(z, dtype=float), *before, r, *between, out, nodes, *after)
         return None if status else (r, out, nodes)
 
     def _unknown_scale(self) -> np.ndarray:
@@ -520,17 +652,17 @@ class DynamicRod:
 
         Broyden's update is applied to the inverse Jacobian H (Sherman-Morrison: H += (s - H y)
         s^T H / (s^T H y), s the step, y the residual's change; the same iterates as updating J),
-        so that an iteration costs one residual pass and a matrix-vector product, not a solve."""
+        so that an iteration costs one residual pass and a matrix-vector product, not a solve. The
+        iterations run compiled (`broyden_iterations`); a stale or singular H is estimated afresh
+        here by finite differences."""
         z = np.array(guess, float)
         evaluated = self._residual(z, loads, c0, hist) if evaluated is None else evaluated
         if evaluated is None:
             raise ConvergenceError(f"dynamic step at t = {self.t:.4f} s: the integration failed at the guess")
-        r = evaluated[0]
-        H, fresh = self._inverse_jacobian, False
-        for _ in range(self.max_iterations):
-            norm = _norm(r)
-            if norm < self.tolerance:
-                break
+        r, out, nodes = (np.array(a) for a in evaluated)
+        H, fresh, left = self._inverse_jacobian, False, self.max_iterations
+        before, between, after = self._pass_arguments(loads, c0, hist)
+        while left > 0 and _norm(r) >= self.tolerance:
             if H is None:
                 J = self._fd_jacobian(z, r, loads, c0, hist)
                 if J is None:
@@ -539,33 +671,21 @@ class DynamicRod:
                     H, fresh = np.linalg.inv(J), True
                 except np.linalg.LinAlgError:
                     break
-            delta = -(H @ r)
-            accepted, lam = False, 1.0
-            for _ in range(6):          # backtracking: the first step that reduces the residual
-                trial = z + lam * delta
-                result = self._residual(trial, loads, c0, hist)
-                if result is not None and _norm(result[0]) < norm:
-                    accepted = True
-                    break
-                lam *= 0.5
-            if not accepted:
-                if fresh:
-                    break
-                H = None                # a stale Jacobian: estimate it afresh
-                continue
-            step, change = lam * delta, result[0] - r
-            h_change = H @ change
-            denominator = float(step @ h_change)
-            if abs(denominator) > 1e-14 * _norm(step) * _norm(h_change):
-                H += np.outer((step - h_change) / denominator, step @ H)   # Broyden, on the inverse
-            else:
-                H = None                # the update is singular: estimate afresh at the next iteration
-            z, r, evaluated, fresh = trial, result[0], result, False
+                self._steps_since_estimate = 0
+            status, accepted, passes = broyden_iterations(z, r, out, nodes, H, self.tolerance, left, *before,
+                                                          *between, *after)
+            self.integrations += passes * self.intervals
+            left -= max(accepted, 1)
+            if status == 1 and fresh and accepted == 0:
+                break                   # not even a fresh Jacobian finds a step down
+            if status in (1, 2):
+                H = None                # stale or singular: estimate afresh
+            fresh = fresh and accepted == 0
         if _norm(r) >= self.tolerance:
             raise ConvergenceError(f"dynamic step at t = {self.t:.4f} s did not converge "
                                    f"(scaled residual {_norm(r):.2e})")
         self._inverse_jacobian = H
-        return z, evaluated[1], evaluated[2]
+        return z, out, nodes
 
     # -- public -------------------------------------------------------------------------
     def rest(self, loads: Loads) -> DynamicState:
@@ -577,7 +697,8 @@ class DynamicRod:
             z.append(np.concatenate([static.positions[k], quaternion_from_matrix(static.rotations[k]),
                                      static.combined_force[k], static.combined_moment[k], np.zeros(3),
                                      np.zeros(self._nf)]))
-        self._inverse_jacobian, self._pin = None, None
+        self._inverse_jacobian, self._pin, self._steps_since_estimate = None, None, 0
+        self._sigma = np.zeros(len(self._rs))   # at rest nothing slides (a second rest must not see the last run's)
         z, out, nodes = self._solve(np.concatenate(z), loads, 0.0, np.zeros((self._n_slots, 15)))
         self._inverse_jacobian = None   # the static Jacobian says nothing about a dynamic step
         self.t = 0.0
@@ -587,59 +708,64 @@ class DynamicRod:
             rec[:, 18:27] = 0.0
         self._current, self._previous = out, out.copy()
         self._unknowns = [z, z, z]
-        self._sigma = np.zeros(len(self._rs))
         self.state = self._state(out, nodes, z, loads)
         self._lengths = self.tendon_lengths()
         return self.state
 
-    def _midpoint_stencils(self) -> tuple[np.ndarray, np.ndarray]:
-        """For each step's midpoint: the 4 nearest nodes and their cubic Lagrange weights."""
+    def _midpoint_stencils(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For each step's midpoint: 4 rows of the history's node table and their Lagrange weights
+        (cubic), the nodes taken from the step's own stretch of rod between tendon ends, and the rows
+        of the steps whose end node is such an end.
+
+        Where tendons end the strains jump (their moment stops), so a field interpolated across the
+        end, or a step's last stage given the far side's value, carries an O(1) error into the
+        evaluation points beside it and makes the whole solution first order in the step. The node
+        table therefore has each end node twice: rows 0..n the values from the node onward (the
+        record of the step that starts there), rows n + 1 + j the values up to end node j (the
+        record left by the step that ends there). Within a stretch the fields are smooth and the
+        interpolation fourth order; a stretch of fewer than 4 nodes takes all it has."""
         n, s = self._n_steps, self.s
+        ends = sorted({int(np.argmin(np.abs(s - e))) for e in self._ends} - {0, n})
+        breaks = [0, *ends, n]
+        left_row = {node: n + 1 + j for j, node in enumerate(ends)}
         index = np.empty((n, 4), dtype=int)
-        weight = np.empty((n, 4))
+        weight = np.zeros((n, 4))
         for k in range(n):
-            first = int(np.clip(k - 1, 0, max(0, n + 1 - 4)))
-            nodes = np.arange(first, min(first + 4, n + 1))
-            nodes = np.pad(nodes, (0, 4 - len(nodes)), mode="edge") if len(nodes) < 4 else nodes
+            low = max(b for b in breaks if b <= k)
+            high = min(b for b in breaks if b >= k + 1)
+            count = min(4, high - low + 1)
+            first = int(np.clip(k - (count - 2) // 2 if count > 2 else k, low, high - count + 1))
+            nodes = np.arange(first, first + count)
             x, xm = s[nodes], 0.5 * (s[k] + s[k + 1])
-            unique = len(set(nodes.tolist())) == 4
-            for i in range(4):
-                if unique:
-                    others = [j for j in range(4) if j != i]
-                    weight[k, i] = np.prod([(xm - x[j]) / (x[i] - x[j]) for j in others])
-                else:   # a rod of fewer than 3 steps: linear between the step's two nodes
-                    weight[k, i] = 0.0
-            if not unique:
-                nodes = np.array([k, k + 1, k, k + 1])
-                weight[k] = [0.5, 0.5, 0.0, 0.0]
-            index[k] = nodes
-        return index, weight
+            for i in range(count):
+                others = [j for j in range(count) if j != i]
+                weight[k, i] = np.prod([(xm - x[j]) / (x[i] - x[j]) for j in others])
+            rows = [left_row.get(int(node), int(node)) if node == high else int(node) for node in nodes]
+            index[k] = np.pad(rows, (0, 4 - count), mode="edge")
+        ending = np.array([left_row.get(k + 1, k + 1) for k in range(n)])
+        return index, weight, ending
 
     def _history(self) -> np.ndarray:
         """(slots, 15): p_h, pt_h, u_h, v_h, w_h from the last two steps.
 
         The time-discrete fields live on the nodes (step boundaries): RK4's midpoint stages take
-        theirs by cubic interpolation, its last stage the next node's. (A history of each stage's
-        own intermediate state would give every slot a field of its own, and the differences
-        between them an undamped spurious mode.)"""
-        _, c1, c2, d1 = self.settings.coefficients
-        nodes = 4 * np.arange(self._n_steps + 1)
-        now, before = self._current[nodes], self._previous[nodes]
-        at_nodes = np.empty((len(nodes), 15))
-        # (value column, its rate column) for p, p_t, u, v, w
-        for k, (value, rate) in enumerate(((0, 3), (3, 6), (9, 12), (15, 18), (21, 24))):
-            at_nodes[:, 3 * k:3 * k + 3] = (c1 * now[:, value:value + 3] + c2 * before[:, value:value + 3]
-                                            + d1 * now[:, rate:rate + 3])
+        theirs by cubic interpolation, its last stage the next node's (from the near side where
+        tendons end there: `_midpoint_stencils`). (A history of each stage's own intermediate state
+        would give every slot a field of its own, and the differences between them an undamped
+        spurious mode.)"""
         if not hasattr(self, "_stencils"):
-            self._stencils = self._midpoint_stencils()
-        index, weight = self._stencils
-        middle = np.einsum("ki,kic->kc", weight, at_nodes[index])
+            index, weight, ending = self._midpoint_stencils()
+            n = self._n_steps
+            # the node table's slots: each node's own record, then the end nodes' left-hand records
+            # (the slot of the last stage of the step that ends there), in the order of their rows
+            steps_ending = np.flatnonzero(ending > n)
+            order = np.argsort(ending[steps_ending])
+            slots = np.concatenate([4 * np.arange(n + 1), 4 * steps_ending[order] + 3]).astype(np.int64)
+            self._stencils = (index.astype(np.int64), weight, ending.astype(np.int64), slots)
+        index, weight, ending, slots = self._stencils
+        _, c1, c2, d1 = self.settings.coefficients
         hist = np.empty((self._n_slots, 15))
-        hist[0:-1:4] = at_nodes[:-1]
-        hist[1::4] = middle
-        hist[2::4] = middle
-        hist[3::4] = at_nodes[1:]
-        hist[-1] = at_nodes[-1]
+        history_table(self._current, self._previous, slots, c1, c2, d1, index, weight, ending, hist)
         return hist
 
     def step(self, loads: Loads) -> DynamicState:
@@ -658,6 +784,9 @@ class DynamicRod:
         self.t += self.settings.time_step
         hist = self._history()
         saved = (self._pin, self._unknowns, self._inverse_jacobian)
+        self._steps_since_estimate += 1
+        if self.jacobian_refresh and self._steps_since_estimate >= self.jacobian_refresh:
+            self._inverse_jacobian = None       # estimated afresh at this step's guess
         try:
             z, out, nodes = self._advance(loads, c0, hist)
             if self.obstacle is not None and self._pin is None and self.obstacle.inside(nodes[-1, 0:3]):
@@ -767,7 +896,7 @@ class DynamicRod:
         self._sigma_used = self._sigma.copy()
         slots = 4 * np.arange(self._n_steps + 1)
         return DynamicState(
-            t=self.t, s=self.s.copy(), positions=nodes[:, 0:3].copy(), rotations=_quat_to_matrices(nodes[:, 3:7]),
+            t=self.t, s=self.s.copy(), positions=nodes[:, 0:3].copy(), rotations=rotation_matrices(np.ascontiguousarray(nodes[:, 3:7])),
             velocities=out[slots, 3:6].copy(), angular_velocities=out[slots, 21:24].copy(),
             curvature=out[slots, 9:12].copy(), strain=out[slots, 15:18].copy(),
             base_force=z[0:3].copy(), base_moment=z[3:6].copy(), iterations=self.integrations, loads=loads,

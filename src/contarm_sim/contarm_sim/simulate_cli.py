@@ -29,7 +29,7 @@ from contarm_common.arm import ConfigError, load_config
 from contarm_common.cli import OneLineParser
 
 from contarm_sim.actuation import ServoActuator
-from contarm_sim.dynamics import DynamicRod, DynamicsSettings
+from contarm_sim.dynamics import DEFAULT_STEP, DynamicRod, DynamicsSettings
 from contarm_sim.solve_cli import _finite_float as _finite
 from contarm_sim.solver import ConvergenceError, Loads, StaticSolver
 
@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-gravity", action="store_true", help="switch gravity off")
     p.add_argument("--time-step", type=_finite, help="sub-step of the rod [s] (default: the arm file's)")
     p.add_argument("--alpha", type=_finite, help="BDF-alpha in [-0.5, 0] (default: the arm file's)")
-    p.add_argument("--step", type=_finite, default=0.015, help="largest spatial step [m]")
+    p.add_argument("--step", type=_finite, default=DEFAULT_STEP, help=f"largest spatial step [m] (default {DEFAULT_STEP})")
     p.add_argument("--out", required=True, help="dataset file to write (.npz)")
     p.add_argument("--plot", metavar="FILE.png", help="tip position over time, per axis")
     p.add_argument("--quiet", action="store_true", help="no progress line")

@@ -359,3 +359,49 @@ def test_forces_and_moments_balance_with_inertia_and_the_obstacles_force_at_ever
     assert max(np.linalg.norm(f) for f in forces) > 0.5 * inertia    # the impact is no small correction
     assert worst_force < 1e-3 * inertia and worst_moment < 1e-3 * inertia * config.length, \
         (worst_force, worst_moment, inertia)
+
+
+def test_the_solution_converges_fast_in_the_spatial_step_where_tendons_end_mid_rod():
+    """roboarm (two sections, the first section's tendons end at 0.295 m, where the strains jump): a
+    section-1 tendon pulled over 0.1 s and held, 0.6 s at 5 ms steps, against the same at 3.75 mm
+    steps. The tip agrees within 0.1 mm at 30 mm steps and the error falls more than fourfold per
+    halving of the step (a history interpolated across the tendon end, or taken from its far side,
+    made it first order: 2.5 mm at 30 mm, 1.2 mm at 15 mm)."""
+    config = dataclasses.replace(load_config("roboarm"), section_friction=None)
+    settings = DynamicsSettings.from_config(config, time_step=0.005)
+    n = config.n_tendons
+
+    def tips(step):
+        rod = DynamicRod(config, settings, step=step, tolerance=1e-7)
+        rest = np.full(n, 0.05)
+        rod.rest(Loads(rest, gravity=False))
+        out = []
+        for k in range(120):
+            tensions = rest.copy()
+            tensions[0] += 0.6 * min(1.0, k / 20)
+            out.append(rod.step(Loads(tensions, gravity=False)).tip_position.copy())
+        return np.array(out)
+
+    reference = tips(0.00375)
+    coarse, finer = (np.abs(tips(step) - reference).max() for step in (0.03, 0.015))
+    assert np.abs(reference - reference[0]).max() > 0.05               # the tip swings by centimetres
+    assert coarse < 1e-4 and coarse > 4 * finer, (coarse, finer)
+
+
+def test_rest_starts_afresh_whatever_ran_before():
+    """roboarm (tendon friction on): a run, then rest() and the same run again, gives the same tips
+    (a second rest once solved its equilibrium with the last run's friction directions: 0.4 mm
+    apart here, 1.4 mm after 3 s of the identification excitation)."""
+    config = load_config("roboarm")
+    rod = DynamicRod(config, DynamicsSettings.from_config(config))
+    pre = config.actuation.pretension
+    pulls = [np.array([pre + 0.8 * np.sin(0.1 * k + 1) ** 2, pre, pre, pre, pre + 0.5 * np.sin(0.07 * k + 1) ** 2,
+                       pre]) for k in range(60)]       # from a bent rest: friction matters there
+
+    def run():
+        rod.rest(Loads(pulls[0]))
+        return np.array([rod.step(Loads(tensions)).tip_position.copy() for tensions in pulls])
+
+    first = run()
+    assert np.abs(rod._sigma).max() > 0.5              # the first run left its tendons sliding
+    np.testing.assert_allclose(run(), first, rtol=0, atol=1e-6)   # the solve tolerance: 0.05 um
