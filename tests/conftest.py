@@ -105,6 +105,20 @@ SMALL_ARM = "roboarm_1section"
 
 
 @pytest.fixture(scope="session")
+def small_dynamic_forward_model(tmp_path_factory):
+    """A small forward model with output feedback (na = nb = 2, contarm's default simulation-error
+    training) of the one-section arm's dynamic rod (datagen --dynamics), trained once per session:
+    its free run rings as the rod does. Returns the model directory."""
+    base = tmp_path_factory.mktemp("small_dynamic_models")
+    data = base / "data.npz"
+    run_tool("contarm_sim", "datagen", "--config", SMALL_ARM, "--dynamics", "--samples", 1500, "--seed", 4,
+             "--out", data, "--quiet")
+    run_tool("contarm_model", "train", "--data", data, "--direction", "forward", "--out", base / "forward",
+             "--na", 2, "--nb", 2, "--hidden", 8, "--quiet")
+    return base / "forward"
+
+
+@pytest.fixture(scope="session")
 def small_forward_model(tmp_path_factory):
     """A small forward model of the one-section arm, trained once per session:
     (model directory, its trained workspace points (N, 3) [m])."""

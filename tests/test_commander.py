@@ -18,7 +18,7 @@ ARM = "roboarm_1section"
 def commander(processes, rclpy_context, small_forward_model):
     forward, workspace = small_forward_model
     processes.start_node("contarm_sim", "cosserat_node", label="sim",
-                         params={"config": ARM, "lockstep": True}).wait_for_log("simulating")
+                         params={"config": ARM, "lockstep": True, "dynamics": False}).wait_for_log("simulating")
     processes.start_node("contarm_model", "narx_node", label="narx",
                          params={"forward_model": str(forward), "config": ARM}).wait_for_log("serving")
     processes.start_node("contarm_planner", "planner_node", label="planner",

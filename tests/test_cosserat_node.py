@@ -34,7 +34,7 @@ def xyz(msg: PointStamped) -> np.ndarray:
 @pytest.fixture
 def sim(processes, probe):
     node = processes.start_node("contarm_sim", "cosserat_node",
-                                params={"config": "roboarm", "rate": 50.0, "time_constant": 0.0},
+                                params={"config": "roboarm", "rate": 50.0, "time_constant": 0.0, "dynamics": False},
                                 label="cosserat")
     node.wait_for_log("simulating roboarm")
     topics = {
@@ -204,7 +204,7 @@ def test_a_rigid_obstacle_holds_the_tip_where_it_met_it(sim, probe):
 def test_measured_tensions_drive_the_rod(processes, probe):
     processes.start_node("contarm_sim", "cosserat_node", label="cosserat",
                          params={"config": "roboarm", "tension_source": "measured", "time_constant": 0.0,
-                                 "lockstep": True},
+                                 "lockstep": True, "dynamics": False},
                          remaps={"actuator_state": "sim/actuator_state"}).wait_for_log("simulating roboarm")
     ee = probe.collector(PointStamped, "ee_position", reliable(100))
     measured = probe.node.create_publisher(JointState, "measured_tensions", reliable(10))
@@ -286,7 +286,7 @@ def test_dynamics_in_lockstep_answers_each_command_with_the_dynamic_rods_next_sa
 
 
 def test_dynamics_with_an_obstacle_the_tip_stops_on_it_and_swings_on_once_it_is_removed(processes, probe):
-    """dynamics:=true with `obstacle` on the swing of a pulled tendon (lockstep): no answer shows the
+    """dynamics (the default) with `obstacle` on the swing of a pulled tendon (lockstep): no answer shows the
     tip inside the sphere, it comes to rest on its surface far from the free static shape, and with
     the obstacle removed (`ros2 param set`) the tip swings on toward that shape."""
     config = load_config("roboarm_1section")
@@ -295,9 +295,10 @@ def test_dynamics_with_an_obstacle_the_tip_stops_on_it_and_swings_on_once_it_is_
     free = StaticSolver(config).solve(Loads(np.array(tensions))).tip_position
     radius = 0.01
     centre = 0.5 * (start + free) + radius * (free - start) / np.linalg.norm(free - start)
-    processes.start_node("contarm_sim", "cosserat_node", label="cosserat",
-                         params={"config": "roboarm_1section", "dynamics": True, "lockstep": True,
-                                 "time_constant": 0.0, "rate": 1 / 0.03, "obstacle": [*centre, radius]})
+    node = processes.start_node("contarm_sim", "cosserat_node", label="cosserat",   # dynamics: the default
+                                params={"config": "roboarm_1section", "lockstep": True, "time_constant": 0.0,
+                                        "rate": 1 / 0.03, "obstacle": [*centre, radius]})
+    node.wait_for_log("dynamics in 6 sub-steps of 5.00 ms")
     ee = probe.collector(PointStamped, "ee_position", reliable(100))
     commands = probe.node.create_publisher(TendonCommand, "tendon_command", reliable(100))
     probe.wait_for_subscribers(commands)

@@ -31,7 +31,7 @@ def forward_model(small_forward_model):
 
 def start_graph(processes, forward, pace="measurement"):
     processes.start_node("contarm_sim", "cosserat_node", label="sim",
-                         params={"config": CONFIG, "lockstep": True}).wait_for_log("simulating")
+                         params={"config": CONFIG, "lockstep": True, "dynamics": False}).wait_for_log("simulating")
     processes.start_node("contarm_model", "narx_node", label="narx",
                          params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
     return processes.start_node("contarm_planner", "planner_node", label="planner",
@@ -206,6 +206,14 @@ def check_bad_goals(graph, probe):
     bad = TrackPath.Goal(path=path, commands=[TendonCommand(values=[99.0, 0.1, 0.1])] * 3)
     result, _ = run_goal(probe, track, bad)
     assert not result.success and "outside" in result.message
+    for goal, words in ((TrackPath.Goal(spec=circle_spec(workspace), input_shaping="zx"), "input_shaping must be"),
+                        (TrackPath.Goal(spec=circle_spec(workspace), input_shaping="zvd", closed_loop=True),
+                         "open loop only"),
+                        (TrackPath.Goal(spec=circle_spec(workspace), residual_time=-1.0), "residual_time"),
+                        # this graph's model has no output feedback: its step response does not ring
+                        (TrackPath.Goal(spec=circle_spec(workspace), input_shaping="zv"), "no mode to shape against")):
+        result, _ = run_goal(probe, track, goal)
+        assert not result.success and words in result.message, (words, result.message)
 
 
 def test_cancel_holds_the_last_command(processes, probe, forward_model):
@@ -254,7 +262,7 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
 
     forward, workspace = forward_model
     processes.start_node("contarm_sim", "cosserat_node", label="sim",
-                         params={"config": CONFIG, "rate": 1 / 0.03}).wait_for_log("simulating")
+                         params={"config": CONFIG, "rate": 1 / 0.03, "dynamics": False}).wait_for_log("simulating")
     processes.start_node("contarm_model", "narx_node", label="narx",
                          params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
     processes.start_node("contarm_planner", "planner_node", label="planner",
@@ -311,3 +319,77 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
     assert loaded.max_command_gap < 0.5, loaded.max_command_gap
     print(f"load: re-plan {(t_answered - t_detected) * 1000:.0f} ms with {len(between)} commands sent meanwhile; "
           f"largest command gap {loaded.max_command_gap * 1000:.0f} ms, {loaded.schedule_slips} slips")
+
+
+def vector(v) -> np.ndarray:
+    return np.array([v.x, v.y, v.z])
+
+
+def rod_ringing_frequency(config, rest, pulled, dt=0.03, samples=100) -> float:
+    """[Hz] the dynamic rod's own ringing after a step of the tensions (contarm_sim's DynamicRod in
+    this process, the node's settings): from the mean-crossings of the tip's swing, nothing of the
+    shaping code."""
+    from contarm_sim.dynamics import DynamicRod, DynamicsSettings
+    from contarm_sim.solver import Loads
+
+    rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=dt / 6))
+    rod.rest(Loads(rest))
+    tips = np.array([[rod.step(Loads(pulled)) for _ in range(6)][-1].tip_position for _ in range(samples)])
+    swing = tips[:, np.argmax(np.ptp(tips, axis=0))]
+    crossings = np.flatnonzero(np.diff(np.sign(swing - swing[-30:].mean())) != 0)
+    return (len(crossings) - 1) / (2 * (crossings[-1] - crossings[0]) * dt)
+
+
+def test_input_shaping_leaves_less_vibration_after_a_fast_move_on_the_dynamic_rod(processes, probe,
+                                                                                   small_dynamic_forward_model):
+    """The one-section twin (cosserat_node's default dynamic rod, lockstep) with a forward model with
+    output feedback: a tendon stepped over 3 samples. With input_shaping zvd the planner identifies
+    the mode from the model (within 15 % of the rod's own ringing, counted in this test: 4.30 against 3.99 Hz), the move
+    ends the ZVD shaper's length later (its closed form, the damped period), and the vibration left
+    over the 2 s after it is under a third of the unshaped move's (run second, after a return to
+    rest)."""
+    from contarm_common.arm import load_config
+    from contarm_sim.solver import Loads, StaticSolver
+
+    config = load_config(CONFIG)
+    processes.start_node("contarm_sim", "cosserat_node", label="sim",
+                         params={"config": CONFIG, "lockstep": True, "rate": 1 / 0.03}).wait_for_log("dynamics in")
+    processes.start_node("contarm_model", "narx_node", label="narx",
+                         params={"forward_model": str(small_dynamic_forward_model), "config": CONFIG}
+                         ).wait_for_log("serving")
+    processes.start_node("contarm_planner", "planner_node", label="planner",
+                         params={"config": CONFIG, "pace": "measurement", **FAST})
+    track = ActionClient(probe.node, TrackPath, "track_path")
+    action_handshake(probe, track, REFUSED)
+    rest = np.full(3, config.actuation.pretension)
+    pulled = np.array([1.0, rest[1], rest[2]])
+    solver = StaticSolver(config)
+
+    def goal_for(commands, **fields):
+        path = PathMsg()
+        for c in commands:
+            pose = PoseStamped()
+            pose.pose.position = point(solver.solve(Loads(c)).tip_position)
+            path.poses.append(pose)
+        return TrackPath.Goal(path=path, commands=[TendonCommand(values=list(c)) for c in commands],
+                              sample_time=0.03, **fields)
+
+    move = [rest + (pulled - rest) * min(1.0, k / 3) for k in range(6)]
+    shaped, _ = run_goal(probe, track, goal_for(move, input_shaping="zvd", residual_time=2.0))
+    assert shaped.success, shaped.message
+    back, _ = run_goal(probe, track, goal_for([pulled] + [rest] * 3, input_shaping="zvd", residual_time=3.0))
+    assert back.success, back.message
+    plain, _ = run_goal(probe, track, goal_for(move, residual_time=2.0))
+    assert plain.success, plain.message
+
+    rod_frequency = rod_ringing_frequency(config, rest, pulled)
+    print(f"rod {rod_frequency:.3f} Hz; model mode {shaped.mode_frequency:.3f} Hz zeta {shaped.mode_damping:.3f}; "
+          f"left after the move [mm]: plain {np.round(1e3 * vector(plain.residual_vibration), 3)}, zvd "
+          f"{np.round(1e3 * vector(shaped.residual_vibration), 3)} (+{shaped.shaping_delay:.3f} s)")
+    assert abs(shaped.mode_frequency / rod_frequency - 1) < 0.15, (shaped.mode_frequency, rod_frequency)
+    damped_period = 1 / (shaped.mode_frequency * math.sqrt(1 - shaped.mode_damping ** 2))
+    assert shaped.shaping_delay == pytest.approx(damped_period, rel=1e-9)
+    assert shaped.points_sent >= len(move) + int(damped_period / 0.03)
+    assert math.isnan(plain.mode_frequency) and plain.shaping_delay == 0.0 and plain.points_sent == len(move)
+    assert vector(plain.residual_vibration).max() > 1e-3        # unshaped, the rod rings by millimetres
+    assert vector(shaped.residual_vibration).max() < vector(plain.residual_vibration).max() / 3

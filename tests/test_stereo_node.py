@@ -72,7 +72,7 @@ def test_vision_in_the_loop_with_the_simulator_cameras(processes, probe, tmp_pat
     truth = probe.collector(PointStamped, "ee_position", reliable())
     seen = probe.collector(PointStamped, "vision/ee_position", reliable())
     processes.start_node("contarm_sim", "cosserat_node", label="sim",
-                         params={"cameras": "default", "rate": 20.0}).wait_for_log("simulating")
+                         params={"cameras": "default", "rate": 20.0, "dynamics": False}).wait_for_log("simulating")
     processes.start_node("contarm_vision", "stereo_node", label="stereo", params={"calibration": str(calibration)},
                          remaps={"ee_position": "vision/ee_position"}).wait_for_log("tracking the LED")
     probe.spin_until(lambda: len(seen) >= 10, 20.0, "positions from the simulator's camera images")

@@ -58,7 +58,8 @@ def test_a_cut_link_between_two_hosts_recovers_and_executes_no_stale_command(pro
         try:
             started = {
                 "sim": processes.start(node(hosts, "a", "contarm_sim", "cosserat_node", {
-                    "config": ARM, "rate": 1.0 / SAMPLE, "time_constant": 0.0, "max_command_age": MAX_AGE}),
+                    "config": ARM, "rate": 1.0 / SAMPLE, "time_constant": 0.0, "max_command_age": MAX_AGE,
+                    "dynamics": False}),
                     "sim", env),
                 "recorder": processes.start(node(hosts, "a", "contarm_bringup", "recorder_node", {
                     "output": str(bag), "topics": ["/tendon_command", "/actuator_state", "/events"]}),

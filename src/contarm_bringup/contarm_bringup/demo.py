@@ -156,11 +156,13 @@ def circle_goal(case: dict, closed_loop=False, compensate_load=False):
 
 def start_graph(group: ProcessGroup, config_path: Path, models: Path, out: Path, *, cosserat: dict | None = None,
                 cosserat_remaps: dict | None = None, planner: dict | None = None, record: bool = True):
-    """The 'sim' graph of contarm_bringup.graphs with cosserat_node in lockstep and the planner paced by
-    the measurements, and (with `record`) the 'record' graph's recorder_node, each node a process;
+    """The 'sim' graph of contarm_bringup.graphs with cosserat_node in lockstep and quasi-static (the
+    paper's comparison; `cosserat={"dynamics": True}` for the twin) and the planner paced by the
+    measurements, and (with `record`) the 'record' graph's recorder_node, each node a process;
     returns the recorder's process."""
     values = {"config": str(config_path), "forward_model": str(models / "forward"),
-              "inverse_model": str(models / "inverse"), "lockstep": "true", "pace": "measurement"}
+              "inverse_model": str(models / "inverse"), "lockstep": "true", "pace": "measurement",
+              "dynamics": "false"}
     # the rod steps at the identification data's 0.03 s (sim.yaml's 33.3 Hz is the arm's rate rounded)
     sim = {"rate": 1.0 / 0.03, **(cosserat or {})}
     for name, argv in node_commands("sim", values, {"cosserat": sim, "planner": planner or PLANNER_PARAMS},

@@ -58,9 +58,12 @@ GRAPHS = {
                  COMMON + MODELS + (PACE, Argument("lockstep", "false", "cosserat_node advances one sample per command "
                                                          "(then pace:=measurement)", typed=True),
                                     Argument("cameras", "none", "cosserat_node renders camera images: 'none', "
-                                             "'default' the simulated rig, or a calibration YAML")),
+                                             "'default' the simulated rig, or a calibration YAML"),
+                                    Argument("dynamics", "true", "cosserat_node's rod: true the dynamic twin "
+                                             "(inertia, damping, friction), false quasi-static", typed=True)),
                  (NodeSpec("contarm_sim", "cosserat_node", "cosserat",
-                           {"config": "config", "lockstep": "lockstep", "cameras": "cameras"}), NARX, PLANNER)),
+                           {"config": "config", "lockstep": "lockstep", "cameras": "cameras", "dynamics": "dynamics"}),
+                  NARX, PLANNER)),
     "hardware": Graph("hardware", "RoboArm: the driver, stereo LED tracking, the model and the planner",
                       COMMON + MODELS + (PACE, Argument("port", REQUIRED, "serial port of the PIC32 bridge"),
                                          Argument("baud", "1000000", "baud rate of the bridge", typed=True))

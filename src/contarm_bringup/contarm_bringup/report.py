@@ -73,7 +73,7 @@ PAPER_TABLES = {
 AXES = ("x", "y", "z")
 # cosserat_node on the hardware path: the rod follows roboarm_node's measured tensions, one shape per
 # actuator_state (100 Hz; the servo lag is the emulator's), its own actuator_state out of the way
-HARDWARE_SIM = {"tension_source": "measured", "time_constant": 0.0, "lockstep": True}
+HARDWARE_SIM = {"tension_source": "measured", "time_constant": 0.0, "lockstep": True, "dynamics": False}
 HARDWARE_SIM_REMAPS = {"measured_tensions": "actuator_state", "actuator_state": "sim/actuator_state"}
 
 
@@ -322,7 +322,9 @@ class Report:
         """cosserat_node with the `simulator` parameters, and record_excitation's n samples into it."""
         group = ProcessGroup(self.logs_dir / graph)
         try:
-            sim = group.start([find_executable("contarm_sim", "cosserat_node"), *ros_args(simulator)], "cosserat")
+            # quasi-static unless the step asks for the twin (the paper's protocol is on the static rod)
+            sim = group.start([find_executable("contarm_sim", "cosserat_node"),
+                               *ros_args({"dynamics": False, **simulator})], "cosserat")
             sim.wait_for_log("simulating", 60)
             self.record_excitation(group, bag, n, topics, where, config_path=config_path)
         finally:

@@ -19,7 +19,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import rclpy.time
@@ -40,6 +40,7 @@ from contarm_interfaces.srv import ForwardKinematics, InverseKinematics, PlanPat
 from contarm_planner.avoidance import Obstacle, UnreachableError, check_clear, clearance
 from contarm_planner.geometry import PathError
 from contarm_planner.planning import LINE, POLYLINE, PathSpec, discretise
+from contarm_planner.shaping import SHAPERS, Shaper, identification_step, identify_mode, residual_amplitude, shape_path
 from contarm_planner import tracking
 from contarm_planner.tracking import (LOAD_COMPENSATIONS, InverseUnavailable, TrackingSession, TrackingSettings,
                                       finite_jacobians, perturbation_steps, tracking_errors)
@@ -112,6 +113,39 @@ def _unreachable_text(message: str, points: np.ndarray, names, what: str) -> str
     return f"unreachable: the {name} {where}: {message}"
 
 
+class MeasurementListener:
+    """ee_position on a node and a single-threaded executor of its own, in a thread of its own.
+
+    The planner's MultiThreadedExecutor (threads for the long track_path goal, the services and the
+    re-plans) dispatched a subscription's callback 30-60 ms late at the median and up to 2 s late
+    (measured: a lockstep arm's answer waited for 33 ms median, 330 ms p90; 1.4 ms with a
+    SingleThreadedExecutor), which made every point of a measurement-paced goal wait that long and
+    a clock-paced goal miss its measurements. The helper node takes no global arguments (a launch
+    file's `__node:=` would otherwise rename it too) and subscribes the planner's resolved topic."""
+
+    def __init__(self, owner: Node, topic: str, callback, qos) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.node = rclpy.create_node(f"{owner.get_name()}_measurements", namespace=owner.get_namespace(),
+                                      use_global_arguments=False, context=owner.context)
+        self.node.create_subscription(PointStamped, topic, callback, qos)
+        self.executor = SingleThreadedExecutor(context=owner.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, name="measurements", daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            while self.node.context.ok():
+                self.executor.spin_once(timeout_sec=0.1)
+        except Exception:  # noqa: BLE001 (the context shut down under the wait: nothing left to listen to)
+            pass
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+
+
 class PlannerNode(Node):
     def __init__(self) -> None:
         super().__init__("planner")
@@ -177,7 +211,8 @@ class PlannerNode(Node):
         self.path_pub = self.create_publisher(Path, "planned_path", latched)
         self.marker_pub = self.create_publisher(MarkerArray, "obstacles", latched)
         self.event_pub = self.create_publisher(ArmEvent, "events", reliable)
-        self.create_subscription(PointStamped, "ee_position", self._on_position, reliable, callback_group=group)
+        self._measurements = MeasurementListener(self, self.resolve_topic_name("ee_position"), self._on_position,
+                                                 reliable)
         self.fk_client = self.create_client(ForwardKinematics, "forward_kinematics", callback_group=group)
         self.ik_client = self.create_client(InverseKinematics, "inverse_kinematics", callback_group=group)
         self.create_service(PlanPath, "plan_path", self._plan_path, callback_group=group)
@@ -210,6 +245,10 @@ class PlannerNode(Node):
         for param in params:
             self.p[param.name] = param.value  # read when the next goal starts
         return SetParametersResult(successful=True)
+
+    def destroy_node(self) -> None:
+        self._measurements.close()
+        super().destroy_node()
 
     def _on_position(self, msg: PointStamped) -> None:
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -392,6 +431,28 @@ class PlannerNode(Node):
             raise PlanError(f"forward_kinematics: {response.message}")
         return np.array([_xyz(q) for q in response.positions])
 
+    def _model_mode(self, commands: np.ndarray, dt: float):
+        """The arm's first mode as the forward model has it: its free run (narx_node's sequence form)
+        after the path's largest step of commands, held long enough to ring out."""
+        try:
+            before, after = identification_step(commands)
+        except ValueError as error:
+            raise PlanError(f"input_shaping: {error}") from None
+        settle, samples = 150, 200
+        inputs = [before] * settle + [after] * samples
+        response = self._call(self.fk_client, ForwardKinematics.Request(
+            evaluation=ForwardKinematics.Request.EVALUATE_SEQUENCE,
+            inputs=[self._command_msg(c) for c in inputs]), "the model's step response")
+        if not response.success:
+            raise PlanError(f"forward_kinematics: {response.message}")
+        positions = np.array([_xyz(q) for q in response.positions])[settle:]
+        try:
+            return identify_mode(positions, dt)
+        except ValueError as error:
+            raise PlanError(f"input_shaping: the forward model's step response shows no mode to shape against "
+                            f"({error}); a model with output feedback (train --nb > 0) has the arm's ringing") \
+                from None
+
     def _jacobians(self, commands: np.ndarray) -> np.ndarray:
         steps = perturbation_steps(commands, self.low, self.high, self.p["jacobian_step"])
         r = len(self.names)
@@ -486,13 +547,39 @@ class PlannerNode(Node):
         goal = goal_handle.request
         L = self.config.length
         result = TrackPath.Result(arm_length=L)
+        result.residual_vibration = _vector([math.nan] * 3)
+        result.mode_frequency = result.mode_damping = math.nan
         dt = goal.sample_time or self.p["sample_time"]
+        shaping = goal.input_shaping.strip().lower()
+        shaping = "" if shaping == "none" else shaping
+        refusal = None
         if not (math.isfinite(dt) and 0.001 <= dt <= 10.0):
+            refusal = f"sample_time must be within [0.001, 10] s, got {goal.sample_time}"
+        elif shaping and shaping not in SHAPERS:
+            refusal = f"input_shaping must be '', 'zv' or 'zvd', got {goal.input_shaping!r}"
+        elif shaping and (goal.closed_loop or goal.compensate_load):
+            refusal = "input_shaping is open loop only (a correction on top would undo the shaper's cancellation)"
+        elif not (math.isfinite(goal.residual_time) and 0.0 <= goal.residual_time <= 60.0):
+            refusal = f"residual_time must be within [0, 60] s, got {goal.residual_time}"
+        if refusal:
             goal_handle.abort()
-            result.message = f"sample_time must be within [0.001, 10] s, got {goal.sample_time}"
+            result.message = refusal
+            self.get_logger().warning(f"track_path refused: {refusal}")
             return result
         try:
             plan, obstacles = self._goal_plan(goal)
+            if shaping:
+                mode = self._model_mode(plan.commands, dt)
+                shaper = Shaper.for_mode(mode, shaping)
+                points, commands = shape_path(plan.points, plan.commands, shaper, dt, self.low, self.high)
+                extra = len(points) - len(plan.points)
+                plan = replace(plan, points=points, commands=commands,
+                               predicted=np.vstack([plan.predicted, np.repeat(plan.predicted[-1:], extra, axis=0)]),
+                               errors=np.concatenate([plan.errors, np.repeat(plan.errors[-1:], extra)]))
+                result.mode_frequency, result.mode_damping = mode.frequency, mode.damping
+                result.shaping_delay = shaper.duration
+                self.get_logger().info(f"input shaping {shaping} on the model's mode {mode.frequency:.3f} Hz, "
+                                       f"zeta {mode.damping:.3f}: {extra} samples longer")
             jacobians = self._jacobians(plan.commands) if goal.closed_loop or goal.compensate_load else None
         except (PathError, UnreachableError, PlanError) as error:
             goal_handle.abort()
@@ -563,6 +650,12 @@ class PlannerNode(Node):
                 delay = deadline - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
+        if goal.residual_time > 0:
+            held = self._residual_samples(plan.commands[-1], int(round(goal.residual_time / dt)), dt, pace,
+                                          goal_handle)
+            if held is None:
+                return self._finish_canceled(goal_handle, result, plan, session.measured, n)
+            result.residual_vibration = _vector(residual_amplitude(held, 0))
         goal_handle.succeed()
         self._fill_result(result, plan, session.measured, n)
         result.success = True
@@ -571,6 +664,25 @@ class PlannerNode(Node):
         self._event(ArmEvent.KIND_PATH_FINISHED, ArmEvent.SEVERITY_OK, result.message,
                     values=[result.max_abs_error.x, result.max_abs_error.y, result.max_abs_error.z])
         return result
+
+    def _residual_samples(self, command: np.ndarray, count: int, dt: float, pace: str, goal_handle):
+        """(count, 3) ee_position while the last command is held after the path, one per sample as the
+        path's own (NaN where none came in time); None when canceled."""
+        samples = np.full((count, 3), np.nan)
+        t0 = time.monotonic()
+        for k in range(count):
+            if goal_handle.is_cancel_requested:
+                return None
+            if pace == "clock":
+                t0 = self._on_schedule(t0, k, dt)
+            sent_ns = self._send(command)
+            deadline = t0 + (k + 1) * dt if pace == "clock" else time.monotonic() + self.p["measurement_timeout"]
+            samples[k] = self._measure(sent_ns, deadline, pace)
+            if pace == "clock":
+                delay = deadline - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+        return samples
 
     def _switch_in_replan(self, session: TrackingSession, request, future) -> None:
         """A finished re-plan into the session, its events published; returns None (none under way)."""

@@ -171,7 +171,34 @@ def model_step_response(model, before: np.ndarray, after: np.ndarray, samples: i
 
 
 def residual_amplitude(response: np.ndarray, after: int) -> np.ndarray:
-    """Half the peak-to-peak swing of each axis from sample `after` on: the vibration left."""
+    """Half the peak-to-peak swing of each axis from sample `after` on: the vibration left (samples
+    with no measurement, NaN, left out; NaN where fewer than two remain)."""
     tail = np.asarray(response, float)[after:]
     tail = tail[:, None] if tail.ndim == 1 else tail
+    tail = tail[np.all(np.isfinite(tail), axis=1)]
+    if len(tail) < 2:
+        return np.full(tail.shape[1], np.nan)
     return 0.5 * (tail.max(axis=0) - tail.min(axis=0))
+
+
+def identification_step(commands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The step a path's mode is identified on: from its first command to the one farthest from it
+    (the largest move the path makes, in the region it moves through). Raises ValueError for a path
+    whose commands never change (nothing to shape)."""
+    commands = np.atleast_2d(np.asarray(commands, float))
+    distances = np.linalg.norm(commands - commands[0], axis=1)
+    if distances.max() <= 1e-9:
+        raise ValueError("the path's commands never change: no move to shape")
+    return commands[0].copy(), commands[int(np.argmax(distances))].copy()
+
+
+def shape_path(points: np.ndarray, commands: np.ndarray, shaper: Shaper, dt: float, low: np.ndarray,
+               high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A path's (n, 3) points and (n, r) commands shaped: the commands convolved with the shaper
+    (`Shaper.shape`, the move held at its end), the points extended by the last one over the
+    shaper's length. A shaped command is a weighted mean of the path's (positive weights summing to
+    1), so within [low, high] when they are; clipped to it against rounding."""
+    shaped = np.clip(shaper.shape(commands, dt), low, high)
+    points = np.asarray(points, float)
+    extended = np.vstack([points, np.repeat(points[-1:], len(shaped) - len(points), axis=0)])
+    return extended, shaped

@@ -5,7 +5,7 @@
 
 Subscribes `tendon_command` (contarm_interfaces/TendonCommand, tension mode, or
 servo-position mode through the config's servo model). At `rate` it advances
-the actuator lag, solves the static shape (warm-started) and publishes
+the actuator lag and the rod (below) and publishes
 `ee_position` (geometry_msgs/PointStamped, with optional Gaussian noise),
 `actuator_state` (sensor_msgs/JointState: servo angle [rad], tension [N]) and
 `backbone` (nav_msgs/Path, base, spacers and tip). With `lockstep` there is
@@ -27,10 +27,11 @@ and only the newest queued command is kept. Stamps (DESIGN.md): on its clock a
 command acts from the first sample instant at or after its stamp (zero: the next
 one; contarm_common.command_age.CommandSchedule), and every sample's messages are
 stamped with that sample's instant, taken before the solve, so `ee_position`
-stamped t shows the latest command stamped at or before t that had arrived by t. With `dynamics:=true` the rod is
-the dynamic one (contarm_sim/dynamics.py: inertia, Kelvin-Voigt damping, air
-drag, the arm file's `dynamics` and `backbone.damping`), advanced in whole
-sub-steps of each sample (on the clock, or one sample per command in lockstep);
+stamped t shows the latest command stamped at or before t that had arrived by t. By default
+(`dynamics:=true`) the rod is the dynamic one (contarm_sim/dynamics.py: inertia, Kelvin-Voigt
+damping, air drag, tendon friction, the arm file's `dynamics` and `backbone.damping`), advanced
+in whole sub-steps of each sample (on the clock, or one sample per command in lockstep);
+`dynamics:=false` solves the quasi-static shape of each sample instead;
 the rigid obstacle is then the dynamic rod's (the tip sticks where it met the
 sphere, its momentum taken by the impact; DynamicRod.step).
 """
@@ -122,9 +123,9 @@ class CosseratNode(Node):
                          "in contarm_base; unset: none (at run time a radius of 0 removes it)",
                          lambda v: valid_obstacle(v) or OBSTACLE_NEEDS, DYNAMIC),
             "frame_id": ("contarm_base", "frame of the published positions", lambda v: bool(v) or "empty"),
-            "dynamics": (False, "the dynamic rod (inertia, damping, drag: contarm_sim/dynamics.py, the arm file's "
-                         "dynamics and backbone.damping blocks) in sub-steps of each sample, instead of the "
-                         "quasi-static shape", None),
+            "dynamics": (True, "the dynamic rod (inertia, damping, drag, tendon friction: contarm_sim/dynamics.py, "
+                         "the arm file's dynamics and backbone.damping blocks) in sub-steps of each sample; false: "
+                         "the quasi-static shape (the paper's comparison, the fast option)", None),
         })
         try:
             self.config = load_config(p["config"])
