@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from contarm_planner.shaping import Mode, Shaper, identify_mode, residual_amplitude, residual_vibration_ratio
+from contarm_planner.shaping import (Mode, Shaper, identification_step, identify_mode, residual_amplitude,
+                                     residual_vibration_ratio, shape_path)
 from scipy.signal import cont2discrete
 
 DT = 0.03          # [s] the arm's sample time
@@ -82,3 +83,33 @@ def test_bad_modes_and_shapers_are_refused():
         Shaper.for_mode(MODE).taps(0.0)
     with pytest.raises(ValueError, match="finite"):
         Shaper.for_mode(MODE).shape(np.array([[np.nan]]), DT)
+
+
+def test_a_paths_step_and_its_shaped_commands():
+    """identification_step: the first command and the farthest one; shape_path: the commands shaped
+    (row k the shaper's weighted mean of the commands k - j, held at the end), the points extended
+    by the last over the shaper's length, nothing outside the limits."""
+    commands = np.array([[0.1, 0.1], [0.5, 0.1], [0.9, 0.3], [0.4, 0.2]])
+    before, after = identification_step(commands)
+    np.testing.assert_array_equal(before, commands[0])
+    np.testing.assert_array_equal(after, commands[2])
+    with pytest.raises(ValueError, match="never change"):
+        identification_step(np.ones((5, 2)))
+    # a ZV shaper whose half period is exactly 2 samples: weights 1/(1+K) now and K/(1+K) two samples back
+    mode = Mode(frequency=1 / (4 * 0.03) / math.sqrt(1 - 0.1 ** 2), damping=0.1)
+    shaper = Shaper.for_mode(mode, "zv")
+    K = math.exp(-0.1 * math.pi / math.sqrt(1 - 0.01))
+    points = np.arange(12.0).reshape(4, 3)
+    extended, shaped = shape_path(points, commands, shaper, 0.03, np.zeros(2), np.ones(2))
+    padded = np.vstack([commands[:1], commands[:1], commands, commands[-1:], commands[-1:]])
+    expected = (padded[2:] + K * padded[:-2]) / (1 + K)
+    np.testing.assert_allclose(shaped, expected, atol=1e-12)
+    assert extended.shape == (6, 3) and np.all(extended[4:] == points[-1])
+    _, clipped = shape_path(points, commands * 2, shaper, 0.03, np.zeros(2), np.ones(2))
+    assert clipped.max() <= 1.0
+
+
+def test_residual_amplitude_leaves_out_missing_samples():
+    samples = np.array([[0.0, 1.0], [np.nan, np.nan], [2.0, -1.0], [1.0, 0.0]])
+    np.testing.assert_allclose(residual_amplitude(samples, 0), [1.0, 1.0])
+    assert np.all(np.isnan(residual_amplitude(samples[:2], 0)))
