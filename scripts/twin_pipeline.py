@@ -1,13 +1,18 @@
 """The paper's open-loop pipeline on the dynamic twin (issue 15), beside the paper's RoboArm figures.
 
     scripts/with_env.sh python scripts/twin_pipeline.py [--out runs/twin] [--samples 6000] [--quasi-static]
-        [--config roboarm_twin] [--nb 2 --hidden 20]
+        [--config roboarm_twin] [--nb 2 --hidden 20] [--pace clock] [--shaping zvd] [--residual-time 2]
+        [--steady-ik]
 
 1. identification data: `datagen --dynamics` (the demo's protocol: seed 1, amplitude 0.5);
 2. forward and inverse models with the demo's recipe (`demo.TRAINING`), and the forward model's
    free-run errors on the test block (the paper's FD figure, Table II);
 3. a 100 mm circle, open loop and closed loop, through the graph: cosserat_node -p dynamics:=true
-   in lockstep, narx_node, planner_node (paced by the measurements), by the Commander.
+   in lockstep, narx_node, planner_node (paced by the measurements), by the Commander; with `--pace
+   clock` the simulator on its clock and the planner in clock pace; with `--shaping` the open-loop
+   circle once more with input shaping; each open-loop run holds its end `--residual-time` to measure
+   the vibration left (`--steady-ik`: the planner's IK per point at steady state, for a forward model
+   with output feedback whose sequence IK cannot follow the circle).
 
 Writes <out>/twin.json and prints both tables. `--quasi-static` runs the same on today's
 quasi-static simulator for the side-by-side.
@@ -49,6 +54,11 @@ def main(argv=None) -> int:
     parser.add_argument("--nb", type=int, help="forward model: output lags fed back (trained on its free run); "
                                                "default the demo's recipe")
     parser.add_argument("--hidden", type=int, help="forward model: hidden units (with --nb: one shared network)")
+    parser.add_argument("--pace", choices=("measurement", "clock"), default="measurement",
+                        help="measurement: lockstep simulator; clock: the simulator on its clock, the planner too")
+    parser.add_argument("--shaping", choices=("zv", "zvd"), help="also track the circle with input shaping")
+    parser.add_argument("--residual-time", type=float, default=2.0, help="[s] held after each open-loop run")
+    parser.add_argument("--steady-ik", action="store_true", help="planner ik_sequence false")
     args = parser.parse_args(argv)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -81,12 +91,17 @@ def main(argv=None) -> int:
     group = ProcessGroup(out / "logs")
     client = None
     try:
-        demo.start_graph(group, config_path, out, out, cosserat={"dynamics": dynamic}, record=False)
+        clock = args.pace == "clock"
+        planner = {**demo.PLANNER_PARAMS, "pace": args.pace, **({"ik_sequence": False} if args.steady_ik else {})}
+        demo.start_graph(group, config_path, out, out, cosserat={"dynamics": dynamic, "lockstep": not clock},
+                         planner=planner, record=False)
         client = Commander()
         client.wait_until_ready()
         spec = circle(case["center"], case["radius"], case["num_points"])
-        result = client.track(spec, timeout=1800.0)
+        result = client.track(spec, timeout=1800.0, residual_time=args.residual_time)
         closed = client.track(spec, closed_loop=True, timeout=1800.0)
+        shaped = (client.track(spec, timeout=1800.0, input_shaping=args.shaping, residual_time=args.residual_time)
+                  if args.shaping else None)
     finally:
         if client is not None:
             client.close()
@@ -100,13 +115,29 @@ def main(argv=None) -> int:
                "circle_open_loop_max_pct_L": circle_max, "paper_circle_max_pct_L": PAPER_CIRCLE_MAX_PCT_L,
                "circle_success": result.success, "circle_message": result.message,
                "circle_closed_loop_max_pct_L": closed_max, "circle_closed_loop_message": closed.message,
+               "pace": args.pace, "circle_points": int(case["num_points"]),
+               "circle_residual_vibration_mm": (result.residual_vibration * 1e3).tolist(),
+               "circle_points_unmeasured": [result.points_unmeasured, closed.points_unmeasured],
+               "circle_max_command_gap_s": [result.max_command_gap, closed.max_command_gap],
                "wall_s": round(time.monotonic() - started, 1)}
+    if shaped is not None:
+        figures.update(shaped_message=shaped.message, shaping=args.shaping,
+                       shaped_max_pct_L=(np.nanmax(np.abs(shaped.measured - shaped.planned), axis=0) / L * 100).tolist(),
+                       shaped_residual_vibration_mm=(shaped.residual_vibration * 1e3).tolist(),
+                       shaped_mode_hz=shaped.mode_frequency, shaped_mode_damping=shaped.mode_damping,
+                       shaping_delay_s=shaped.shaping_delay)
     (out / "twin.json").write_text(json.dumps(figures, indent=1))
     print(f"forward model, free run, max [% L] x/y/z: {np.round(fd_max, 3).tolist()} (paper RoboArm "
           f"{list(PAPER_FD_MAX_PCT_L)})")
     print(f"100 mm circle, open loop, max [% L] x/y/z: {np.round(circle_max, 3).tolist()} (paper RoboArm "
           f"{list(PAPER_CIRCLE_MAX_PCT_L)}); {result.message}")
     print(f"the same circle, closed loop, max [% L] x/y/z: {np.round(closed_max, 3).tolist()}; {closed.message}")
+    print(f"vibration left {args.residual_time:g} s after the open-loop circle [mm]: "
+          f"{np.round(result.residual_vibration * 1e3, 3).tolist()}")
+    if shaped is not None:
+        print(f"with {args.shaping} on the model's mode {shaped.mode_frequency:.3f} Hz (zeta {shaped.mode_damping:.3f}, "
+              f"+{shaped.shaping_delay:.2f} s): max [% L] {np.round(figures['shaped_max_pct_L'], 3).tolist()}, "
+              f"vibration left [mm] {np.round(shaped.residual_vibration * 1e3, 3).tolist()}; {shaped.message}")
     return 0
 
 

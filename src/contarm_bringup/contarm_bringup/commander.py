@@ -5,8 +5,9 @@ demo, report and the topic-level tests drive the graph through it; results are p
 """
 from __future__ import annotations
 
+import math
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -39,6 +40,10 @@ class TrackResult:
     points_unmeasured: int = 0    # points without a measurement in time (not in the statistics)
     schedule_slips: int = 0       # clock pace: stalls after which the schedule moved on
     max_command_gap: float = 0.0  # [s] largest interval between consecutive commands
+    residual_vibration: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # (3,) [m] after the path
+    mode_frequency: float = math.nan   # [Hz] the mode input shaping worked against
+    mode_damping: float = math.nan
+    shaping_delay: float = 0.0         # [s] the shaper's length
 
 
 @dataclass
@@ -231,12 +236,15 @@ class Commander:
             length=float(response.path_length), clearance=float(response.min_clearance), message=response.message)
 
     def track(self, spec=None, closed_loop: bool = False, compensate_load: bool = False, obstacles=(),
-              sample_time: float = 0.0, on_feedback=None, timeout: float = 300.0) -> TrackResult:
-        """track_path of a PathSpec; `on_feedback(feedback)` runs in the executor (never block in it)."""
+              sample_time: float = 0.0, on_feedback=None, timeout: float = 300.0, input_shaping: str = "",
+              residual_time: float = 0.0) -> TrackResult:
+        """track_path of a PathSpec; `on_feedback(feedback)` runs in the executor (never block in it).
+        `input_shaping` ("zv", "zvd") and `residual_time` [s]: see the TrackPath action."""
         from contarm_interfaces.action import TrackPath
 
         goal = TrackPath.Goal(spec=spec, obstacles=list(obstacles), closed_loop=closed_loop,
-                              compensate_load=compensate_load, sample_time=sample_time)
+                              compensate_load=compensate_load, sample_time=sample_time, input_shaping=input_shaping,
+                              residual_time=residual_time)
         result = self.track_path(goal, (lambda msg: on_feedback(msg.feedback)) if on_feedback else None, timeout)
         return TrackResult(
             success=bool(result.success), message=result.message, points_sent=int(result.points_sent),
@@ -245,7 +253,9 @@ class Commander:
             max_abs_error=np.array(xyz(result.max_abs_error)), rms_error=np.array(xyz(result.rms_error)),
             max_abs_error_percent=np.array(xyz(result.max_abs_error_percent)),
             points_unmeasured=int(result.points_unmeasured), schedule_slips=int(result.schedule_slips),
-            max_command_gap=float(result.max_command_gap))
+            max_command_gap=float(result.max_command_gap),
+            residual_vibration=np.array(xyz(result.residual_vibration)), mode_frequency=float(result.mode_frequency),
+            mode_damping=float(result.mode_damping), shaping_delay=float(result.shaping_delay))
 
     def forward(self, inputs, sequence: bool = False, timeout: float = 60.0) -> np.ndarray:
         """forward_kinematics: tendon tensions [N] (N, r) -> tip positions (N, 3) [m] (steady state, or
