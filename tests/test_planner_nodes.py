@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
 from contarm_planner.cases import ring_height, shell_height
-from geometry_msgs.msg import Point, PoseStamped
+from geometry_msgs.msg import Point, PointStamped, PoseStamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.action import ActionClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -81,7 +82,12 @@ def run_goal(probe, track, goal, timeout=120.0, on_feedback=None, cancel_after=N
         probe.spin_until(lambda: canceled.done(), 20.0, "cancel response")
     result = handle.get_result_async()
     probe.spin_until(lambda: result.done(), timeout, "track_path result")
-    return result.result().result, feedback
+    done = result.result().result
+    # feedback travels on its own topic: the last points' may land after the result
+    deadline = time.monotonic() + 5.0
+    while len(feedback) < done.points_sent and time.monotonic() < deadline:
+        probe.spin_for(0.05)
+    return done, feedback
 
 
 def test_plan_path_circle_and_obstacle_line(graph, probe):
@@ -253,7 +259,9 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
     """Against cosserat_node on its own 33 Hz clock. A circle: the result's largest command gap is
     the one the commands' own stamps show, consecutive commands are never closer than a quarter
     sample (a stall is not caught up in a burst; a gap above 1.5 samples comes with a schedule slip),
-    and the points without a measurement are counted (as many as the result's NaN points). Then a
+    each point's measurement is a sample of the simulator's stamped between its command and the next
+    (late ones matched by stamp, as this test hears them itself), and the points without one are
+    counted (as many as the result's NaN points). Then a
     10 g tip mass put on mid-path with compensate_load: detected, and its re-plan runs beside the
     loop, so the command stream never stops for it (before: a hold of the inverse model's solve
     time)."""
@@ -270,6 +278,7 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
     track = ActionClient(probe.node, TrackPath, "track_path", feedback_sub_qos_profile=reliable())
     action_handshake(probe, track, REFUSED)
     commands = probe.collector(TendonCommand, "tendon_command", reliable(1000))
+    positions = probe.collector(PointStamped, "ee_position", reliable(1000))
     events = probe.collector(ArmEvent, "events", reliable())
     result, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=40), sample_time=0.03))
     assert result.success, result.message
@@ -282,8 +291,19 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
     assert result.max_command_gap <= 1.5 * 0.03 or result.schedule_slips >= 1
     measured = np.array([[p.x, p.y, p.z] for p in result.measured])
     assert result.points_unmeasured == int(np.sum(np.isnan(measured[:, 0])))
+    # every point's measurement is the simulator's sample stamped between its command and the next
+    # (by stamp, late ones included): matched against what this test heard itself
+    heard = sorted(((p.header.stamp.sec * 10 ** 9 + p.header.stamp.nanosec, vector(p.point)) for p in positions),
+                   key=lambda item: item[0])
+    sent = sorted(c.header.stamp.sec * 10 ** 9 + c.header.stamp.nanosec for c in commands)[-40:]
+    for k, (start, end) in enumerate(zip(sent, sent[1:] + [2 * sent[-1] - sent[-2]])):
+        inside = [xyz for stamp, xyz in heard if start <= stamp < end]
+        if np.isnan(measured[k, 0]):
+            assert not inside or k == 39, k   # the last point's sample may come after the result
+        else:   # one of them (the planner took the newest at its deadline; another may follow before the next send)
+            assert any(np.abs(measured[k] - xyz).max() < 1e-12 for xyz in inside), (k, measured[k], inside)
     print(f"circle: largest gap {result.max_command_gap * 1000:.1f} ms, {result.schedule_slips} slips, "
-          f"{result.points_unmeasured} of 40 points unmeasured")
+          f"{result.points_unmeasured} of 40 points unmeasured, {result.points_measured_late} measured late")
 
     parameters = probe.node.create_client(SetParameters, "cosserat/set_parameters")
     probe.wait_for_service(parameters)

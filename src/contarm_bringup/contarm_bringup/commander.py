@@ -37,7 +37,8 @@ class TrackResult:
     max_abs_error: np.ndarray     # (3,) [m] per axis
     rms_error: np.ndarray         # (3,) [m]
     max_abs_error_percent: np.ndarray  # (3,) [% of L]
-    points_unmeasured: int = 0    # points without a measurement in time (not in the statistics)
+    points_unmeasured: int = 0    # points with no measurement stamped in their sample (not in the statistics)
+    points_measured_late: int = 0  # points whose measurement came after their sample (matched by stamp)
     schedule_slips: int = 0       # clock pace: stalls after which the schedule moved on
     max_command_gap: float = 0.0  # [s] largest interval between consecutive commands
     residual_vibration: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # (3,) [m] after the path
@@ -252,7 +253,8 @@ class Commander:
             measured=np.array([xyz(p) for p in result.measured]).reshape(-1, 3),
             max_abs_error=np.array(xyz(result.max_abs_error)), rms_error=np.array(xyz(result.rms_error)),
             max_abs_error_percent=np.array(xyz(result.max_abs_error_percent)),
-            points_unmeasured=int(result.points_unmeasured), schedule_slips=int(result.schedule_slips),
+            points_unmeasured=int(result.points_unmeasured), points_measured_late=int(result.points_measured_late),
+            schedule_slips=int(result.schedule_slips),
             max_command_gap=float(result.max_command_gap),
             residual_vibration=np.array(xyz(result.residual_vibration)), mode_frequency=float(result.mode_frequency),
             mode_damping=float(result.mode_damping), shaping_delay=float(result.shaping_delay))

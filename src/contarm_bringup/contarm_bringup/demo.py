@@ -134,7 +134,8 @@ def run_summary(result) -> dict:
         "rmse_m": xyz(result.rms_error), "max_pct_L": xyz(result.max_abs_error_percent),
         "mae_pct_L": xyz(result.mean_abs_error_percent), "rmse_pct_L": xyz(result.rms_error_percent),
         "planned": [xyz(p) for p in result.planned], "measured": [xyz(p) for p in result.measured],
-        "points_unmeasured": int(result.points_unmeasured), "schedule_slips": int(result.schedule_slips),
+        "points_unmeasured": int(result.points_unmeasured), "points_measured_late": int(result.points_measured_late),
+        "schedule_slips": int(result.schedule_slips),
         "max_command_gap_s": float(result.max_command_gap),
     }
 

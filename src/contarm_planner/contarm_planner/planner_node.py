@@ -220,6 +220,8 @@ class PlannerNode(Node):
         self._position_cv = threading.Condition()
         self._position = np.full(3, np.nan)
         self._position_stamp = -1  # [ns] header stamp of the latest ee_position
+        self._measurement_log: list | None = None   # (stamp [ns], position) of every ee_position of a goal
+        self._point_stamps: list[int] = []          # [ns] each path point's command stamp, in order
         self._marker_ids: list[str] = []
         self._send_times: list[float] | None = None   # [s] monotonic send time of each command of a goal
         self._replans = ThreadPoolExecutor(1, thread_name_prefix="replan")   # load re-plans beside the loop
@@ -253,6 +255,8 @@ class PlannerNode(Node):
     def _on_position(self, msg: PointStamped) -> None:
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self._position_cv:
+            if self._measurement_log is not None:
+                self._measurement_log.append((stamp, _xyz(msg.point)))
             if stamp >= self._position_stamp:  # a late, older sample never replaces a newer one
                 self._position, self._position_stamp = _xyz(msg.point), stamp
                 self._position_cv.notify_all()
@@ -541,6 +545,8 @@ class PlannerNode(Node):
             return TrackPath.Result(success=False, message=f"internal error: {error!r}",
                                     arm_length=self.config.length)
         finally:
+            with self._position_cv:
+                self._measurement_log = None
             self._tracking.release()
 
     def _track(self, goal_handle):
@@ -594,6 +600,8 @@ class PlannerNode(Node):
             return result
         self._publish_plan(plan.points, obstacles)
         self._send_times, self._schedule_slips = [], 0
+        with self._position_cv:
+            self._measurement_log, self._point_stamps = [], []
         settings = TrackingSettings(
             closed_loop=goal.closed_loop, compensate_load=goal.compensate_load,
             load_compensation=self.p["load_compensation"],   # read once: a change applies to the next goal
@@ -626,6 +634,7 @@ class PlannerNode(Node):
             if pace == "clock":
                 t0 = self._on_schedule(t0, k, dt)
             sent_ns = self._send(command)
+            self._point_stamps.append(sent_ns)
             deadline = t0 + (k + 1) * dt
             if pace == "measurement":
                 deadline = time.monotonic() + self.p["measurement_timeout"]
@@ -650,6 +659,8 @@ class PlannerNode(Node):
                 delay = deadline - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
+        if pace == "clock" and not np.all(np.isfinite(session.measured[-1])):
+            time.sleep(2 * dt)   # the last point's sample may still be on its way (matched by stamp below)
         if goal.residual_time > 0:
             held = self._residual_samples(plan.commands[-1], int(round(goal.residual_time / dt)), dt, pace,
                                           goal_handle)
@@ -666,23 +677,26 @@ class PlannerNode(Node):
         return result
 
     def _residual_samples(self, command: np.ndarray, count: int, dt: float, pace: str, goal_handle):
-        """(count, 3) ee_position while the last command is held after the path, one per sample as the
-        path's own (NaN where none came in time); None when canceled."""
-        samples = np.full((count, 3), np.nan)
+        """(m, 3) every ee_position stamped while the last command is held for `count` samples after the
+        path (by stamp: a sample that came after its deadline counts too); None when canceled."""
         t0 = time.monotonic()
+        first = None
         for k in range(count):
             if goal_handle.is_cancel_requested:
                 return None
             if pace == "clock":
                 t0 = self._on_schedule(t0, k, dt)
             sent_ns = self._send(command)
+            first = sent_ns if first is None else first
             deadline = t0 + (k + 1) * dt if pace == "clock" else time.monotonic() + self.p["measurement_timeout"]
-            samples[k] = self._measure(sent_ns, deadline, pace)
+            self._measure(sent_ns, deadline, pace)
             if pace == "clock":
                 delay = deadline - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-        return samples
+        with self._position_cv:
+            held = [xyz for stamp, xyz in (self._measurement_log or []) if first is not None and stamp >= first]
+        return np.array(held).reshape(-1, 3)
 
     def _switch_in_replan(self, session: TrackingSession, request, future) -> None:
         """A finished re-plan into the session, its events published; returns None (none under way)."""
@@ -712,7 +726,31 @@ class PlannerNode(Node):
                                       contact_detected=contact)
         goal_handle.publish_feedback(feedback)
 
+    def _late_measurements(self, measured: np.ndarray, count: int) -> int:
+        """Points 0..count-1 without a measurement in time get the latest ee_position stamped between
+        their command and the next one (the state their command produced, by DESIGN.md's stamp rule)
+        if it came later; returns how many. Stops logging the goal's measurements."""
+        with self._position_cv:
+            log, self._measurement_log = self._measurement_log or [], None
+        stamps = self._point_stamps[:count]
+        if not log or not stamps:
+            return 0
+        log.sort(key=lambda item: item[0])
+        times = np.array([stamp for stamp, _ in log])
+        # the last point's interval as long as the one before it (what follows is the hold after the path)
+        ends = stamps[1:] + [stamps[-1] + (stamps[-1] - stamps[-2] if len(stamps) > 1 else 10 ** 9)]
+        filled = 0
+        for k, (start, end) in enumerate(zip(stamps, ends)):
+            if np.all(np.isfinite(measured[k])):
+                continue
+            last = int(np.searchsorted(times, end, side="left")) - 1
+            if last >= 0 and times[last] >= start:
+                measured[k] = log[last][1]
+                filled += 1
+        return filled
+
     def _fill_result(self, result, plan: Plan, measured: np.ndarray, count: int) -> None:
+        result.points_measured_late = self._late_measurements(measured, count)
         result.points_sent = count
         result.planned = [_point(p) for p in plan.points[:count]]
         result.measured = [_point(m) for m in measured[:count]]
