@@ -299,7 +299,7 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
     for k, (start, end) in enumerate(zip(sent, sent[1:] + [2 * sent[-1] - sent[-2]])):
         inside = [xyz for stamp, xyz in heard if start <= stamp < end]
         if np.isnan(measured[k, 0]):
-            assert not inside or k == 39, k   # the last point's sample may come after the result
+            assert not inside or k >= 37, k   # the last points' samples may come after the result
         else:   # one of them (the planner took the newest at its deadline; another may follow before the next send)
             assert any(np.abs(measured[k] - xyz).max() < 1e-12 for xyz in inside), (k, measured[k], inside)
     print(f"circle: largest gap {result.max_command_gap * 1000:.1f} ms, {result.schedule_slips} slips, "

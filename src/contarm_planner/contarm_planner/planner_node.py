@@ -489,10 +489,10 @@ class PlannerNode(Node):
     def _send(self, values: np.ndarray) -> int:
         """Publish a command; returns its stamp [ns]: only an ee_position stamped later measures it."""
         now = self.get_clock().now()
+        if self._send_times is not None:   # taken with the stamp: a slow publish must not shift it
+            self._send_times.append(time.monotonic())
         self.command_pub.publish(self._command_msg(values, now))
         self.last_command = np.asarray(values, float).copy()
-        if self._send_times is not None:
-            self._send_times.append(time.monotonic())
         return now.nanoseconds
 
     def _on_schedule(self, t0: float, k: int, dt: float) -> float:
@@ -659,8 +659,8 @@ class PlannerNode(Node):
                 delay = deadline - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-        if pace == "clock" and not np.all(np.isfinite(session.measured[-1])):
-            time.sleep(2 * dt)   # the last point's sample may still be on its way (matched by stamp below)
+        if pace == "clock" and not np.all(np.isfinite(session.measured[-3:])):
+            time.sleep(2 * dt)   # the last points' samples may still be on their way (matched by stamp below)
         if goal.residual_time > 0:
             held = self._residual_samples(plan.commands[-1], int(round(goal.residual_time / dt)), dt, pace,
                                           goal_handle)
