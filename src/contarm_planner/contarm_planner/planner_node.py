@@ -135,11 +135,13 @@ class MeasurementListener:
         self.thread.start()
 
     def _spin(self) -> None:
-        try:
-            while self.node.context.ok():
+        from rclpy.executors import ExternalShutdownException, ShutdownException
+
+        while self.node.context.ok():
+            try:
                 self.executor.spin_once(timeout_sec=0.1)
-        except Exception:  # noqa: BLE001 (the context shut down under the wait: nothing left to listen to)
-            pass
+            except (ShutdownException, ExternalShutdownException):
+                return   # close() or the process's shutdown: nothing left to listen to
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)

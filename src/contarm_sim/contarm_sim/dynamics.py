@@ -349,12 +349,12 @@ def history_table(now, before, slots, c1, c2, d1, index, weight, ending, hist):
     rows = slots.shape[0]
     table = np.empty((rows, 15))
     for r in range(rows):
-        a, b = slots[r], slots[r]
+        a = slots[r]
         for k in range(5):
             value = (0, 3, 9, 15, 21)[k]
             rate = (3, 6, 12, 18, 24)[k]
             for i in range(3):
-                table[r, 3 * k + i] = c1 * now[a, value + i] + c2 * before[b, value + i] + d1 * now[a, rate + i]
+                table[r, 3 * k + i] = c1 * now[a, value + i] + c2 * before[a, value + i] + d1 * now[a, rate + i]
     n = index.shape[0]
     for k in range(n):
         for c in range(15):
@@ -545,6 +545,7 @@ class DynamicRod:
         self.t = 0.0
         self.state: DynamicState | None = None
         self.integrations = 0     # rod lengths integrated (a piece counts its fraction)
+        self._stencils = self._midpoint_stencils()     # the history's interpolation, fixed by the layout
 
     # -- unknowns: z = (N(0), M(0), y at each inner junction) ------------------------------------
     def _start_of(self, z, j) -> np.ndarray:
@@ -588,8 +589,8 @@ class DynamicRod:
 
     def _pass_arguments(self, loads, c0, hist) -> tuple:
         """What a pass needs besides z and its outputs, in `residuals`' order, split where the
-        residual goes (before, between, after); kept while the loads, c0 and the pin are the same
-        (every pass of a step: the key holds the loads, so their identity cannot be reused)."""
+        residual goes (before, between, after); kept while the loads, c0, the pin and the history are
+        the same (every pass of a step: the key holds them, so their identities cannot be reused)."""
         key = self._pass_key
         if key is None or key[0] is not loads or key[1] != c0 or key[2] is not self._pin or key[3] is not hist:
             g = self.config.gravity if loads.gravity else np.zeros(3)
@@ -712,10 +713,10 @@ class DynamicRod:
         self._lengths = self.tendon_lengths()
         return self.state
 
-    def _midpoint_stencils(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _midpoint_stencils(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """For each step's midpoint: 4 rows of the history's node table and their Lagrange weights
-        (cubic), the nodes taken from the step's own stretch of rod between tendon ends, and the rows
-        of the steps whose end node is such an end.
+        (cubic), the nodes taken from the step's own stretch of rod between tendon ends; each step's
+        end row; and the record slots the table's rows are read from.
 
         Where tendons end the strains jump (their moment stops), so a field interpolated across the
         end, or a step's last stage given the far side's value, carries an O(1) error into the
@@ -742,8 +743,13 @@ class DynamicRod:
                 weight[k, i] = np.prod([(xm - x[j]) / (x[i] - x[j]) for j in others])
             rows = [left_row.get(int(node), int(node)) if node == high else int(node) for node in nodes]
             index[k] = np.pad(rows, (0, 4 - count), mode="edge")
-        ending = np.array([left_row.get(k + 1, k + 1) for k in range(n)])
-        return index, weight, ending
+        ending = np.array([left_row.get(k + 1, k + 1) for k in range(n)], dtype=np.int64)
+        # the table's slots: each node's own record, then the end nodes' left-hand records (the slot
+        # of the last stage of the step that ends there), in the order of their rows
+        steps_ending = np.flatnonzero(ending > n)
+        order = np.argsort(ending[steps_ending])
+        slots = np.concatenate([4 * np.arange(n + 1), 4 * steps_ending[order] + 3]).astype(np.int64)
+        return index.astype(np.int64), weight, ending, slots
 
     def _history(self) -> np.ndarray:
         """(slots, 15): p_h, pt_h, u_h, v_h, w_h from the last two steps.
@@ -753,15 +759,6 @@ class DynamicRod:
         tendons end there: `_midpoint_stencils`). (A history of each stage's own intermediate state
         would give every slot a field of its own, and the differences between them an undamped
         spurious mode.)"""
-        if not hasattr(self, "_stencils"):
-            index, weight, ending = self._midpoint_stencils()
-            n = self._n_steps
-            # the node table's slots: each node's own record, then the end nodes' left-hand records
-            # (the slot of the last stage of the step that ends there), in the order of their rows
-            steps_ending = np.flatnonzero(ending > n)
-            order = np.argsort(ending[steps_ending])
-            slots = np.concatenate([4 * np.arange(n + 1), 4 * steps_ending[order] + 3]).astype(np.int64)
-            self._stencils = (index.astype(np.int64), weight, ending.astype(np.int64), slots)
         index, weight, ending, slots = self._stencils
         _, c1, c2, d1 = self.settings.coefficients
         hist = np.empty((self._n_slots, 15))
