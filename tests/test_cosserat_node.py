@@ -321,3 +321,53 @@ def test_dynamics_with_an_obstacle_the_tip_stops_on_it_and_swings_on_once_it_is_
     assert _set(probe, client, "obstacle", [0.0, 0.0, 0.0, 0.0]).successful
     released = answers(40, 10)
     assert np.linalg.norm(released[-1] - free) < 0.5 * np.linalg.norm(held[-1] - free)
+
+
+def test_dynamics_follows_measured_tensions_and_its_cameras_see_the_moving_tip(processes, probe):
+    """The default dynamic rod with tension_source:=measured and cameras:=default (lockstep): each
+    measured JointState advances the rod one sample (the core's DynamicRod after that many
+    sub-steps), and both cameras' images of each sample carry its stamp with the LED where the rig
+    projects the answered tip (the brightest pixel within 3 px): the cameras see the dynamic tip."""
+    from contarm_sim.dynamics import DynamicRod, DynamicsSettings
+    from contarm_vision.rig import default_rig
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    config = load_config("roboarm_1section")
+    node = processes.start_node("contarm_sim", "cosserat_node", label="cosserat",
+                                params={"config": "roboarm_1section", "tension_source": "measured",
+                                        "time_constant": 0.0, "lockstep": True, "rate": 1 / 0.03,
+                                        "cameras": "default"})
+    node.wait_for_log("dynamics in 6 sub-steps")
+    ee = probe.collector(PointStamped, "ee_position", reliable(100))
+    images = {side: probe.collector(Image, f"camera/{side}/image_raw", qos_profile_sensor_data)
+              for side in ("left", "right")}
+    measured = probe.node.create_publisher(JointState, "measured_tensions", reliable(100))
+    probe.wait_for_subscribers(measured)
+    tensions = [1.2, 0.05, 0.3]
+    for k in range(12):
+        msg = JointState(name=config.tendon_names, effort=tensions)
+        msg.header.stamp.sec = k + 1
+        measured.publish(msg)
+        probe.spin_until(lambda: len(ee) == k + 1, 20, f"the answer to measured tensions {k}")
+    probe.spin_for(0.3)
+    rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=0.005))
+    rod.rest(Loads(np.full(3, config.actuation.pretension)))
+    expected = []
+    for _ in range(12):
+        for _ in range(6):
+            state = rod.step(Loads(np.array(tensions)))
+        expected.append(state.tip_position.copy())
+    got = np.array([xyz(m) for m in ee])
+    assert np.allclose(got, expected, rtol=0, atol=1e-9)
+    assert np.linalg.norm(got[-1] - got[0]) > 0.005                   # it moved over the samples
+    rig = default_rig()
+    tips = {m.header.stamp.sec: xyz(m) for m in ee}
+    for side, camera in (("left", rig.left), ("right", rig.right)):
+        seen = [m for m in images[side] if m.header.stamp.sec in tips]
+        assert len(seen) >= 6, (side, len(seen))                      # best effort: most of the 12
+        for m in seen:
+            frame = np.frombuffer(bytes(m.data), np.uint8).reshape(m.height, m.width)
+            row, col = np.unravel_index(np.argmax(frame), frame.shape)
+            projected = camera.project(tips[m.header.stamp.sec][None])[0]
+            assert np.hypot(col - projected[0], row - projected[1]) < 3.0, (side, m.header.stamp.sec)
