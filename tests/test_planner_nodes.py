@@ -256,8 +256,8 @@ def test_a_goal_waits_for_the_arm_to_listen_and_is_refused_without_one(processes
 
 def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_replan(processes, probe,
                                                                                          forward_model):
-    """Against cosserat_node on its own 33 Hz clock. A circle: the result's largest command gap is
-    the one the commands' own stamps show, consecutive commands are never closer than a quarter
+    """Against cosserat_node (the dynamic rod, its default) on its own 33 Hz clock. A circle: the
+    result's largest command gap is the one the commands' own stamps show, consecutive commands are never closer than a quarter
     sample (a stall is not caught up in a burst; a gap above 1.5 samples comes with a schedule slip),
     each point's measurement is a sample of the simulator's stamped between its command and the next
     (late ones matched by stamp, as this test hears them itself), and the points without one are
@@ -270,7 +270,7 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
 
     forward, workspace = forward_model
     processes.start_node("contarm_sim", "cosserat_node", label="sim",
-                         params={"config": CONFIG, "rate": 1 / 0.03, "dynamics": False}).wait_for_log("simulating")
+                         params={"config": CONFIG, "rate": 1 / 0.03}).wait_for_log("dynamics in")
     processes.start_node("contarm_model", "narx_node", label="narx",
                          params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
     processes.start_node("contarm_planner", "planner_node", label="planner",
