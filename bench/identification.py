@@ -15,6 +15,12 @@ from the measured outputs before the test block):
 - contarm --grid over na = nb and hidden, ranked by validation free run;
 - sysidentpy 0.9: FROLS polynomial NARX (one MISO model per output) and NARXNN (torch, Adam);
 - a GRU in torch trained on the simulation error (windows with a burn-in), the recurrent baseline.
+
+A diagnostic beside them on the twin (not a peer: no planner can use it): contarm's default recipe with
+the tensions acting at the spools (the dataset's u_applied, what the load cells measure) as its inputs
+instead of the commanded ones. The gap between the two is what the servos add between command and
+tendon: their compliance margin's dead band and the gear backlash (about one tick each; the tension then
+sits up to ~15 mN off the command, history-dependent, and the tip moves ~0.3 m/N).
 """
 from __future__ import annotations
 
@@ -223,11 +229,13 @@ def datasets(work: Path) -> dict:
           flush=True)
     subprocess.run([_exe("contarm_sim", "datagen"), "--config", "roboarm_twin", "--samples", str(TWIN_SAMPLES),
                     "--seed", str(SEED), "--dynamics", "--out", str(twin), "--quiet"], check=True)
-    return {"duffing": simulate(DuffingOscillator(noise_rms=DUFFING_NOISE), DUFFING_SAMPLES, seed=SEED),
-            "twin": load_npz(twin)}
+    with np.load(twin) as arrays:
+        applied = arrays["u_applied"]    # the tensions acting at the spools (the diagnostic's inputs)
+    return {"duffing": (simulate(DuffingOscillator(noise_rms=DUFFING_NOISE), DUFFING_SAMPLES, seed=SEED), None),
+            "twin": (load_npz(twin), applied)}
 
 
-def compare(name: str, data) -> dict:
+def compare(name: str, data, applied_inputs=None) -> dict:
     from contarm_model.data import contiguous_split
     from contarm_model.identify import direction_data
     from contarm_model.narx import limit_threads
@@ -247,6 +255,14 @@ def compare(name: str, data) -> dict:
         result = contarm_fit(dd, split, recipe["na"], recipe["nb"], recipe["hidden"], recipe["per_output"],
                              recipe["weight_decay"], training)
         methods[key] = contarm_test(result, dd, split, scale)
+    if applied_inputs is not None:
+        say("diagnostic: contarm default on the applied tensions")
+        from contarm_model.identify import DirectionData
+
+        applied = DirectionData("forward", applied_inputs, data.y, data.input_names, data.output_names, 1)
+        result = contarm_fit(applied, split, recipe["na"], recipe["nb"], recipe["hidden"], recipe["per_output"],
+                             recipe["weight_decay"], "auto")
+        methods["diagnostic_contarm_default_on_applied_tensions"] = contarm_test(result, applied, split, scale)
     say("contarm_grid")
     methods["contarm_grid"] = contarm_grid(dd, split, name, scale)
     fit_end = split.validation.stop
@@ -284,7 +300,7 @@ def table(results: dict) -> str:
 
 def run() -> dict:
     work = Path(tempfile.mkdtemp(prefix="contarm_identification_bench_"))
-    results = {name: compare(name, data) for name, data in datasets(work).items()}
+    results = {name: compare(name, data, applied) for name, (data, applied) in datasets(work).items()}
     duffing, twin = results["duffing"]["methods"], results["twin"]["methods"]
 
     def rmse(entry):

@@ -42,7 +42,9 @@ class TrainOptions:
     epochs: int = 500
     max_fail: int = 6
     mu: float = 1e-3
-    weight_decay: float = 0.0        # LM ridge term lambda |w|^2
+    # LM ridge term lambda |w|^2: a little keeps the weights that the data do not pin (nearly collinear
+    # lags of an oversampled signal) from growing, where a free run would find them
+    weight_decay: float = 1e-3
     restarts: int = 1                # per-output LM: initialisations per head, best validation kept
     # series-parallel | simulation-error | auto: simulation error for forward models with output
     # feedback (nb > 0: a free run feeds back its own outputs, and is what they are used for), series

@@ -84,7 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--optimiser", choices=["lm", "adam"], default="lm")
     p.add_argument("--epochs", type=int, default=500)
     p.add_argument("--max-fail", type=int, default=6, help="validation checks without improvement before stopping")
-    p.add_argument("--weight-decay", type=float, default=0.0, help="LM ridge term lambda |w|^2 (regularisation)")
+    p.add_argument("--weight-decay", type=float, default=TrainOptions.weight_decay,
+                   help="LM ridge term lambda |w|^2 (regularisation; default %(default)s)")
     p.add_argument("--training", choices=TRAININGS, default="auto",
                    help="what the weights minimise: the one-step error (series-parallel, the paper's), or after "
                         "that start the free-run error over windows (simulation-error, with free-run "

@@ -38,6 +38,7 @@ class TrainResult:
     stop_reason: str
     seconds: float
     history: list = field(default_factory=list)   # (epoch, train mse, validation error, mu)
+    best_weights: object = None                   # flat weights of the best validation error (LM loops)
 
 
 class _EarlyStopping:
@@ -268,10 +269,12 @@ def _levenberg_marquardt(w: torch.Tensor, errors: Callable[[torch.Tensor], torch
                          jacobian: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor | None]],
                          load: Callable[[torch.Tensor], None], validation: Callable[[], float], epochs: int,
                          mu: float, mu_dec: float, mu_inc: float, mu_max: float, max_fail: int, min_grad: float,
-                         weight_decay: float, time_limit: float | None, progress) -> TrainResult:
+                         weight_decay: float, time_limit: float | None, progress,
+                         keep_best: bool = True) -> TrainResult:
     """The LM loop (module doc) on flat weights w: `errors(w)` the residual vector, `jacobian(w)` its
     Jacobian and the residuals at w if it computed them on the way (None: the loop's are current);
-    the model holds w when it is called (see `load`)."""
+    the model holds w when it is called (see `load`). It ends holding the best validation weights
+    (`keep_best`) or the last ones; either way the result carries the best (`best_weights`)."""
     started = time.perf_counter()
     decay = float(weight_decay)
 
@@ -329,8 +332,9 @@ def _levenberg_marquardt(w: torch.Tensor, errors: Callable[[torch.Tensor], torch
         if time_limit is not None and time.perf_counter() - started > time_limit:
             reason = "time"
             break
-    load(best.snapshot)
-    return TrainResult(epoch, history[-1][1], best.value, reason, time.perf_counter() - started, history)
+    load(best.snapshot if keep_best else w)
+    return TrainResult(epoch, history[-1][1], best.value, reason, time.perf_counter() - started, history,
+                       best_weights=best.snapshot)
 
 
 def train_adam(model: NarxModel, features: torch.Tensor, targets: torch.Tensor, validation: Callable[[], float],
@@ -414,18 +418,37 @@ def simulate_with_sensitivities(model: NarxModel, U: torch.Tensor, Y: torch.Tens
     return torch.stack(outputs[lag:], dim=1), torch.stack(sensitivities[lag:], dim=1)
 
 
+def horizon_schedule(horizon: int, lag: int, first: int = 10) -> list[int]:
+    """The growing window lengths of simulation-error training: `first` samples (at least the lags),
+    then three times longer each stage while under half of `horizon`, then `horizon` (e.g. 10, 30, 100)."""
+    horizon = int(horizon)
+    stages, h = [], max(int(first), lag + 1)
+    while h < horizon / 2:
+        stages.append(h)
+        h *= 3
+    return stages + [horizon]
+
+
 def train_simulation_error(model: NarxModel, u: np.ndarray, y: np.ndarray, validation: Callable[[], float],
                            horizon: int = 100, epochs: int = 100, mu: float = 1e-3, max_fail: int = 6,
                            weight_decay: float = 0.0, time_limit: float | None = None,
                            progress=None) -> TrainResult:
     """Simulation-error (parallel, output-error) training by Levenberg-Marquardt: minimise the free-run
-    error of consecutive windows of `horizon` samples, each started from the measured outputs before it
-    (truncated simulation; simulation_windows), with the Jacobian of the simulated trajectories by
-    forward sensitivities (simulate_with_sensitivities). Starts from the model's weights (the
-    series-parallel fit), stops as train_lm does, with `validation` (the free-run error) as the stop
-    criterion, and keeps the weights of the best validation error, the start's included."""
+    error of consecutive windows, each started from the measured outputs before it (truncated
+    simulation; simulation_windows), with the Jacobian of the simulated trajectories by forward
+    sensitivities (simulate_with_sensitivities). Starts from the model's weights (the series-parallel
+    fit), stops as train_lm does, with `validation` (the free-run error) as the stop criterion, and
+    keeps the weights of the best validation error, the start's included.
+
+    Two routes from that start, the better validation kept: the full windows at once, and windows
+    that grow in stages (horizon_schedule: 10, 30, 100 samples for horizon 100, each stage started from
+    the last one's weights, most of the epochs in the last). A series-parallel start whose free run
+    runs away (an oversampled system: its regressors nearly collinear) saturates within a long window,
+    where the sensitivities vanish (clamped outputs); short windows still see the error grow and pull
+    the feedback back to stable first (multiple shooting's usual remedy). On noisy data the direct
+    route is often a little better (the short windows fit the noise), hence both. `epochs` in all,
+    half each (all to the direct route when they are too few to share)."""
     net = model.net
-    U, Y = simulation_windows(model, u, y, horizon)
     lag = model.spec.max_lag
     params = {n: p.detach().clone() for n, p in net.named_parameters()}
 
@@ -434,17 +457,47 @@ def train_simulation_error(model: NarxModel, u: np.ndarray, y: np.ndarray, valid
             for name, value in _unflat(flat_w, params).items():
                 net.get_parameter(name).copy_(value)
 
-    def errors(flat_w: torch.Tensor) -> torch.Tensor:
-        load(flat_w)
-        with torch.no_grad():
-            return (model.free_run_torch(U, Y[:, :lag], physical=False)[:, lag:] - Y[:, lag:]).reshape(-1)
+    started = time.perf_counter()
+    start = _flat(params)
+    full = min(int(horizon), len(u) - lag)
+    schedule = horizon_schedule(full, lag)
+    routes = [[full]] + ([schedule] if len(schedule) > 1 and epochs >= 2 * len(schedule) else [])
+    history, total_epochs, result = [], 0, None
+    best_value, best_weights = math.inf, start.clone()
+    for index, route in enumerate(routes):
+        w, route_epochs = start.clone(), 0
+        allowance = epochs - epochs // 2 if len(routes) > 1 and index == 0 else epochs - total_epochs
+        for stage, h in enumerate(route):
+            U, Y = simulation_windows(model, u, y, h)
 
-    def jacobian(flat_w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        load(flat_w)
-        predicted, S = simulate_with_sensitivities(model, U, Y)
-        return S.reshape(-1, S.shape[-1]), (predicted - Y[:, lag:]).reshape(-1)
+            def errors(flat_w: torch.Tensor, U=U, Y=Y) -> torch.Tensor:
+                load(flat_w)
+                with torch.no_grad():
+                    return (model.free_run_torch(U, Y[:, :lag], physical=False)[:, lag:] - Y[:, lag:]).reshape(-1)
 
-    w = _flat(params)
-    result = _levenberg_marquardt(w, errors, jacobian, load, validation, epochs, mu, 0.1, 10.0, 1e10, max_fail,
-                                  1e-10, weight_decay, time_limit, progress)
+            def jacobian(flat_w: torch.Tensor, U=U, Y=Y) -> tuple[torch.Tensor, torch.Tensor]:
+                load(flat_w)
+                predicted, S = simulate_with_sensitivities(model, U, Y)
+                return S.reshape(-1, S.shape[-1]), (predicted - Y[:, lag:]).reshape(-1)
+
+            budget = allowance - route_epochs if stage == len(route) - 1 else max(1, allowance // 5)
+            left = None if time_limit is None else max(0.0, time_limit - (time.perf_counter() - started))
+            # a stage hands its last weights on (a step toward the long windows' problem, which may not yet
+            # show on the free-run validation); the best validation of every stage is kept
+            result = _levenberg_marquardt(w, errors, jacobian, load, validation, max(1, budget), mu, 0.1, 10.0,
+                                          1e10, max_fail, 1e-10, weight_decay, left, progress, keep_best=False)
+            if result.validation_error < best_value:
+                best_value, best_weights = result.validation_error, result.best_weights
+            w = _flat({n: p.detach().clone() for n, p in net.named_parameters()})
+            history += [(total_epochs + e, mse, val, m) for e, mse, val, m in result.history]
+            total_epochs += result.epochs
+            route_epochs += result.epochs
+            if result.stop_reason == "time" or route_epochs >= allowance:
+                break
+        if result.stop_reason == "time":
+            break
+    load(best_weights)
+    result.epochs, result.history = total_epochs, history
+    result.seconds = time.perf_counter() - started
+    result.validation_error, result.best_weights = best_value, best_weights
     return result

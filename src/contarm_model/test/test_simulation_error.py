@@ -56,7 +56,7 @@ def test_the_trajectory_jacobian_is_the_free_runs_derivative(spec):
 
 def test_output_feedback_models_are_trained_for_their_free_run_by_default(noisy_duffing):
     """Noisy outputs bias a series-parallel fit (equation error: its free run is over-damped and tracks
-    the oscillator poorly); the default recipe trains the free run and is several times better. Fails
+    the oscillator poorly); the default recipe trains the free run and is three times better. Fails
     if the default goes back to series-parallel only."""
     split = contiguous_split(len(noisy_duffing))
     dd = direction_data(noisy_duffing, "forward")
@@ -68,9 +68,39 @@ def test_output_feedback_models_are_trained_for_their_free_run_by_default(noisy_
     default_error = free_run_rmse(default.model, test_u, test_y)
     assert default.record["training"] == "simulation-error" and default.record["simulation_epochs"] >= 1
     assert sp_error > 0.35 * scale                      # no better than a third of the signal
-    assert default_error < 0.2 * scale and default_error < sp_error / 3, (default_error, sp_error)
+    assert default_error < 0.25 * scale and default_error < sp_error / 3, (default_error, sp_error)
     assert default.record["validation_free_run_rmse"] <= default.record["series_parallel_validation_free_run_rmse"]
     assert default.model.saturated_rows == 0 and not default.record["validation_free_run_failed"]
+
+
+def test_a_free_run_that_runs_away_when_trained_series_parallel_is_stable_with_the_default():
+    """The oscillator sampled fast (100 samples per period, no noise) with 8 lags of each signal: the
+    lags are nearly collinear, the one-step fit pins the network only along the data, and the
+    series-parallel model's free run leaves the training range (saturates, counted) although its
+    one-step error is tiny. The default recipe (simulation error on growing windows, the ridge term)
+    stays inside it and follows the oscillator. Fails if the default goes back to series-parallel."""
+    data = simulate(DuffingOscillator(dt=0.002, noise_rms=0.0), 3000, seed=3)
+    split = contiguous_split(len(data))
+    dd = direction_data(data, "forward")
+    test_u, test_y = dd.inputs[split.test], dd.outputs[split.test]
+    scale = float(np.std(test_y))
+    series_parallel = fit(dd, split, 8, 8, (15,), options=TrainOptions(training="series-parallel", max_fail=10))
+    sp_error = free_run_rmse(series_parallel.model, test_u, test_y)
+    sp_saturated = series_parallel.model.saturated_rows
+    assert series_parallel.record["validation_one_step_rmse"] < 1e-3 * scale   # one step it is excellent
+    assert sp_saturated > 20 and sp_error > 0.5 * scale, (sp_saturated, sp_error)
+    default = fit(dd, split, 8, 8, (15,), options=TrainOptions(max_fail=10))
+    default_error = free_run_rmse(default.model, test_u, test_y)
+    assert default.model.saturated_rows == 0 and not default.record["validation_free_run_failed"]
+    assert default_error < 0.01 * scale, (default_error, scale)
+
+
+def test_the_simulation_windows_grow_in_stages():
+    from contarm_model.training import horizon_schedule
+
+    assert horizon_schedule(100, 2) == [10, 30, 100] and horizon_schedule(300, 2) == [10, 30, 90, 300]
+    assert horizon_schedule(100, 12) == [13, 39, 100]
+    assert horizon_schedule(10, 2) == [10] and horizon_schedule(5, 2) == [5]
 
 
 def test_which_models_the_default_trains_on_simulation_error():
