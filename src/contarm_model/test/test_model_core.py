@@ -296,6 +296,64 @@ def test_inverse_kinematics_batch_near_and_sequence_forms():
     assert dynamic.errors[-1] < 1e-4
 
 
+def test_the_sequence_form_runs_through_the_dynamics_of_a_model_with_output_feedback():
+    """A first-order lag per channel, y(k+1) = a y(k) + (1 - a) g(u(k)), identified with output feedback
+    (na = nb = 1, the default training). Its exact inverse is closed form:
+    u(k) = g^-1((y(k+1) - a y(k)) / (1 - a)). The sequence IK's commands follow it (they lead the
+    targets, as the lag needs), the forward model's own free run (settled at the first command) meets
+    every target within the tolerance, and the settled answers of each target alone lag behind."""
+    from contarm_model.inverse import InverseKinematics
+
+    a, n = 0.7, 2000
+    gain = lambda u: 0.5 * u + 0.1 * u ** 2        # noqa: E731 (monotone on the input range)
+    rng = np.random.default_rng(4)
+    u = np.repeat(rng.uniform(0.05, 2.0, (n // 10 + 1, 3)), 10, axis=0)[:n]
+    u = (u + rng.uniform(-0.05, 0.05, u.shape)).clip(0.05, 2.0)     # some motion within each hold
+    y = np.zeros((n, 3))
+    y[0] = gain(u[0])
+    for k in range(1, n):
+        y[k] = a * y[k - 1] + (1 - a) * gain(u[k - 1])
+    meta = dict(META, input_names=["u1", "u2", "u3"], output_names=["x", "y", "z"])
+    data = Dataset(np.arange(n) * 0.03, u, y, meta)
+    split = contiguous_split(n)
+    result = fit(direction_data(data, "forward"), split, 1, 1, (10,))
+    assert result.record["training"] == "simulation-error"
+    model = result.model
+    low, high = np.full(3, 0.05), np.full(3, 2.0)
+    ik = InverseKinematics(model, low, high, workspace=y, workspace_tolerance=1.0)  # not judged here
+    # a path the true system can follow: commands moving smoothly, the positions one sample after each
+    t = np.linspace(0.0, 1.0, 25)[:, None]
+    truth = 1.0 + 0.5 * np.sin(2 * np.pi * t + np.array([0.0, 1.0, 2.0]))
+    targets = np.empty_like(truth)
+    position = gain(truth[0])                     # settled at the first command
+    for k in range(len(truth)):
+        position = a * position + (1 - a) * gain(truth[k])
+        targets[k] = position
+    tolerance = 1e-3
+    answer = ik.solve(targets, rest=truth[0], tolerance=tolerance, dynamic=True)
+    # the forward model's free run, settled at the first command (its held steady state), one sample on
+    lag = model.spec.max_lag
+    settled = ik.steady_state(answer.commands[:1])[0]
+    run = model.free_run(np.vstack([np.repeat(answer.commands[:1], lag, axis=0), answer.commands, answer.commands[-1:]]),
+                         np.repeat(settled[None], lag, axis=0))[lag + 1:]
+    assert np.allclose(answer.predicted, run, atol=1e-9)
+    assert np.all(answer.errors[1:] < tolerance), answer.errors
+    # the closed-form inverse of the true system (the model is close to it, not exact)
+    inverse = np.empty_like(truth)
+    previous = gain(truth[0])
+    for k in range(len(truth)):
+        wanted = (targets[k] - a * previous) / (1 - a)
+        inverse[k] = (-0.5 + np.sqrt(0.25 + 0.4 * wanted)) / 0.2
+        previous = targets[k]
+    assert np.max(np.abs(answer.commands[1:] - inverse[1:])) < 0.02, np.abs(answer.commands - inverse).max()
+    # each target's settled answer on its own lags behind the path through the model's dynamics
+    alone = ik.solve(targets, rest=truth[0], tolerance=tolerance)
+    run_alone = model.free_run(np.vstack([np.repeat(alone.commands[:1], lag, axis=0), alone.commands,
+                                          alone.commands[-1:]]),
+                               np.repeat(ik.steady_state(alone.commands[:1]), lag, axis=0))[lag + 1:]
+    assert np.max(np.linalg.norm(run_alone - targets, axis=1)) > 50 * tolerance
+
+
 def test_free_run_saturates_at_the_training_range_and_the_bounds_round_trip(tmp_path):
     """A model with feedback that would run away (output = 3 x its last output) stays within its
     training range plus the margin; one-step predictions are not bounded."""
