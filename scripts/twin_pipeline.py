@@ -2,7 +2,7 @@
 
     scripts/with_env.sh python scripts/twin_pipeline.py [--out runs/twin] [--samples 6000] [--quasi-static]
         [--config roboarm_twin] [--nb 2 --hidden 20] [--pace clock] [--shaping zvd] [--residual-time 2]
-        [--steady-ik]
+        [--steady-ik] [--learning-runs 6]
 
 1. identification data: `datagen --dynamics` (the demo's protocol: seed 1, amplitude 0.5);
 2. forward and inverse models with the demo's recipe (`demo.TRAINING`), and the forward model's
@@ -12,7 +12,8 @@
    clock` the simulator on its clock and the planner in clock pace; with `--shaping` the open-loop
    circle once more with input shaping; each open-loop run holds its end `--residual-time` to measure
    the vibration left (`--steady-ik`: the planner's IK per point at steady state, for a forward model
-   with output feedback whose sequence IK cannot follow the circle).
+   with output feedback whose sequence IK cannot follow the circle); with `--learning-runs N` the
+   circle once more with iterative learning over N runs (track_path learning_runs).
 
 Writes <out>/twin.json and prints both tables. `--quasi-static` runs the same on today's
 quasi-static simulator for the side-by-side.
@@ -59,6 +60,8 @@ def main(argv=None) -> int:
     parser.add_argument("--shaping", choices=("zv", "zvd"), help="also track the circle with input shaping")
     parser.add_argument("--residual-time", type=float, default=2.0, help="[s] held after each open-loop run")
     parser.add_argument("--steady-ik", action="store_true", help="planner ik_sequence false")
+    parser.add_argument("--learning-runs", type=int, default=0, help="also track the circle with iterative "
+                                                                     "learning over this many runs")
     args = parser.parse_args(argv)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -102,6 +105,8 @@ def main(argv=None) -> int:
         closed = client.track(spec, closed_loop=True, timeout=1800.0)
         shaped = (client.track(spec, timeout=1800.0, input_shaping=args.shaping, residual_time=args.residual_time)
                   if args.shaping else None)
+        learned = client.track(spec, timeout=1800.0, learning_runs=args.learning_runs) \
+            if args.learning_runs > 1 else None
     finally:
         if client is not None:
             client.close()
@@ -126,6 +131,14 @@ def main(argv=None) -> int:
                        shaped_residual_vibration_mm=(shaped.residual_vibration * 1e3).tolist(),
                        shaped_mode_hz=shaped.mode_frequency, shaped_mode_damping=shaped.mode_damping,
                        shaping_delay_s=shaped.shaping_delay)
+    if learned is not None:
+        figures.update(learning_message=learned.message, learning_runs=args.learning_runs,
+                       learning_lead=learned.learning_lead,
+                       learning_run_max_pct_L=learned.run_max_abs_error_percent.tolist(),
+                       learning_max_pct_L=(np.nanmax(np.abs(learned.measured - learned.planned), axis=0) / L * 100
+                                           ).tolist(),
+                       learning_points_unmeasured=learned.points_unmeasured,
+                       learning_max_command_gap_s=learned.max_command_gap)
     (out / "twin.json").write_text(json.dumps(figures, indent=1))
     print(f"forward model, free run, max [% L] x/y/z: {np.round(fd_max, 3).tolist()} (paper RoboArm "
           f"{list(PAPER_FD_MAX_PCT_L)})")
@@ -134,6 +147,10 @@ def main(argv=None) -> int:
     print(f"the same circle, closed loop, max [% L] x/y/z: {np.round(closed_max, 3).tolist()}; {closed.message}")
     print(f"vibration left {args.residual_time:g} s after the open-loop circle [mm]: "
           f"{np.round(result.residual_vibration * 1e3, 3).tolist()}")
+    if learned is not None:
+        print(f"iterative learning, {args.learning_runs} runs (lead {learned.learning_lead} samples), max [% L] per "
+              f"run: {np.round(learned.run_max_abs_error_percent, 3).tolist()}; {learned.message}; largest command "
+              f"gap {learned.max_command_gap * 1000:.1f} ms")
     if shaped is not None:
         print(f"with {args.shaping} on the model's mode {shaped.mode_frequency:.3f} Hz (zeta {shaped.mode_damping:.3f}, "
               f"+{shaped.shaping_delay:.2f} s): max [% L] {np.round(figures['shaped_max_pct_L'], 3).tolist()}, "

@@ -413,3 +413,66 @@ def test_input_shaping_leaves_less_vibration_after_a_fast_move_on_the_dynamic_ro
     assert math.isnan(plain.mode_frequency) and plain.shaping_delay == 0.0 and plain.points_sent == len(move)
     assert vector(plain.residual_vibration).max() > 1e-3        # unshaped, the rod rings by millimetres
     assert vector(shaped.residual_vibration).max() < vector(plain.residual_vibration).max() / 3
+
+
+def test_iterative_learning_lowers_the_error_of_a_repeated_path_in_clock_pace(processes, probe, forward_model):
+    """learning_runs on the dynamic rod (cosserat_node's default) on its own 33 Hz clock, the planner
+    in clock pace: the quasi-static model's circle lags and rings on the dynamic arm; over five runs
+    the learning (through the mode it measures on the arm) halves the largest error of the run on
+    every axis that has one, judged here from what this test hears itself
+    (each point's ee_position stamped between its command and the next). Commands stream every sample
+    from the first approach to the last hold, between runs too (no gap above 1.5 samples but for a
+    slip the result reports)."""
+    forward, workspace = forward_model
+    processes.start_node("contarm_sim", "cosserat_node", label="sim",
+                         params={"config": CONFIG, "rate": 1 / 0.03}).wait_for_log("dynamics in")
+    processes.start_node("contarm_model", "narx_node", label="narx",
+                         params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
+    # the one-section arm rings at about 4 Hz (zeta ~0.14): 1 s of rest between runs lets it settle
+    processes.start_node("contarm_planner", "planner_node", label="planner",
+                         params={"config": CONFIG, "pace": "clock", "learning_rest": 1.0, **FAST}
+                         ).wait_for_log("planning for")
+    track = ActionClient(probe.node, TrackPath, "track_path", feedback_sub_qos_profile=reliable())
+    action_handshake(probe, track, REFUSED)
+    commands = probe.collector(TendonCommand, "tendon_command", reliable(5000))
+    positions = probe.collector(PointStamped, "ee_position", reliable(5000))
+    refused, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=30), learning_runs=3,
+                                                       closed_loop=True))
+    assert not refused.success and "learning_runs" in refused.message
+    commands.clear()
+    runs, n = 5, 30
+    result, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=n), sample_time=0.03,
+                                                      learning_runs=runs), timeout=180.0)
+    assert result.success, result.message
+    probe.spin_for(0.3)
+    per_run = np.array([vector(v) for v in result.run_max_abs_error_percent])
+    assert per_run.shape == (runs, 3)
+    # the mode measured on the arm (its ring-down after the first run): the rod rings at 3.99 Hz
+    # (counted in the input-shaping test below)
+    assert abs(result.mode_frequency / 3.99 - 1) < 0.25, result.mode_frequency
+    stamps = np.array(sorted(c.header.stamp.sec * 10 ** 9 + c.header.stamp.nanosec for c in commands))
+    gaps = np.diff(stamps) * 1e-9
+    assert gaps.min() > 0.03 / 4 and (gaps.max() <= 1.5 * 0.03 or result.schedule_slips >= 1), \
+        (gaps.min(), gaps.max(), result.schedule_slips)
+    # the last run's points are the last n commands before the final hold: find them by value
+    sent = np.array([c.values for c in sorted(commands, key=lambda c: (c.header.stamp.sec, c.header.stamp.nanosec))])
+    planned = np.array([vector(p) for p in result.planned])
+    heard = sorted(((p.header.stamp.sec * 10 ** 9 + p.header.stamp.nanosec, vector(p.point)) for p in positions),
+                   key=lambda item: item[0])
+    hold = max(3, int(round(FAST["settle_time"] / 0.03)))
+    last_points = stamps[len(stamps) - hold - n:len(stamps) - hold]
+    assert np.allclose(sent[len(sent) - hold - 1], sent[-1])          # the hold after the last point
+    errors = []
+    for k, (start, end) in enumerate(zip(last_points, list(last_points[1:]) + [last_points[-1] + 30_000_000])):
+        inside = [xyz for stamp, xyz in heard if start <= stamp < end]
+        if inside:
+            errors.append(np.abs(inside[-1] - planned[k]))
+    assert len(errors) >= 2 * n // 3        # the rod's clock against the planner's: a sample may fall outside
+    own = np.max(errors, axis=0) / result.arm_length * 100
+    first, last = per_run[0], per_run[-1]
+    moving = first > 0.1        # the axes with something to learn
+    assert np.any(moving), first
+    assert np.all(last[moving] < first[moving] / 2), per_run
+    assert np.all(own[moving] < first[moving] / 2 + 0.05), (own, per_run)   # the same, as heard here
+    print(f"learning, max error per run [% L]: {np.round(per_run, 3).tolist()}; heard here, last run "
+          f"{np.round(own, 3).tolist()}; lead {result.learning_lead} samples; largest gap {gaps.max() * 1000:.1f} ms")

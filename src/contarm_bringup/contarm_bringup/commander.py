@@ -45,6 +45,8 @@ class TrackResult:
     mode_frequency: float = math.nan   # [Hz] the mode input shaping worked against
     mode_damping: float = math.nan
     shaping_delay: float = 0.0         # [s] the shaper's length
+    run_max_abs_error_percent: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # per learning run
+    learning_lead: int = 0             # [samples] the lag the learning corrected ahead by
 
 
 @dataclass
@@ -238,14 +240,14 @@ class Commander:
 
     def track(self, spec=None, closed_loop: bool = False, compensate_load: bool = False, obstacles=(),
               sample_time: float = 0.0, on_feedback=None, timeout: float = 300.0, input_shaping: str = "",
-              residual_time: float = 0.0) -> TrackResult:
+              residual_time: float = 0.0, learning_runs: int = 0) -> TrackResult:
         """track_path of a PathSpec; `on_feedback(feedback)` runs in the executor (never block in it).
-        `input_shaping` ("zv", "zvd") and `residual_time` [s]: see the TrackPath action."""
+        `input_shaping` ("zv", "zvd"), `residual_time` [s] and `learning_runs`: see the TrackPath action."""
         from contarm_interfaces.action import TrackPath
 
         goal = TrackPath.Goal(spec=spec, obstacles=list(obstacles), closed_loop=closed_loop,
                               compensate_load=compensate_load, sample_time=sample_time, input_shaping=input_shaping,
-                              residual_time=residual_time)
+                              residual_time=residual_time, learning_runs=int(learning_runs))
         result = self.track_path(goal, (lambda msg: on_feedback(msg.feedback)) if on_feedback else None, timeout)
         return TrackResult(
             success=bool(result.success), message=result.message, points_sent=int(result.points_sent),
@@ -257,7 +259,9 @@ class Commander:
             schedule_slips=int(result.schedule_slips),
             max_command_gap=float(result.max_command_gap),
             residual_vibration=np.array(xyz(result.residual_vibration)), mode_frequency=float(result.mode_frequency),
-            mode_damping=float(result.mode_damping), shaping_delay=float(result.shaping_delay))
+            mode_damping=float(result.mode_damping), shaping_delay=float(result.shaping_delay),
+            run_max_abs_error_percent=np.array([xyz(v) for v in result.run_max_abs_error_percent]).reshape(-1, 3),
+            learning_lead=int(result.learning_lead))
 
     def forward(self, inputs, sequence: bool = False, timeout: float = 60.0) -> np.ndarray:
         """forward_kinematics: tendon tensions [N] (N, r) -> tip positions (N, 3) [m] (steady state, or

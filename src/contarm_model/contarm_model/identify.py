@@ -42,9 +42,7 @@ class TrainOptions:
     epochs: int = 500
     max_fail: int = 6
     mu: float = 1e-3
-    # LM ridge term lambda |w|^2: a little keeps the weights that the data do not pin (nearly collinear
-    # lags of an oversampled signal) from growing, where a free run would find them
-    weight_decay: float = 1e-3
+    weight_decay: float = 0.0        # LM ridge term lambda |w|^2
     restarts: int = 1                # per-output LM: initialisations per head, best validation kept
     # series-parallel | simulation-error | auto: simulation error for forward models with output
     # feedback (nb > 0: a free run feeds back its own outputs, and is what they are used for), series
@@ -74,6 +72,8 @@ def _blocks(dd: DirectionData, split: Split):
 
 TRAININGS = ("auto", "series-parallel", "simulation-error")
 SATURATION_PENALTY = 1e6   # validation error per saturated row of a free run (simulation-error training)
+# LM ridge of a series-parallel start fitted again because its free run ran away (see fit)
+RUNAWAY_RIDGE = 1e-3
 
 
 def uses_simulation_error(training: str, direction: str, nb: int) -> bool:
@@ -137,7 +137,25 @@ def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ..
         raise ValueError(f"optimiser must be lm or adam, got {options.optimiser!r}")
     record = {"optimiser": options.optimiser, "epochs": result.epochs, "stop": result.stop_reason,
               "series_parallel_seconds": round(result.seconds, 3), "training": "series-parallel"}
-    if uses_simulation_error(options.training, dd.direction, nb):
+    simulation = uses_simulation_error(options.training, dd.direction, nb)
+    if simulation and options.optimiser == "lm" and options.weight_decay < RUNAWAY_RIDGE:
+        free_run_rmse(model, vu, vy)
+        if model.saturated_rows:
+            # the one-step fit left the weights the data do not pin (nearly collinear lags: an oversampled
+            # signal) where its free run finds them and runs away; simulation error cannot pull back a run
+            # that saturates (no sensitivity through the clamp): fit the start again with a ridge that
+            # keeps those weights small. A start that does not run away keeps its fit (a ridge there
+            # costs accuracy: a lightly damped mode's weights shrink, its frequency moves)
+            record["runaway_start"] = {"validation_saturated_rows": int(model.saturated_rows), "ridge": RUNAWAY_RIDGE}
+            torch.manual_seed(options.seed)
+            model.net = type(model.net)(spec)
+            rerun = train_lm(model, features, targets, validation_one_step, epochs=options.epochs, mu=options.mu,
+                             max_fail=options.max_fail, weight_decay=RUNAWAY_RIDGE, time_limit=options.time_limit,
+                             progress=progress, head_validation=head_validation if per_output else None,
+                             restarts=options.restarts, seed=options.seed)
+            record.update(epochs=result.epochs + rerun.epochs, series_parallel_seconds=round(
+                result.seconds + rerun.seconds, 3))
+    if simulation:
         def validation_free_run() -> float:
             # a free run that saturated left the training range: a failure whatever its error, so
             # fewer saturated rows rank first (an offset no squared error in m or N reaches), then the error

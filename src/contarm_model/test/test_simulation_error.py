@@ -67,6 +67,7 @@ def test_output_feedback_models_are_trained_for_their_free_run_by_default(noisy_
     sp_error = free_run_rmse(series_parallel.model, test_u, test_y)
     default_error = free_run_rmse(default.model, test_u, test_y)
     assert default.record["training"] == "simulation-error" and default.record["simulation_epochs"] >= 1
+    assert "runaway_start" not in default.record      # a start that does not run away keeps its fit
     assert sp_error > 0.35 * scale                      # no better than a third of the signal
     assert default_error < 0.25 * scale and default_error < sp_error / 3, (default_error, sp_error)
     assert default.record["validation_free_run_rmse"] <= default.record["series_parallel_validation_free_run_rmse"]
@@ -77,8 +78,9 @@ def test_a_free_run_that_runs_away_when_trained_series_parallel_is_stable_with_t
     """The oscillator sampled fast (100 samples per period, no noise) with 8 lags of each signal: the
     lags are nearly collinear, the one-step fit pins the network only along the data, and the
     series-parallel model's free run leaves the training range (saturates, counted) although its
-    one-step error is tiny. The default recipe (simulation error on growing windows, the ridge term)
-    stays inside it and follows the oscillator. Fails if the default goes back to series-parallel."""
+    one-step error is tiny. The default recipe (that start fitted again with a ridge, then simulation
+    error, on growing windows too) stays inside it and follows the oscillator. Fails if the default
+    goes back to series-parallel."""
     data = simulate(DuffingOscillator(dt=0.002, noise_rms=0.0), 3000, seed=3)
     split = contiguous_split(len(data))
     dd = direction_data(data, "forward")
@@ -92,6 +94,7 @@ def test_a_free_run_that_runs_away_when_trained_series_parallel_is_stable_with_t
     default = fit(dd, split, 8, 8, (15,), options=TrainOptions(max_fail=10))
     default_error = free_run_rmse(default.model, test_u, test_y)
     assert default.model.saturated_rows == 0 and not default.record["validation_free_run_failed"]
+    assert default.record["runaway_start"]["validation_saturated_rows"] > 0
     assert default_error < 0.01 * scale, (default_error, scale)
 
 

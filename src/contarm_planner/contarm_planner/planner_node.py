@@ -39,6 +39,7 @@ from contarm_interfaces.msg import ArmEvent, TendonCommand
 from contarm_interfaces.srv import ForwardKinematics, InverseKinematics, PlanPath
 from contarm_planner.avoidance import Obstacle, UnreachableError, check_clear, clearance
 from contarm_planner.geometry import PathError
+from contarm_planner.learning import IterativeLearning, smoothing_half_width
 from contarm_planner.planning import LINE, POLYLINE, PathSpec, discretise
 from contarm_planner.shaping import SHAPERS, Shaper, identification_step, identify_mode, residual_amplitude, shape_path
 from contarm_planner import tracking
@@ -131,19 +132,25 @@ class MeasurementListener:
         self.node.create_subscription(PointStamped, topic, callback, qos)
         self.executor = SingleThreadedExecutor(context=owner.context)
         self.executor.add_node(self.node)
+        self._stop = threading.Event()
         self.thread = threading.Thread(target=self._spin, name="measurements", daemon=True)
         self.thread.start()
 
     def _spin(self) -> None:
         from rclpy.executors import ExternalShutdownException, ShutdownException
 
-        while self.node.context.ok():
+        while not self._stop.is_set() and self.node.context.ok():
             try:
-                self.executor.spin_once(timeout_sec=0.1)
+                self.executor.spin_once(timeout_sec=0.05)
             except (ShutdownException, ExternalShutdownException):
-                return   # close() or the process's shutdown: nothing left to listen to
+                return   # the process's shutdown: nothing left to listen to
 
     def close(self) -> None:
+        """Stop the thread and wait for it before the executor and the node go: a node destroyed under a
+        thread still waiting on it aborted the process on Ctrl-C ("terminate called without an active
+        exception", exit -6), once in a launch test."""
+        self._stop.set()
+        self.thread.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
 
@@ -177,6 +184,26 @@ class PlannerNode(Node):
                                   lambda v: (len(v) == 3 and all(x >= 0 for x in v)) or "needs 3 values >= 0"),
             "energy_points": (20, "path points whose tensions estimate a candidate's energy", (2, 1000)),
             "closed_loop_gain": (0.3, "integral gain of the closed-loop correction", (0.01, 1.5)),
+            "learning_gain": (0.5, "iterative learning (track_path learning_runs): fraction of a run's error "
+                              "corrected in the next run (in clock pace runs differ by the schedule's phase "
+                              "against the arm's clock and by friction: a gain below 1 averages that out)",
+                              (0.01, 1.5)),
+            "learning_lead": (-1, "iterative learning: the arm's lag behind its commands [samples] that the "
+                              "corrections lead by; -1: estimated from the first run", (-1, 10)),
+            "learning_mode": ("measured", "iterative learning: measured: the arm's first mode identified from "
+                              "the first run's ring-down (the rest after it), the update the lifted one through "
+                              "its response; none: the errors learned as they are (P-type, lead and filter)",
+                              lambda v: v in ("measured", "none") or "must be 'measured' or 'none'"),
+            "learning_bandwidth": (-1.0, "iterative learning: the corrections are learned below this frequency "
+                                   "[Hz] (a zero-phase moving average; 0: no filter); -1: no filter with a "
+                                   "measured mode (the lifted update has the arm's gain and phase there), 0.5 Hz "
+                                   "without one (an error at a resonance learned with the quasi-static model's "
+                                   "gain grows from run to run)", (-1.0, 100.0)),
+            "learning_rest": (5.0, "iterative learning: the last command held between runs [s], so that each "
+                              "run starts from an arm at rest (the twin's 1.3 Hz mode, zeta 0.07, decays by "
+                              "e^-1 in 1.7 s)", (0.0, 60.0)),
+            "learning_run_up": (10, "iterative learning: samples before a run's first point whose commands "
+                                "are learned too, so that the arm is moving when the path starts", (0, 100)),
             "jacobian_step": (0.01, "input step of the finite-difference Jacobians [input unit]", (1e-6, 10.0)),
             "load_allowed_error": (0.004, "|X_real - X_est| above which a load is suspected [m]", (1e-5, 1.0)),
             "load_compensation": ("replan", "replan: aim the rest of the path off by the measured displacement, "
@@ -569,6 +596,11 @@ class PlannerNode(Node):
             refusal = "input_shaping is open loop only (a correction on top would undo the shaper's cancellation)"
         elif not (math.isfinite(goal.residual_time) and 0.0 <= goal.residual_time <= 60.0):
             refusal = f"residual_time must be within [0, 60] s, got {goal.residual_time}"
+        elif goal.learning_runs > 100:
+            refusal = f"learning_runs must be at most 100, got {goal.learning_runs}"
+        elif goal.learning_runs > 1 and (goal.closed_loop or goal.compensate_load or shaping):
+            refusal = ("learning_runs is open loop within each run (the learning is the correction): not with "
+                       "closed_loop, compensate_load or input_shaping")
         if refusal:
             goal_handle.abort()
             result.message = refusal
@@ -588,7 +620,9 @@ class PlannerNode(Node):
                 result.shaping_delay = shaper.duration
                 self.get_logger().info(f"input shaping {shaping} on the model's mode {mode.frequency:.3f} Hz, "
                                        f"zeta {mode.damping:.3f}: {extra} samples longer")
-            jacobians = self._jacobians(plan.commands) if goal.closed_loop or goal.compensate_load else None
+            learning = goal.learning_runs > 1
+            jacobians = self._jacobians(plan.commands) if goal.closed_loop or goal.compensate_load or learning \
+                else None
         except (PathError, UnreachableError, PlanError) as error:
             goal_handle.abort()
             result.message = str(error)
@@ -604,6 +638,8 @@ class PlannerNode(Node):
         self._send_times, self._schedule_slips = [], 0
         with self._position_cv:
             self._measurement_log, self._point_stamps = [], []
+        if learning:
+            return self._track_learning(goal_handle, int(goal.learning_runs), plan, jacobians, dt, result)
         settings = TrackingSettings(
             closed_loop=goal.closed_loop, compensate_load=goal.compensate_load,
             load_compensation=self.p["load_compensation"],   # read once: a change applies to the next goal
@@ -678,6 +714,112 @@ class PlannerNode(Node):
                     values=[result.max_abs_error.x, result.max_abs_error.y, result.max_abs_error.z])
         return result
 
+    def _track_learning(self, goal_handle, runs: int, plan: Plan, jacobians: np.ndarray, dt: float, result):
+        """The path `runs` times with iterative learning (contarm_planner.learning): each run a ramp to its
+        first command, the settle, a run-up of `learning_run_up` samples at the first point, the points
+        open loop, then the last command held `learning_rest` (the run's last samples come in, the arm's
+        ringing decays: a run must start from the same state to be repeatable); the run's measured
+        errors (matched by stamp) correct the next run's commands. The commands stream at every sample
+        throughout, between runs too. The result's statistics are the last run's."""
+        pace, n, run_up = self.p["pace"], len(plan.points), int(self.p["learning_run_up"])
+        lead = int(self.p["learning_lead"])
+        points = np.vstack([np.repeat(plan.points[:1], run_up, axis=0), plan.points])
+        learner = IterativeLearning(
+            points, np.vstack([np.repeat(plan.commands[:1], run_up, axis=0), plan.commands]),
+            np.concatenate([np.repeat(jacobians[:1], run_up, axis=0), jacobians]), self.low, self.high,
+            gain=self.p["learning_gain"], lead=None if lead < 0 else lead,
+            smoothing=smoothing_half_width(self._learning_bandwidth(None), dt), lead_in=run_up, dt=dt)
+        mode = f"open loop, {runs} runs of iterative learning"
+        self._event(ArmEvent.KIND_PATH_STARTED, ArmEvent.SEVERITY_OK, f"tracking {n} points ({mode})")
+        approach = int(round(self.p["approach_time"] / dt))
+        settle = int(round(self.p["settle_time"] / dt))
+        path_measured, late = np.full((n, 3), np.nan), 0
+        for run in range(runs):
+            commands = learner.commands()
+            if not (self._hold(self.last_command.copy(), commands[0], approach, dt, goal_handle)
+                    and self._hold(commands[0], commands[0], settle, dt, goal_handle)):
+                return self._finish_canceled(goal_handle, result, plan, path_measured, 0, late=0)
+            with self._position_cv:
+                self._measurement_log, self._point_stamps = [], []
+            measured = np.full((len(points), 3), np.nan)
+            t0 = time.monotonic()
+            for k in range(len(points)):
+                if goal_handle.is_cancel_requested:
+                    self._late_measurements(measured, k)
+                    return self._finish_canceled(goal_handle, result, plan, measured[run_up:],
+                                                 max(0, k - run_up), late=0)
+                if pace == "clock":
+                    t0 = self._on_schedule(t0, k, dt)
+                sent_ns = self._send(commands[k])
+                self._point_stamps.append(sent_ns)
+                deadline = t0 + (k + 1) * dt if pace == "clock" else time.monotonic() + self.p["measurement_timeout"]
+                measured[k] = self._measure(sent_ns, deadline, pace)
+                if k >= run_up:
+                    self._publish_feedback(goal_handle, k - run_up, n, plan, measured[run_up:], commands[k],
+                                           sent_ns, False, False)
+                if pace == "clock":
+                    delay = deadline - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+            # the last command held (streamed) while the run's last samples come in and the arm comes to rest
+            rest = settle if run + 1 == runs else int(round(self.p["learning_rest"] / dt))
+            rest_from = self.get_clock().now().nanoseconds
+            if not self._hold(commands[-1], commands[-1], max(3, rest), dt, goal_handle):
+                return self._finish_canceled(goal_handle, result, plan, measured[run_up:], n)
+            if run == 0 and runs > 1 and self.p["learning_mode"] == "measured":
+                with self._position_cv:
+                    ring = np.array([xyz for stamp, xyz in (self._measurement_log or []) if stamp >= rest_from])
+                self._learning_mode(learner, ring, dt, result)
+            missing = ~np.all(np.isfinite(measured), axis=1)
+            self._late_measurements(measured, len(points))
+            late = int(np.sum(missing[run_up:] & np.all(np.isfinite(measured[run_up:]), axis=1)))
+            path_measured = measured[run_up:]
+            try:
+                stats = tracking_errors(plan.points, path_measured, self.config.length)
+            except ValueError:
+                goal_handle.abort()
+                self._fill_result(result, plan, path_measured, n, late)
+                result.message = f"learning run {run + 1}: no point was measured"
+                return result
+            result.run_max_abs_error_percent.append(_vector([stats[a]["max_pct_L"] for a in "xyz"]))
+            self.get_logger().info(f"learning run {run + 1}/{runs}: max error " + " / ".join(
+                f"{stats[a]['max_pct_L']:.3f}" for a in "xyz") + " % L")
+            if run + 1 < runs:
+                learner.update(measured)
+        goal_handle.succeed()
+        self._fill_result(result, plan, path_measured, n, late)
+        result.learning_lead = int(learner.lead or 0)
+        result.success = True
+        result.message = f"tracked {n} points ({mode}; the last run's errors, lead {result.learning_lead} samples)" + (
+            f"; {result.points_unmeasured} without a measurement in time" if result.points_unmeasured else "")
+        self._event(ArmEvent.KIND_PATH_FINISHED, ArmEvent.SEVERITY_OK, result.message,
+                    values=[result.max_abs_error.x, result.max_abs_error.y, result.max_abs_error.z])
+        return result
+
+    def _learning_bandwidth(self, mode) -> float:
+        """[Hz] the learning filter's: the parameter, or with -1 none with a mode (0.5 Hz without)."""
+        value = float(self.p["learning_bandwidth"])
+        if value >= 0:
+            return value
+        return 0.0 if mode is not None else 0.5
+
+    def _learning_mode(self, learner: IterativeLearning, ring: np.ndarray, dt: float, result) -> None:
+        """The arm's mode from its ring-down after the first run (ee_position while the last command was
+        held): the learning goes through its response from now on (the lifted update), its filter
+        to the bandwidth for a mode."""
+        try:
+            mode = identify_mode(ring.reshape(-1, 3), dt)
+        except ValueError as error:
+            self.get_logger().info(f"learning: no mode in the first run's ring-down ({error}); learning the "
+                                   f"errors as they are, below {self._learning_bandwidth(None):g} Hz")
+            return
+        learner.set_mode(mode.frequency, mode.damping)
+        learner.smoothing = smoothing_half_width(self._learning_bandwidth(mode), dt)
+        result.mode_frequency, result.mode_damping = mode.frequency, mode.damping
+        bandwidth = self._learning_bandwidth(mode)
+        self.get_logger().info(f"learning through the arm's mode {mode.frequency:.3f} Hz, zeta {mode.damping:.3f} "
+                               f"(its ring-down after the first run)" + (f", below {bandwidth:g} Hz" if bandwidth else ""))
+
     def _residual_samples(self, command: np.ndarray, count: int, dt: float, pace: str, goal_handle):
         """(m, 3) every ee_position stamped while the last command is held for `count` samples after the
         path (by stamp: a sample that came after its deadline counts too); None when canceled."""
@@ -751,8 +893,9 @@ class PlannerNode(Node):
                 filled += 1
         return filled
 
-    def _fill_result(self, result, plan: Plan, measured: np.ndarray, count: int) -> None:
-        result.points_measured_late = self._late_measurements(measured, count)
+    def _fill_result(self, result, plan: Plan, measured: np.ndarray, count: int, late: int | None = None) -> None:
+        """late: the points measured late when the caller matched them already (None: matched here)."""
+        result.points_measured_late = self._late_measurements(measured, count) if late is None else late
         result.points_sent = count
         result.planned = [_point(p) for p in plan.points[:count]]
         result.measured = [_point(m) for m in measured[:count]]
@@ -769,9 +912,9 @@ class PlannerNode(Node):
             setattr(result, field, _vector([stats[a][key] for a in "xyz"]))
             setattr(result, field + "_percent", _vector([stats[a][key + "_pct_L"] for a in "xyz"]))
 
-    def _finish_canceled(self, goal_handle, result, plan, measured, count):
+    def _finish_canceled(self, goal_handle, result, plan, measured, count, late: int | None = None):
         goal_handle.canceled()
-        self._fill_result(result, plan, measured, count)
+        self._fill_result(result, plan, measured, count, late)
         result.canceled = True
         result.message = f"canceled after {count} points; holding the last command"
         self._event(ArmEvent.KIND_PATH_CANCELED, ArmEvent.SEVERITY_WARN, result.message)
