@@ -472,7 +472,8 @@ def test_iterative_learning_lowers_the_error_of_a_repeated_path_in_clock_pace(pr
     first, last = per_run[0], per_run[-1]
     moving = first > 0.1        # the axes with something to learn
     assert np.any(moving), first
-    assert np.all(last[moving] < first[moving] / 2), per_run
+    assert np.all(last[moving] < first[moving] / 2), (per_run, result.schedule_slips, result.max_command_gap,
+                                                      result.points_unmeasured, result.points_measured_late)
     assert np.all(own[moving] < first[moving] / 2 + 0.05), (own, per_run)   # the same, as heard here
     print(f"learning, max error per run [% L]: {np.round(per_run, 3).tolist()}; heard here, last run "
           f"{np.round(own, 3).tolist()}; lead {result.learning_lead} samples; largest gap {gaps.max() * 1000:.1f} ms")

@@ -39,6 +39,7 @@ from __future__ import annotations
 import numpy as np
 
 
+
 def estimate_lead(points: np.ndarray, measured: np.ndarray, max_lead: int = 10) -> int:
     """The arm's lag behind the planned points in samples: the shift s (0..max_lead) that best
     correlates the measured motion, X_meas(k + s + 1) - X_meas(k + s), with the planned one,
@@ -144,6 +145,11 @@ class IterativeLearning:
         The arm's first mode: errors are learned through its inverse (module doc); needs `dt`.
     dt : float
         Sample time [s] (with `mode`).
+    regularisation : float
+        mu of the lifted update relative to the largest diagonal of H^T W H: the mode's response is
+        small above it (|H| ~ (f0 / f)^2), so its inverse would chase fast errors with corrections the
+        arm (its servos' dead band, friction) does not follow as H says; measured on the twin, 1e-3
+        let such corrections grow from run to run, 0.05-0.5 held.
     lead_in : int
         The first `lead_in` rows are the run-up before the path (the planned first point and its
         command, repeated): their commands are learned, their errors are not learned from. A path
@@ -153,7 +159,8 @@ class IterativeLearning:
 
     def __init__(self, points, references, jacobians, low, high, gain: float = 0.8, lead: int | None = None,
                  smoothing: int = 2, damping: float = 1e-2, max_offset: float = 0.03, lead_in: int = 0,
-                 mode: tuple[float, float] | None = None, dt: float | None = None) -> None:
+                 mode: tuple[float, float] | None = None, dt: float | None = None,
+                 regularisation: float = 0.2) -> None:
         self.points = np.asarray(points, float)
         self.references = np.asarray(references, float)
         self.jacobians = np.asarray(jacobians, float)
@@ -170,6 +177,9 @@ class IterativeLearning:
         if not 0 <= int(lead_in) < n - 1:
             raise ValueError(f"lead_in must be within [0, {n - 2}] rows, got {lead_in}")
         self.lead_in = int(lead_in)
+        if not (np.isfinite(regularisation) and regularisation > 0):
+            raise ValueError(f"regularisation must be > 0, got {regularisation}")
+        self.regularisation = float(regularisation)
         self.mode, self.dt = None, dt
         self.delay: int | None = None       # with a mode: the samples more H is delayed by (estimated)
         if mode is not None:
@@ -189,12 +199,36 @@ class IterativeLearning:
         self.mode = (float(frequency), float(damping))
 
     def commands(self) -> np.ndarray:
-        """(n, r) inputs of the next run: T_ref + J^+ c per point, within the limits."""
-        out = np.empty_like(self.references)
-        for k, (J, c) in enumerate(zip(self.jacobians, self.offsets)):
-            lam = self.damping * float(np.trace(J @ J.T)) + 1e-18
-            out[k] = self.references[k] + J.T @ np.linalg.solve(J @ J.T + lam * np.eye(3), c)
-        return np.clip(out, self.low, self.high)
+        """(n, r) inputs of the next run: T_ref + du per point, du the damped least-squares input for the
+        correction c (J du = c) among the inputs not held at a limit (module doc), within the limits."""
+        base = np.clip(self.references, self.low, self.high)
+        return np.clip(base + self._inputs_for(self.offsets), self.low, self.high)
+
+    def _inputs_for(self, offsets: np.ndarray) -> np.ndarray:
+        """du per point (from the references within the limits) for task-space corrections (n, 3): damped
+        least squares over the inputs that are free; an input the correction would push past a limit is held there (its column dropped) and
+        the rest solved again (an active set, at most r passes). The least-tension references sit at
+        the lower limit on each section's slackest tendon: a correction spread onto it would be
+        clipped away, and the arm would get less of it than the learning assumed."""
+        out = np.zeros_like(self.references)
+        base = np.clip(self.references, self.low, self.high)
+        for k, (J, c, ref) in enumerate(zip(self.jacobians, offsets, base)):
+            free = np.ones(len(ref), bool)
+            du = np.zeros(len(ref))
+            for _ in range(len(ref)):
+                Jf = J[:, free]
+                lam = self.damping * float(np.trace(Jf @ Jf.T)) + 1e-18
+                du = np.zeros(len(ref))
+                du[free] = Jf.T @ np.linalg.solve(Jf @ Jf.T + lam * np.eye(3), c)
+                past = free & ((ref + du < self.low - 1e-12) | (ref + du > self.high + 1e-12))
+                if not np.any(past):
+                    break
+                free &= ~past
+                if not np.any(free):
+                    du = np.zeros(len(ref))
+                    break
+            out[k] = np.clip(ref + du, self.low, self.high) - ref
+        return out
 
     def update(self, measured) -> None:
         """Learn from one run's measured tip positions (n, 3) [m], NaN where a point had none (no
@@ -226,10 +260,7 @@ class IterativeLearning:
         cover = zero_phase_average(weight, self.smoothing)
         learned = np.divide(smooth, cover, out=np.zeros_like(smooth), where=cover > 0)
         offsets = zero_phase_average(self.offsets, self.smoothing) - self.gain * learned
-        norms = np.linalg.norm(offsets, axis=1, keepdims=True)
-        self.offsets = np.where(norms > self.max_offset, offsets * self.max_offset / np.maximum(norms, 1e-300),
-                                offsets)
-        self.runs += 1
+        self._keep(offsets)
 
     def _update_lifted(self, error: np.ndarray, seen: np.ndarray) -> None:
         """The norm-optimal update through the mode's lifted response (module doc)."""
@@ -238,10 +269,13 @@ class IterativeLearning:
         W = seen.astype(float)
         HtW = H.T * W[None, :]
         A = HtW @ H
-        mu = 1e-3 * float(np.max(np.diag(A))) + 1e-12
+        mu = self.regularisation * float(np.max(np.diag(A))) + 1e-12
         step = -np.linalg.solve(A + mu * np.eye(n), HtW @ np.where(seen[:, None], error, 0.0))
-        offsets = zero_phase_average(self.offsets + self.gain * step, self.smoothing)
+        self._keep(zero_phase_average(self.offsets + self.gain * step, self.smoothing))
+
+    def _keep(self, offsets: np.ndarray) -> None:
+        """The new corrections, each at most max_offset long."""
         norms = np.linalg.norm(offsets, axis=1, keepdims=True)
-        self.offsets = np.where(norms > self.max_offset, offsets * self.max_offset / np.maximum(norms, 1e-300),
-                                offsets)
+        offsets = np.where(norms > self.max_offset, offsets * self.max_offset / np.maximum(norms, 1e-300), offsets)
+        self.offsets = offsets
         self.runs += 1

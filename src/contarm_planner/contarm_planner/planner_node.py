@@ -199,11 +199,15 @@ class PlannerNode(Node):
                                    "measured mode (the lifted update has the arm's gain and phase there), 0.5 Hz "
                                    "without one (an error at a resonance learned with the quasi-static model's "
                                    "gain grows from run to run)", (-1.0, 100.0)),
+            "learning_regularisation": (0.2, "iterative learning with a measured mode: mu of the lifted update, "
+                                        "relative to its largest diagonal (larger: slower, safer; fast errors "
+                                        "are chased less)", (1e-6, 100.0)),
             "learning_rest": (5.0, "iterative learning: the last command held between runs [s], so that each "
                               "run starts from an arm at rest (the twin's 1.3 Hz mode, zeta 0.07, decays by "
                               "e^-1 in 1.7 s)", (0.0, 60.0)),
-            "learning_run_up": (10, "iterative learning: samples before a run's first point whose commands "
-                                "are learned too, so that the arm is moving when the path starts", (0, 100)),
+            "learning_run_up": (30, "iterative learning: samples before a run's first point whose commands "
+                                "are learned too, so that the arm is moving when the path starts (about a period "
+                                "of the arm's first mode: 0.9 s at 33 Hz)", (0, 300)),
             "jacobian_step": (0.01, "input step of the finite-difference Jacobians [input unit]", (1e-6, 10.0)),
             "load_allowed_error": (0.004, "|X_real - X_est| above which a load is suspected [m]", (1e-5, 1.0)),
             "load_compensation": ("replan", "replan: aim the rest of the path off by the measured displacement, "
@@ -549,14 +553,17 @@ class PlannerNode(Node):
             fresh = self._position_stamp >= sent_ns
             return self._position.copy() if fresh else np.full(3, np.nan)
 
-    def _hold(self, start: np.ndarray, end: np.ndarray, steps: int, dt: float, goal_handle) -> bool:
-        """Ramp linearly from start to end over `steps` samples; False when canceled."""
+    def _hold(self, start: np.ndarray, end: np.ndarray, steps: int, dt: float, goal_handle, work=None) -> bool:
+        """Ramp linearly from start to end over `steps` samples; False when canceled. work: (k, callable)
+        called right after sample k's command (max(0, k), within that sample's slack)."""
         t0 = time.monotonic()
         for k in range(steps):
             if goal_handle.is_cancel_requested:
                 return False
             t0 = self._on_schedule(t0, k, dt)
             self._send(start + (end - start) * min(1.0, (k + 1) / max(1, steps)))
+            if work is not None and k == max(0, work[0]):
+                work[1]()
             delay = t0 + (k + 1) * dt - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
@@ -728,14 +735,16 @@ class PlannerNode(Node):
             points, np.vstack([np.repeat(plan.commands[:1], run_up, axis=0), plan.commands]),
             np.concatenate([np.repeat(jacobians[:1], run_up, axis=0), jacobians]), self.low, self.high,
             gain=self.p["learning_gain"], lead=None if lead < 0 else lead,
-            smoothing=smoothing_half_width(self._learning_bandwidth(None), dt), lead_in=run_up, dt=dt)
+            smoothing=smoothing_half_width(self._learning_bandwidth(None), dt), lead_in=run_up, dt=dt,
+            regularisation=self.p["learning_regularisation"])
         mode = f"open loop, {runs} runs of iterative learning"
         self._event(ArmEvent.KIND_PATH_STARTED, ArmEvent.SEVERITY_OK, f"tracking {n} points ({mode})")
         approach = int(round(self.p["approach_time"] / dt))
         settle = int(round(self.p["settle_time"] / dt))
         path_measured, late = np.full((n, 3), np.nan), 0
+        upcoming = learner.commands()
         for run in range(runs):
-            commands = learner.commands()
+            commands = upcoming
             if not (self._hold(self.last_command.copy(), commands[0], approach, dt, goal_handle)
                     and self._hold(commands[0], commands[0], settle, dt, goal_handle)):
                 return self._finish_canceled(goal_handle, result, plan, path_measured, 0, late=0)
@@ -761,31 +770,49 @@ class PlannerNode(Node):
                     delay = deadline - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
-            # the last command held (streamed) while the run's last samples come in and the arm comes to rest
-            rest = settle if run + 1 == runs else int(round(self.p["learning_rest"] / dt))
+            # the last command held (streamed) while the run's last samples come in and the arm comes to rest;
+            # what the run taught is worked out within that hold, two samples before its end, in the slack
+            # after a send (the next command goes out on time: nothing waits for the computation)
+            rest = max(3, settle if run + 1 == runs else int(round(self.p["learning_rest"] / dt)))
             rest_from = self.get_clock().now().nanoseconds
-            if not self._hold(commands[-1], commands[-1], max(3, rest), dt, goal_handle):
+            learned: dict = {}
+
+            def learn(run=run, measured=measured, rest_from=rest_from, learned=learned):
+                started = time.perf_counter()
+                try:
+                    learn_now(run, measured, rest_from, learned)
+                finally:
+                    learned["seconds"] = time.perf_counter() - started
+
+            def learn_now(run, measured, rest_from, learned):
+                if run == 0 and runs > 1 and self.p["learning_mode"] == "measured":
+                    with self._position_cv:
+                        ring = np.array([xyz for stamp, xyz in (self._measurement_log or []) if stamp >= rest_from])
+                    self._learning_mode(learner, ring, dt, result)
+                missing = ~np.all(np.isfinite(measured), axis=1)
+                self._late_measurements(measured, len(points))
+                learned["late"] = int(np.sum(missing[run_up:] & np.all(np.isfinite(measured[run_up:]), axis=1)))
+                try:
+                    learned["stats"] = tracking_errors(plan.points, measured[run_up:], self.config.length)
+                except ValueError:
+                    return   # no point was measured: nothing to learn from
+                if run + 1 < runs:
+                    learner.update(measured)
+                    learned["next"] = learner.commands()
+
+            if not self._hold(commands[-1], commands[-1], rest, dt, goal_handle, work=(rest - 2, learn)):
                 return self._finish_canceled(goal_handle, result, plan, measured[run_up:], n)
-            if run == 0 and runs > 1 and self.p["learning_mode"] == "measured":
-                with self._position_cv:
-                    ring = np.array([xyz for stamp, xyz in (self._measurement_log or []) if stamp >= rest_from])
-                self._learning_mode(learner, ring, dt, result)
-            missing = ~np.all(np.isfinite(measured), axis=1)
-            self._late_measurements(measured, len(points))
-            late = int(np.sum(missing[run_up:] & np.all(np.isfinite(measured[run_up:]), axis=1)))
-            path_measured = measured[run_up:]
-            try:
-                stats = tracking_errors(plan.points, path_measured, self.config.length)
-            except ValueError:
+            path_measured, late = measured[run_up:], learned.get("late", 0)
+            if "stats" not in learned:
                 goal_handle.abort()
                 self._fill_result(result, plan, path_measured, n, late)
                 result.message = f"learning run {run + 1}: no point was measured"
                 return result
+            stats, upcoming = learned["stats"], learned.get("next")
             result.run_max_abs_error_percent.append(_vector([stats[a]["max_pct_L"] for a in "xyz"]))
             self.get_logger().info(f"learning run {run + 1}/{runs}: max error " + " / ".join(
-                f"{stats[a]['max_pct_L']:.3f}" for a in "xyz") + " % L")
-            if run + 1 < runs:
-                learner.update(measured)
+                f"{stats[a]['max_pct_L']:.3f}" for a in "xyz") + f" % L (learned from in "
+                f"{learned.get('seconds', 0.0) * 1000:.1f} ms, within a sample of the hold)")
         goal_handle.succeed()
         self._fill_result(result, plan, path_measured, n, late)
         result.learning_lead = int(learner.lead or 0)
