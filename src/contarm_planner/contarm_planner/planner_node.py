@@ -771,8 +771,8 @@ class PlannerNode(Node):
                     if delay > 0:
                         time.sleep(delay)
             # the last command held (streamed) while the run's last samples come in and the arm comes to rest;
-            # what the run taught is worked out within that hold, two samples before its end, in the slack
-            # after a send (the next command goes out on time: nothing waits for the computation)
+            # what the run taught is worked out beside that hold (a worker thread, started 10 samples before
+            # its end, when the ring-down the mode is measured from is in): nothing waits for it
             rest = max(3, settle if run + 1 == runs else int(round(self.p["learning_rest"] / dt)))
             rest_from = self.get_clock().now().nanoseconds
             learned: dict = {}
@@ -800,8 +800,15 @@ class PlannerNode(Node):
                     learner.update(measured)
                     learned["next"] = learner.commands()
 
-            if not self._hold(commands[-1], commands[-1], rest, dt, goal_handle, work=(rest - 2, learn)):
+            job: list = []
+            if not self._hold(commands[-1], commands[-1], rest, dt, goal_handle,
+                              work=(min(rest - 1, max(3, rest - 10)), lambda: job.append(self._replans.submit(learn)))):
                 return self._finish_canceled(goal_handle, result, plan, measured[run_up:], n)
+            while job and not job[0].done():   # (not seen: 5-30 ms against 300) held on meanwhile
+                if not self._hold(commands[-1], commands[-1], 1, dt, goal_handle):
+                    return self._finish_canceled(goal_handle, result, plan, measured[run_up:], n)
+            if job:
+                job[0].result()   # its own errors end the goal (as internal errors)
             path_measured, late = measured[run_up:], learned.get("late", 0)
             if "stats" not in learned:
                 goal_handle.abort()
@@ -812,7 +819,7 @@ class PlannerNode(Node):
             result.run_max_abs_error_percent.append(_vector([stats[a]["max_pct_L"] for a in "xyz"]))
             self.get_logger().info(f"learning run {run + 1}/{runs}: max error " + " / ".join(
                 f"{stats[a]['max_pct_L']:.3f}" for a in "xyz") + f" % L (learned from in "
-                f"{learned.get('seconds', 0.0) * 1000:.1f} ms, within a sample of the hold)")
+                f"{learned.get('seconds', 0.0) * 1000:.1f} ms, beside the hold)")
         goal_handle.succeed()
         self._fill_result(result, plan, path_measured, n, late)
         result.learning_lead = int(learner.lead or 0)
