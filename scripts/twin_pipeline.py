@@ -2,7 +2,7 @@
 
     scripts/with_env.sh python scripts/twin_pipeline.py [--out runs/twin] [--samples 6000] [--quasi-static]
         [--config roboarm_twin] [--nb 2 --hidden 20] [--pace clock] [--shaping zvd] [--residual-time 2]
-        [--steady-ik] [--learning-runs 6]
+        [--steady-ik] [--learning-runs 6] [--load]
 
 1. identification data: `datagen --dynamics` (the demo's protocol: seed 1, amplitude 0.5);
 2. forward and inverse models with the demo's recipe (`demo.TRAINING`), and the forward model's
@@ -13,7 +13,9 @@
    circle once more with input shaping; each open-loop run holds its end `--residual-time` to measure
    the vibration left (`--steady-ik`: the planner's IK per point at steady state, for a forward model
    with output feedback whose sequence IK cannot follow the circle); with `--learning-runs N` the
-   circle once more with iterative learning over N runs (track_path learning_runs).
+   circle once more with iterative learning over N runs (track_path learning_runs, plot
+   <out>/learning.png); with `--load` the circle with compensate_load and a 10 g tip mass put on half
+   way (the demo's case), its error from 5 samples after the detection.
 
 Writes <out>/twin.json and prints both tables. `--quasi-static` runs the same on today's
 quasi-static simulator for the side-by-side.
@@ -45,6 +47,32 @@ def run(package: str, tool: str, *args) -> str:
     return subprocess.run(command, check=True, capture_output=True, text=True).stdout
 
 
+def plot_learning(path: Path, open_loop, learned, arm_length: float) -> None:
+    """Error per axis over the circle, open loop against the learning's last run, and each run's max."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for label, run, style in (("open loop", open_loop, "--"), ("learning, last run", learned, "-")):
+        error = (run.measured - run.planned) / arm_length * 100
+        for a, color in zip(range(3), ("tab:red", "tab:green", "tab:blue")):
+            axes[0].plot(error[:, a], style, color=color, label=f"{'xyz'[a]}, {label}")
+    axes[0].set(xlabel="path point (one per 30 ms)", ylabel="error [% L]", title="measured - planned")
+    axes[0].legend(fontsize=7, ncol=2)
+    runs = np.asarray(learned.run_max_abs_error_percent)
+    for a, color in zip(range(3), ("tab:red", "tab:green", "tab:blue")):
+        axes[1].plot(np.arange(1, len(runs) + 1), runs[:, a], "o-", color=color, label="xyz"[a])
+        axes[1].axhline(np.nanmax(np.abs(open_loop.measured - open_loop.planned)[:, a]) / arm_length * 100,
+                        color=color, ls=":", lw=1)
+    axes[1].set(xlabel="run", ylabel="max error [% L]", title="iterative learning (dotted: open loop)")
+    axes[1].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/twin"))
@@ -60,6 +88,7 @@ def main(argv=None) -> int:
     parser.add_argument("--shaping", choices=("zv", "zvd"), help="also track the circle with input shaping")
     parser.add_argument("--residual-time", type=float, default=2.0, help="[s] held after each open-loop run")
     parser.add_argument("--steady-ik", action="store_true", help="planner ik_sequence false")
+    parser.add_argument("--load", action="store_true", help="also the 10 g load case with compensate_load")
     parser.add_argument("--learning-runs", type=int, default=0, help="also track the circle with iterative "
                                                                      "learning over this many runs")
     args = parser.parse_args(argv)
@@ -107,6 +136,7 @@ def main(argv=None) -> int:
                   if args.shaping else None)
         learned = client.track(spec, timeout=1800.0, learning_runs=args.learning_runs) \
             if args.learning_runs > 1 else None
+        loaded = demo.Runs(client, {}, config.length).load("load", case, compensate=True) if args.load else None
     finally:
         if client is not None:
             client.close()
@@ -140,6 +170,24 @@ def main(argv=None) -> int:
                        learning_points_unmeasured=learned.points_unmeasured,
                        learning_max_command_gap_s=learned.max_command_gap)
     (out / "twin.json").write_text(json.dumps(figures, indent=1))
+    if learned is not None:
+        plot_learning(out / "learning.png", result, learned, L)
+    if loaded is not None:
+        planned, measured = np.array(loaded["planned"]), np.array(loaded["measured"])
+        detected = loaded["detected_at_point"]
+        after = np.abs(measured - planned)[detected + 5:] if detected is not None else np.zeros((0, 3))
+        figures.update(load_detected_after_samples=loaded["detected_after_samples"],
+                       load_on_at_point=loaded["load_on_at_point"],
+                       load_whole_path_max_pct_L=loaded["max_pct_L"],
+                       load_max_pct_L_from_5_after_detection=(np.nanmax(after, axis=0) / L * 100).tolist()
+                       if len(after) else None,
+                       load_max_command_gap_s=loaded["max_command_gap_s"], load_message=loaded["message"])
+        (out / "twin.json").write_text(json.dumps(figures, indent=1))
+        print(f"10 g load, compensate_load: on at point {loaded['load_on_at_point']}, detected "
+              f"{loaded['detected_after_samples']} samples later; max [% L] whole path "
+              f"{np.round(loaded['max_pct_L'], 3).tolist()}, from 5 samples after the detection "
+              f"{figures['load_max_pct_L_from_5_after_detection']}; largest command gap "
+              f"{loaded['max_command_gap_s'] * 1000:.1f} ms")
     print(f"forward model, free run, max [% L] x/y/z: {np.round(fd_max, 3).tolist()} (paper RoboArm "
           f"{list(PAPER_FD_MAX_PCT_L)})")
     print(f"100 mm circle, open loop, max [% L] x/y/z: {np.round(circle_max, 3).tolist()} (paper RoboArm "

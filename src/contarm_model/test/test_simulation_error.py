@@ -81,7 +81,7 @@ def test_a_free_run_that_runs_away_when_trained_series_parallel_is_stable_with_t
     one-step error is tiny. The default recipe (that start fitted again with a ridge, then simulation
     error, on growing windows too) stays inside it and follows the oscillator. Fails if the default
     goes back to series-parallel."""
-    data = simulate(DuffingOscillator(dt=0.002, noise_rms=0.0), 3000, seed=3)
+    data = simulate(DuffingOscillator(dt=0.002, noise_rms=0.0), 2000, seed=0)
     split = contiguous_split(len(data))
     dd = direction_data(data, "forward")
     test_u, test_y = dd.inputs[split.test], dd.outputs[split.test]

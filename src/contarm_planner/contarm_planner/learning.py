@@ -8,7 +8,7 @@ run j, each point's task-space correction c moves against the error measured `le
 
 (Arimoto's P-type update with a lead; Bristow, Tharayil & Alleyne, IEEE CSM 2006), and run j + 1
 sends T(k) = T_ref(k) + J_k^+ c_{j+1}(k) (damped least squares through the forward model's Jacobian
-at the reference, within the limits). The lead is the arm's lag behind its commands, in samples:
+at the reference, over the inputs a correction does not push past a limit). The lead is the arm's lag behind its commands, in samples:
 a correction has to be sent that much before the error it removes. Q is a zero-phase moving average
 along the path: it keeps the learning to the frequencies the arm follows (a high-frequency error
 learned with the wrong phase grows from run to run, the classic ILC divergence) and makes the update
@@ -27,7 +27,8 @@ the run, and each run moves the corrections by
     dc = -(H^T W H + mu I)^-1 H^T W e_j,      c_{j+1} = Q[c_j + gain dc]
 
 (W: the measured points of the path; the run-up's rows are free, so the learning starts the motion
-there, as early and as smoothly as the mode needs). The delay is the one that best explains the first
+there, as early and as smoothly as the mode needs; mu a fraction of the largest diagonal of
+H^T W H, `regularisation`). The delay is the one that best explains the first
 run (the planned points through H against what was measured).
 
 Unlike a correction within the run (contarm_planner.tracking.ClosedLoopCorrector), which only sees
@@ -37,7 +38,6 @@ previous run, non-causally: latency in the measurements (a camera's frames) shif
 from __future__ import annotations
 
 import numpy as np
-
 
 
 def estimate_lead(points: np.ndarray, measured: np.ndarray, max_lead: int = 10) -> int:

@@ -253,6 +253,7 @@ class PlannerNode(Node):
         self._position_cv = threading.Condition()
         self._position = np.full(3, np.nan)
         self._position_stamp = -1  # [ns] header stamp of the latest ee_position
+        self._position_arrival = math.nan   # [s] monotonic time the latest ee_position arrived
         self._measurement_log: list | None = None   # (stamp [ns], position) of every ee_position of a goal
         self._point_stamps: list[int] = []          # [ns] each path point's command stamp, in order
         self._marker_ids: list[str] = []
@@ -292,6 +293,7 @@ class PlannerNode(Node):
                 self._measurement_log.append((stamp, _xyz(msg.point)))
             if stamp >= self._position_stamp:  # a late, older sample never replaces a newer one
                 self._position, self._position_stamp = _xyz(msg.point), stamp
+                self._position_arrival = time.monotonic()
                 self._position_cv.notify_all()
 
     def _event(self, kind: int, severity: int, message: str, values=()) -> None:
@@ -553,10 +555,12 @@ class PlannerNode(Node):
             fresh = self._position_stamp >= sent_ns
             return self._position.copy() if fresh else np.full(3, np.nan)
 
-    def _hold(self, start: np.ndarray, end: np.ndarray, steps: int, dt: float, goal_handle, work=None) -> bool:
+    def _hold(self, start: np.ndarray, end: np.ndarray, steps: int, dt: float, goal_handle, work=None,
+              t0: float | None = None) -> bool:
         """Ramp linearly from start to end over `steps` samples; False when canceled. work: (k, callable)
-        called right after sample k's command (max(0, k), within that sample's slack)."""
-        t0 = time.monotonic()
+        called right after sample k's command (max(0, k), within that sample's slack). t0: the schedule's
+        origin (monotonic [s]; default now): sample k goes at t0 + k dt."""
+        t0 = time.monotonic() if t0 is None else t0
         for k in range(steps):
             if goal_handle.is_cancel_requested:
                 return False
@@ -745,13 +749,19 @@ class PlannerNode(Node):
         upcoming = learner.commands()
         for run in range(runs):
             commands = upcoming
-            if not (self._hold(self.last_command.copy(), commands[0], approach, dt, goal_handle)
-                    and self._hold(commands[0], commands[0], settle, dt, goal_handle)):
+            if not self._hold(self.last_command.copy(), commands[0], approach, dt, goal_handle):
+                return self._finish_canceled(goal_handle, result, plan, path_measured, 0, late=0)
+            # every run on the same phase of the arm's sample clock (clock pace): the settle and the run
+            # scheduled half a sample after the arm's samples arrive, so that a command never races the
+            # tick that applies it and runs repeat (with a free phase the 30-point circle's runs differed
+            # by up to half a sample of motion, 0.7 % L)
+            t0 = self._aligned_start(dt) if pace == "clock" else None
+            if not self._hold(commands[0], commands[0], settle, dt, goal_handle, t0=t0):
                 return self._finish_canceled(goal_handle, result, plan, path_measured, 0, late=0)
             with self._position_cv:
                 self._measurement_log, self._point_stamps = [], []
             measured = np.full((len(points), 3), np.nan)
-            t0 = time.monotonic()
+            t0 = time.monotonic() if t0 is None else t0 + settle * dt
             for k in range(len(points)):
                 if goal_handle.is_cancel_requested:
                     self._late_measurements(measured, k)
@@ -829,6 +839,17 @@ class PlannerNode(Node):
         self._event(ArmEvent.KIND_PATH_FINISHED, ArmEvent.SEVERITY_OK, result.message,
                     values=[result.max_abs_error.x, result.max_abs_error.y, result.max_abs_error.z])
         return result
+
+    def _aligned_start(self, dt: float) -> float:
+        """The monotonic time within half a sample of now that lies half a sample after the arm's samples
+        (the latest ee_position's arrival plus whole samples); now when none has arrived."""
+        now = time.monotonic()
+        with self._position_cv:
+            arrival = self._position_arrival
+        if not math.isfinite(arrival):
+            return now
+        phase = arrival + 0.5 * dt
+        return phase + round((now - phase) / dt) * dt
 
     def _learning_bandwidth(self, mode) -> float:
         """[Hz] the learning filter's: the parameter, or with -1 none with a mode (0.5 Hz without)."""
