@@ -253,7 +253,6 @@ class PlannerNode(Node):
         self._position_cv = threading.Condition()
         self._position = np.full(3, np.nan)
         self._position_stamp = -1  # [ns] header stamp of the latest ee_position
-        self._position_arrival = math.nan   # [s] monotonic time the latest ee_position arrived
         self._measurement_log: list | None = None   # (stamp [ns], position) of every ee_position of a goal
         self._point_stamps: list[int] = []          # [ns] each path point's command stamp, in order
         self._marker_ids: list[str] = []
@@ -293,7 +292,6 @@ class PlannerNode(Node):
                 self._measurement_log.append((stamp, _xyz(msg.point)))
             if stamp >= self._position_stamp:  # a late, older sample never replaces a newer one
                 self._position, self._position_stamp = _xyz(msg.point), stamp
-                self._position_arrival = time.monotonic()
                 self._position_cv.notify_all()
 
     def _event(self, kind: int, severity: int, message: str, values=()) -> None:
@@ -556,11 +554,13 @@ class PlannerNode(Node):
             return self._position.copy() if fresh else np.full(3, np.nan)
 
     def _hold(self, start: np.ndarray, end: np.ndarray, steps: int, dt: float, goal_handle, work=None,
-              t0: float | None = None) -> bool:
-        """Ramp linearly from start to end over `steps` samples; False when canceled. work: (k, callable)
-        called right after sample k's command (max(0, k), within that sample's slack). t0: the schedule's
-        origin (monotonic [s]; default now): sample k goes at t0 + k dt."""
-        t0 = time.monotonic() if t0 is None else t0
+              shift: float = 0.0):
+        """Ramp linearly from start to end over `steps` samples. work: (k, callable) called right after
+        sample k's command (within that sample's slack). shift [s]: the schedule moved by that much
+        over the ramp, a fraction of it per sample (onto the arm's clock: _aligned_start), so that no
+        interval changes by more than shift / steps. Returns the time the next sample is due
+        (monotonic [s]), False when canceled."""
+        t0 = time.monotonic()
         for k in range(steps):
             if goal_handle.is_cancel_requested:
                 return False
@@ -568,10 +568,10 @@ class PlannerNode(Node):
             self._send(start + (end - start) * min(1.0, (k + 1) / max(1, steps)))
             if work is not None and k == max(0, work[0]):
                 work[1]()
-            delay = t0 + (k + 1) * dt - time.monotonic()
+            delay = t0 + (k + 1) * dt + shift * (k + 1) / steps - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-        return True
+        return t0 + steps * dt + (shift if steps else 0.0)
 
     def _execute(self, goal_handle):
         if not self._tracking.acquire(blocking=False):
@@ -669,10 +669,15 @@ class PlannerNode(Node):
         self._event(ArmEvent.KIND_PATH_STARTED, ArmEvent.SEVERITY_OK, f"tracking {n} points ({settings.mode})")
         approach = int(round(self.p["approach_time"] / dt))
         settle = int(round(self.p["settle_time"] / dt))
-        if not (self._hold(self.last_command.copy(), plan.commands[0], approach, dt, goal_handle)
-                and self._hold(plan.commands[0], plan.commands[0], settle, dt, goal_handle)):
+        if not self._hold(self.last_command.copy(), plan.commands[0], approach, dt, goal_handle):
             return self._finish_canceled(goal_handle, result, plan, session.measured, 0)
-        t0 = time.monotonic()
+        # in clock pace the path goes half a sample after the arm's ticks (_aligned_start), the settle
+        # moving the schedule there: a command never races the tick that applies it, runs of a path repeat
+        shift = self._aligned_start(dt) - time.monotonic() if pace == "clock" and settle > 0 else 0.0
+        due = self._hold(plan.commands[0], plan.commands[0], settle, dt, goal_handle, shift=shift)
+        if due is False:
+            return self._finish_canceled(goal_handle, result, plan, session.measured, 0)
+        t0 = due if settle > 0 else time.monotonic()
         while not session.done:
             k = session.k
             if goal_handle.is_cancel_requested:
@@ -751,17 +756,16 @@ class PlannerNode(Node):
             commands = upcoming
             if not self._hold(self.last_command.copy(), commands[0], approach, dt, goal_handle):
                 return self._finish_canceled(goal_handle, result, plan, path_measured, 0, late=0)
-            # every run on the same phase of the arm's sample clock (clock pace): the settle and the run
-            # scheduled half a sample after the arm's samples arrive, so that a command never races the
-            # tick that applies it and runs repeat (with a free phase the 30-point circle's runs differed
-            # by up to half a sample of motion, 0.7 % L)
-            t0 = self._aligned_start(dt) if pace == "clock" else None
-            if not self._hold(commands[0], commands[0], settle, dt, goal_handle, t0=t0):
+            # every run on the same phase of the arm's sample clock (clock pace, as _track): with a free
+            # phase the 30-point circle's runs differed by up to half a sample of motion, 0.7 % L
+            shift = self._aligned_start(dt) - time.monotonic() if pace == "clock" and settle > 0 else 0.0
+            due = self._hold(commands[0], commands[0], settle, dt, goal_handle, shift=shift)
+            if due is False:
                 return self._finish_canceled(goal_handle, result, plan, path_measured, 0, late=0)
             with self._position_cv:
                 self._measurement_log, self._point_stamps = [], []
             measured = np.full((len(points), 3), np.nan)
-            t0 = time.monotonic() if t0 is None else t0 + settle * dt
+            t0 = due if settle > 0 else time.monotonic()
             for k in range(len(points)):
                 if goal_handle.is_cancel_requested:
                     self._late_measurements(measured, k)
@@ -841,14 +845,19 @@ class PlannerNode(Node):
         return result
 
     def _aligned_start(self, dt: float) -> float:
-        """The monotonic time within half a sample of now that lies half a sample after the arm's samples
-        (the latest ee_position's arrival plus whole samples); now when none has arrived."""
+        """The monotonic time within half a sample of now that lies half a sample after the arm's ticks
+        (the latest ee_position's stamp plus whole samples); now when none has arrived. A schedule from
+        there sends each command mid-way between two of the arm's ticks (cosserat_node's timer,
+        roboarm_node's cycle, a camera's frames), where the jitter of either side matters least."""
         now = time.monotonic()
         with self._position_cv:
-            arrival = self._position_arrival
-        if not math.isfinite(arrival):
+            stamp = self._position_stamp
+        if stamp < 0:
             return now
-        phase = arrival + 0.5 * dt
+        # the sample's stamp is the instant of the state it shows (DESIGN.md), the arm's tick; its arrival
+        # comes later by the arm's computation (the dynamic rod: 1-20 ms), too uneven to time from
+        tick = now - (self.get_clock().now().nanoseconds - stamp) * 1e-9
+        phase = tick + 0.5 * dt
         return phase + round((now - phase) / dt) * dt
 
     def _learning_bandwidth(self, mode) -> float:
