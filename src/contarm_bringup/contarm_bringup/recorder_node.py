@@ -88,6 +88,16 @@ def message_class(msgtype: str):
 class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("recorder")
+        try:
+            self._setup()
+        except BaseException:
+            # a refused start leaves no half-built node (its DDS participant) to the interpreter's
+            # teardown (suspected in a CI run where the process printed its complaint, then did not
+            # exit for 20 s; not reproduced)
+            self.destroy_node()
+            raise
+
+    def _setup(self) -> None:
         p = declare_validated(self, {
             "output": ("", "bag directory to create ('' = ./rosbag2_<date>-<time>)", None),
             "storage": ("mcap", "storage plugin: " + ", ".join(sorted(STORAGE_PLUGINS)),
