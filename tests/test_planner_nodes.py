@@ -258,6 +258,20 @@ def test_a_goal_waits_for_the_arm_to_listen_and_is_refused_without_one(processes
     assert not feedback
 
 
+def start_clock_graph(processes, probe, forward, **planner):
+    """cosserat_node (its default dynamic rod) on its own 33 Hz clock, narx_node, planner_node in clock
+    pace with `planner` parameters; returns the track_path client, handshaken."""
+    processes.start_node("contarm_sim", "cosserat_node", label="sim",
+                         params={"config": CONFIG, "rate": 1 / 0.03}).wait_for_log("dynamics in")
+    processes.start_node("contarm_model", "narx_node", label="narx",
+                         params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
+    processes.start_node("contarm_planner", "planner_node", label="planner",
+                         params={"config": CONFIG, "pace": "clock", **FAST, **planner}).wait_for_log("planning for")
+    track = ActionClient(probe.node, TrackPath, "track_path", feedback_sub_qos_profile=reliable())
+    action_handshake(probe, track, REFUSED)
+    return track
+
+
 def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_replan(processes, probe,
                                                                                          forward_model):
     """Against cosserat_node (the dynamic rod, its default) on its own 33 Hz clock. A circle: the
@@ -273,14 +287,7 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
     from rcl_interfaces.srv import SetParameters
 
     forward, workspace = forward_model
-    processes.start_node("contarm_sim", "cosserat_node", label="sim",
-                         params={"config": CONFIG, "rate": 1 / 0.03}).wait_for_log("dynamics in")
-    processes.start_node("contarm_model", "narx_node", label="narx",
-                         params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
-    processes.start_node("contarm_planner", "planner_node", label="planner",
-                         params={"config": CONFIG, "pace": "clock", **FAST}).wait_for_log("planning for")
-    track = ActionClient(probe.node, TrackPath, "track_path", feedback_sub_qos_profile=reliable())
-    action_handshake(probe, track, REFUSED)
+    track = start_clock_graph(processes, probe, forward)
     commands = probe.collector(TendonCommand, "tendon_command", reliable(1000))
     positions = probe.collector(PointStamped, "ee_position", reliable(1000))
     events = probe.collector(ArmEvent, "events", reliable())
@@ -428,16 +435,8 @@ def test_iterative_learning_lowers_the_error_of_a_repeated_path_in_clock_pace(pr
     from the first approach to the last hold, between runs too (no gap above 1.5 samples but for a
     slip the result reports)."""
     forward, workspace = forward_model
-    processes.start_node("contarm_sim", "cosserat_node", label="sim",
-                         params={"config": CONFIG, "rate": 1 / 0.03}).wait_for_log("dynamics in")
-    processes.start_node("contarm_model", "narx_node", label="narx",
-                         params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
     # the one-section arm rings at about 4 Hz (zeta ~0.14): 1 s of rest between runs lets it settle
-    processes.start_node("contarm_planner", "planner_node", label="planner",
-                         params={"config": CONFIG, "pace": "clock", "learning_rest": 1.0, **FAST}
-                         ).wait_for_log("planning for")
-    track = ActionClient(probe.node, TrackPath, "track_path", feedback_sub_qos_profile=reliable())
-    action_handshake(probe, track, REFUSED)
+    track = start_clock_graph(processes, probe, forward, learning_rest=1.0)
     commands = probe.collector(TendonCommand, "tendon_command", reliable(5000))
     positions = probe.collector(PointStamped, "ee_position", reliable(5000))
     refused, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=30), learning_runs=3,

@@ -723,8 +723,13 @@ class PlannerNode(Node):
             result.residual_vibration = _vector(residual_amplitude(held, 0))
         goal_handle.succeed()
         self._fill_result(result, plan, session.measured, n)
+        return self._finished(result, f"tracked {n} points ({settings.mode})")
+
+    def _finished(self, result, message: str):
+        """A succeeded goal's result: its message (with the points measured too late, if any) and the
+        path-finished event."""
         result.success = True
-        result.message = f"tracked {n} points ({settings.mode})" + (
+        result.message = message + (
             f"; {result.points_unmeasured} without a measurement in time" if result.points_unmeasured else "")
         self._event(ArmEvent.KIND_PATH_FINISHED, ArmEvent.SEVERITY_OK, result.message,
                     values=[result.max_abs_error.x, result.max_abs_error.y, result.max_abs_error.z])
@@ -837,12 +842,8 @@ class PlannerNode(Node):
         goal_handle.succeed()
         self._fill_result(result, plan, path_measured, n, late)
         result.learning_lead = int(learner.lead or 0)
-        result.success = True
-        result.message = f"tracked {n} points ({mode}; the last run's errors, lead {result.learning_lead} samples)" + (
-            f"; {result.points_unmeasured} without a measurement in time" if result.points_unmeasured else "")
-        self._event(ArmEvent.KIND_PATH_FINISHED, ArmEvent.SEVERITY_OK, result.message,
-                    values=[result.max_abs_error.x, result.max_abs_error.y, result.max_abs_error.z])
-        return result
+        return self._finished(result, f"tracked {n} points ({mode}; the last run's errors, lead "
+                                      f"{result.learning_lead} samples)")
 
     def _aligned_start(self, dt: float) -> float:
         """The monotonic time within half a sample of now that lies half a sample after the arm's ticks
