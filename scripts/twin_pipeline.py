@@ -136,7 +136,9 @@ def main(argv=None) -> int:
                   if args.shaping else None)
         learned = client.track(spec, timeout=1800.0, learning_runs=args.learning_runs) \
             if args.learning_runs > 1 else None
-        loaded = demo.Runs(client, {}, config.length).load("load", case, compensate=True) if args.load else None
+        loaded = demo.Runs(client, {}, config.length).load(
+            "load", case, compensate=True, learning_runs=args.learning_runs if args.learning_runs > 1 else 0) \
+            if args.load else None
     finally:
         if client is not None:
             client.close()

@@ -140,13 +140,13 @@ def run_summary(result) -> dict:
     }
 
 
-def circle_goal(case: dict, closed_loop=False, compensate_load=False):
+def circle_goal(case: dict, closed_loop=False, compensate_load=False, learning_runs: int = 0):
     from geometry_msgs.msg import Vector3
 
     from contarm_interfaces.action import TrackPath
     from contarm_interfaces.msg import PathSpec
 
-    goal = TrackPath.Goal(closed_loop=closed_loop, compensate_load=compensate_load)
+    goal = TrackPath.Goal(closed_loop=closed_loop, compensate_load=compensate_load, learning_runs=int(learning_runs))
     goal.spec.type = PathSpec.TYPE_CIRCLE
     goal.spec.center = point_msg(case["center"])
     goal.spec.radius = case["radius"]
@@ -236,8 +236,9 @@ class Runs:
         return self.tracked("obstacle", goal)
 
     def load(self, name: str, circle: dict, compensate: bool, mode: str = "replan", mass: float = LOAD_MASS,
-             requested_at: int | None = None, attempts: int = 3) -> dict:
-        """The circle with `mass` put on the tip after point `requested_at` (default: half way).
+             requested_at: int | None = None, attempts: int = 3, learning_runs: int = 0) -> dict:
+        """The circle with `mass` put on the tip after point `requested_at` (default: half way); with
+        `learning_runs` > 1 the circle learned over that many runs, the mass put on in the last.
 
         The mass is a parameter request to cosserat_node, answered between two commands: on a loaded
         machine it has taken effect 15 points late (of 50), leaving nothing to measure "from 10 points
@@ -245,7 +246,7 @@ class Runs:
         `attempts` times); `attempts` in the summary says how many it took."""
         for attempt in range(1, attempts + 1):
             self.snapshots.pop(name, None)   # a retried run's backbone snapshots are its own
-            summary = self._load_once(name, circle, compensate, mode, mass, requested_at)
+            summary = self._load_once(name, circle, compensate, mode, mass, requested_at, learning_runs)
             summary["attempts"] = attempt
             if summary["points_after_load"] >= LOAD_POINTS_MEASURED:
                 break
@@ -253,13 +254,20 @@ class Runs:
                  f"{len(summary['measured'])}, too late to measure; again")
         return summary
 
-    def _load_once(self, name, circle, compensate, mode, mass, requested_at) -> dict:
+    def _load_once(self, name, circle, compensate, mode, mass, requested_at, learning_runs=0) -> dict:
         client = self.client
         detections = []
-        state = {"future": None}
+        # the feedback's index starts again with each learning run: the run counted by that
+        state = {"future": None, "run": 0, "index": -1}
+        last_run = max(0, int(learning_runs) - 1)
         requested_at = circle["num_points"] // 2 - 1 if requested_at is None else requested_at
 
         def feedback(fb):
+            if fb.index < state["index"]:
+                state["run"] += 1
+            state["index"] = fb.index
+            if state["run"] < last_run:
+                return
             if fb.index >= requested_at and state["future"] is None:
                 state["future"] = client.request_tip_mass(mass)  # never wait in a callback
             if fb.load_detected and not detections:
@@ -267,7 +275,8 @@ class Runs:
 
         client.set_tip_mass(0.0)
         client.set_load_compensation(mode)
-        summary = self.tracked(name, circle_goal(circle, compensate_load=compensate), feedback)
+        summary = self.tracked(name, circle_goal(circle, compensate_load=compensate, learning_runs=learning_runs),
+                               feedback)
         client.set_tip_mass(0.0)
         planned_pts, measured_pts = np.array(summary["planned"]), np.array(summary["measured"])
         error = np.abs(measured_pts - planned_pts)

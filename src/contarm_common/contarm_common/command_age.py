@@ -93,3 +93,24 @@ class CommandSchedule:
             return None
         self._pending = [entry for entry in self._pending if entry[0] > now]
         return max(ready, key=lambda entry: (entry[0], entry[1]))[2]
+
+
+def sample_instants(previous_ns: int | None, nominal_ns: int, period_ns: int, max_catch_up: int = 5) -> tuple[list[int], int]:
+    """The sample instants [ns] a timer-driven arm simulates on one timer callback, and how many it skips.
+
+    `nominal_ns`: the latest instant of the timer's own schedule at or before the callback (rcl keeps a
+    timer's phase and, after a late callback, skips the periods it missed); `previous_ns`: the last
+    instant simulated (None: none yet). The instants are those of the schedule after `previous_ns` up to
+    `nominal_ns`, each its own sample (a late callback on a loaded machine changes neither which command
+    a sample reflects nor its stamp); more than `max_catch_up` behind, or a schedule that went back (a
+    clock step), only the latest, the rest skipped (counted)."""
+    if period_ns <= 0 or max_catch_up < 1:
+        raise ValueError("period_ns must be > 0 and max_catch_up >= 1")
+    if previous_ns is None:
+        return [int(nominal_ns)], 0
+    behind = round((nominal_ns - previous_ns) / period_ns)
+    if behind <= 0:
+        return [], 0                # no new instant on the schedule (a callback early, or twice for one)
+    if behind > max_catch_up or abs(nominal_ns - previous_ns - behind * period_ns) > period_ns // 4:
+        return [int(nominal_ns)], max(0, behind - 1)
+    return [int(previous_ns + i * period_ns) for i in range(1, behind + 1)], 0

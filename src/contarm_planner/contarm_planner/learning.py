@@ -39,6 +39,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from contarm_planner.detection import rotate_about_z
+from contarm_planner.tracking import LOAD_COMPENSATED, LOAD_DETECTED, LOAD_REMOVED
+
 
 def estimate_lead(points: np.ndarray, measured: np.ndarray, max_lead: int = 10) -> int:
     """The arm's lag behind the planned points in samples: the shift s (0..max_lead) that best
@@ -189,6 +192,8 @@ class IterativeLearning:
         self.damping, self.max_offset = float(damping), float(max_offset)
         self.offsets = np.zeros((n, 3))     # task-space correction per point [m]
         self.runs = 0                       # runs learned from
+        self._measured_last: np.ndarray | None = None    # the last run learned from, and its corrections
+        self._offsets_sent = np.zeros((n, 3))
 
     def set_mode(self, frequency: float, damping: float) -> None:
         """Learn through the inverse of this mode from the next update on (module doc)."""
@@ -205,30 +210,69 @@ class IterativeLearning:
         return np.clip(base + self._inputs_for(self.offsets), self.low, self.high)
 
     def _inputs_for(self, offsets: np.ndarray) -> np.ndarray:
-        """du per point (from the references within the limits) for task-space corrections (n, 3): damped
-        least squares over the inputs that are free; an input the correction would push past a limit is held there (its column dropped) and
+        """du per point (from the references within the limits) for task-space corrections (n, 3)
+        (`_row_inputs` row by row)."""
+        return np.array([self._row_inputs(k, c) for k, c in enumerate(offsets)]).reshape(self.references.shape)
+
+    def _row_inputs(self, k: int, correction: np.ndarray) -> np.ndarray:
+        """du of row k for the task-space correction (3,): damped least squares over the inputs that are
+        free; an input the correction would push past a limit is held there (its column dropped) and
         the rest solved again (an active set, at most r passes). The least-tension references sit at
         the lower limit on each section's slackest tendon: a correction spread onto it would be
         clipped away, and the arm would get less of it than the learning assumed."""
-        out = np.zeros_like(self.references)
-        base = np.clip(self.references, self.low, self.high)
-        for k, (J, c, ref) in enumerate(zip(self.jacobians, offsets, base)):
-            free = np.ones(len(ref), bool)
+        J, c = self.jacobians[k], np.asarray(correction, float)
+        ref = np.clip(self.references[k], self.low, self.high)
+        free = np.ones(len(ref), bool)
+        du = np.zeros(len(ref))
+        for _ in range(len(ref)):
+            Jf = J[:, free]
+            lam = self.damping * float(np.trace(Jf @ Jf.T)) + 1e-18
             du = np.zeros(len(ref))
-            for _ in range(len(ref)):
-                Jf = J[:, free]
-                lam = self.damping * float(np.trace(Jf @ Jf.T)) + 1e-18
+            du[free] = Jf.T @ np.linalg.solve(Jf @ Jf.T + lam * np.eye(3), c)
+            past = free & ((ref + du < self.low - 1e-12) | (ref + du > self.high + 1e-12))
+            if not np.any(past):
+                break
+            free &= ~past
+            if not np.any(free):
                 du = np.zeros(len(ref))
-                du[free] = Jf.T @ np.linalg.solve(Jf @ Jf.T + lam * np.eye(3), c)
-                past = free & ((ref + du < self.low - 1e-12) | (ref + du > self.high + 1e-12))
-                if not np.any(past):
-                    break
-                free &= ~past
-                if not np.any(free):
-                    du = np.zeros(len(ref))
-                    break
-            out[k] = np.clip(ref + du, self.low, self.high) - ref
-        return out
+                break
+        return np.clip(ref + du, self.low, self.high) - ref
+
+    def command_at(self, k: int, extra: np.ndarray) -> np.ndarray:
+        """(r,) row k's inputs for its learned correction plus `extra` (3,) [m] (a load's compensation
+        within the run), within the limits."""
+        ref = np.clip(self.references[k], self.low, self.high)
+        return np.clip(ref + self._row_inputs(k, self.offsets[k] + np.asarray(extra, float)), self.low, self.high)
+
+    def step_response(self) -> np.ndarray:
+        """(n,) s(m): the tip's move m samples after a unit task-space correction is sent from a row on
+        (the measurement of that row is m = 0): the mode's sampled step response after its delay, or a
+        unit step after the lead without a mode (the learning's own model of the arm)."""
+        n = len(self.points)
+        if self.mode is not None:
+            return np.cumsum(mode_impulse_response(n, self.dt, *self.mode, self.delay or 0))
+        return (np.arange(n) >= (self.lead or 0)).astype(float)
+
+    def add_offsets(self, extra: np.ndarray) -> None:
+        """Corrections sent on top of the learned ones in the last run (a load's compensation, (n, 3) [m])
+        become part of what was learned: the next update starts from what the arm was sent."""
+        self.offsets = self.offsets + np.where(np.isfinite(extra), extra, 0.0)
+
+    def expected_change(self) -> np.ndarray:
+        """(n, 3) how far the next run should move the tip from where the last run learned from took it
+        [m]: the response (step_response) to the change of the corrections since (zero before any update)."""
+        change = self.offsets - self._offsets_sent
+        h = np.diff(np.concatenate([[0.0], self.step_response()]))
+        index = np.arange(len(h))[:, None] - np.arange(len(h))[None, :]
+        H = np.where(index >= 0, h[np.clip(index, 0, len(h) - 1)], 0.0)
+        return H @ change
+
+    def expected_positions(self) -> np.ndarray:
+        """(n, 3) where the next run should take the tip: the last run's measured positions moved by
+        expected_change(). NaN where that run had no measurement; before any update, all NaN."""
+        if self._measured_last is None:
+            return np.full(self.points.shape, np.nan)
+        return self._measured_last + self.expected_change()
 
     def update(self, measured) -> None:
         """Learn from one run's measured tip positions (n, 3) [m], NaN where a point had none (no
@@ -246,6 +290,7 @@ class IterativeLearning:
         seen[:self.lead_in] = False          # the run-up's errors are not what counts
         if not np.any(seen):
             raise ValueError("no point of the run was measured")
+        self._measured_last, self._offsets_sent = measured.copy(), self.offsets.copy()
         # the error lead samples after each point (the last points: the run's last error); without a
         # run-up the first point's own: a run starts settled at its first command
         ahead = np.minimum(np.arange(len(error)) + self.lead, len(error) - 1)
@@ -279,3 +324,230 @@ class IterativeLearning:
         offsets = np.where(norms > self.max_offset, offsets * self.max_offset / np.maximum(norms, 1e-300), offsets)
         self.offsets = offsets
         self.runs += 1
+
+
+class LoadOnRepeatedRun:
+    """A carried load detected and compensated within a run of a learned path (no ROS, no clock).
+
+    On a repeated path the arm's own error is known from the run before (IterativeLearning's
+    expected_positions: that run's measured positions moved by the response to what the learning
+    changed since), so a load shows as the deviation from it, not from the forward model (on the
+    dynamic twin the model is 3-4 % L off; a detector against it fires with no load at all).
+
+    The deviation d(k) = X_meas(k) - X_expected(k) - (H c)(k) (less the response to the compensation c
+    sent so far, H the learning's model of the arm: its mode, or its lag) is fitted as load steps
+    D_i from rows k_i on, each displacing the tip the same way relative to the azimuth of the point
+    the arm is at (a tip mass on an axisymmetric arm, as TargetShift), through the arm's response:
+
+        d(k) = sum_i M_i(k) D_i,    M_i(k) = sum_{j = k_i..k} h(k - j) R(az_j)
+
+    h the impulse response behind IterativeLearning.step_response (a load on the tip rings through
+    the same first mode as a correction), R(az) the rotation about the arm's axis. A change is
+    detected, from `first_row` on, when the fit's residual exceeds a threshold (_threshold: `allowed_error`
+    plus `uncertainty` times the moves the expectation rests on, the learning's `expected_change` since
+    the run before and the response to the corrections sent, which its unit-gain model of the arm gets
+    only roughly) for `consecutive` samples (a missing sample
+    neither counts nor resets; after a first change, the residual's mean over `change_window` samples:
+    a mode the fit has slightly wrong leaves a residual that rings about zero, a change of the load
+    one that does not); its onset is the one before the first exceedance (within `search` samples, a
+    window for a later change) that fits best, chosen again over the next 2 `search` samples. The D_i
+    are fitted again at every sample. The correction sent with each next row k: with `cancel_ringing`
+    mu = 0 the static one, c(k) = -R(az_k) sum_i D_i; with mu > 0 the first of the corrections over the
+    rest of the run that minimise the fitted load's predicted deviation through the arm's response,
+
+        |a + H c|^2 + mu' |c - c_static|^2     (mu' = mu max diag H^T H)
+
+    a the fitted steps' and the sent corrections' response: the arm's ringing is cancelled as well
+    as its offset, with corrections up to about twice the offset (mu = 1; 0.1 cancels faster with
+    three times as much). A removed load (the sum back under `allowed_error`) takes the correction
+    back to zero the same way.
+
+    What it cannot do: the load is seen only after it has moved the tip (consecutive samples over
+    `allowed_error`), and a correction acts through the arm's mode: a step load rings at the mode
+    whatever follows (on the twin: 10 g moves the tip 55 mm and rings to 83 mm at 0.94 Hz; a step
+    of the right size sent n samples late leaves about 2 sin(pi f n dt) of it ringing).
+    """
+
+    def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
+                 axis_xy=(0.0, 0.0), search: int = 4, change_window: int | None = None,
+                 cancel_ringing: float = 1.0, expected_change=None, uncertainty: float = 0.5,
+                 first_row: int = 0) -> None:
+        self.expected = np.asarray(expected, float)
+        self.points = np.asarray(points, float)
+        n = len(self.points)
+        s = np.asarray(step_response, float)
+        if self.expected.shape != (n, 3) or s.shape != (n,):
+            raise ValueError(f"expected (n, 3) and step_response (n,) for {n} points, got {self.expected.shape} "
+                             f"and {s.shape}")
+        if not (np.isfinite(allowed_error) and allowed_error > 0) or consecutive < 1 or search < 0:
+            raise ValueError("allowed_error must be > 0 m, consecutive >= 1 and search >= 0 samples")
+        self.allowed_error, self.consecutive, self.search = float(allowed_error), int(consecutive), int(search)
+        self.change_window = max(1, int(change_window if change_window is not None else consecutive))
+        change = np.zeros((n, 3)) if expected_change is None else np.asarray(expected_change, float)
+        if change.shape != (n, 3) or not np.all(np.isfinite(change)):
+            raise ValueError(f"expected_change needs shape ({n}, 3), finite, got {change.shape}")
+        if not (np.isfinite(uncertainty) and uncertainty >= 0):
+            raise ValueError(f"uncertainty must be >= 0, got {uncertainty}")
+        self.uncertainty = float(uncertainty)
+        self._change = np.linalg.norm(change, axis=1)
+        self.first_row = int(first_row)
+        self.h = np.diff(np.concatenate([[0.0], s]))
+        index = np.arange(n)[:, None] - np.arange(n)[None, :]
+        self._H = np.where(index >= 0, self.h[np.clip(index, 0, n - 1)], 0.0)
+        d = self.points[:, :2] - np.asarray(axis_xy, float)
+        self.azimuth = np.arctan2(d[:, 1], d[:, 0])
+        c, si = np.cos(self.azimuth), np.sin(self.azimuth)
+        self._R = np.zeros((n, 3, 3))
+        self._R[:, 0, 0], self._R[:, 0, 1], self._R[:, 1, 0], self._R[:, 1, 1], self._R[:, 2, 2] = c, -si, si, c, 1.0
+        self.sent = np.zeros((n, 3))             # the compensation sent per row [m]
+        self.deviation = np.full((n, 3), np.nan)
+        self.onsets: list[int] = []
+        self.steps = np.zeros((0, 3))            # D_i, in the frame of the azimuth [m]
+        self._candidates: list[int] = []         # the latest change's possible onsets
+        self._count, self._first = 0, None
+        self._regressors: dict[int, np.ndarray] = {}
+        self._choose_until = -1
+        self._carried = False                    # a load detected and not removed since
+        self.cancel_ringing = float(cancel_ringing)
+        if not (np.isfinite(self.cancel_ringing) and self.cancel_ringing >= 0):
+            raise ValueError(f"cancel_ringing must be >= 0, got {cancel_ringing}")
+
+    @property
+    def displacement(self) -> np.ndarray:
+        """(3,) the load's displacement now, in the frame of the azimuth (sum of the fitted steps) [m]."""
+        return self.steps.sum(axis=0) if len(self.steps) else np.zeros(3)
+
+    @property
+    def loaded(self) -> bool:
+        return bool(np.linalg.norm(self.displacement) >= self.allowed_error)
+
+    def compensation(self, k: int) -> np.ndarray:
+        """(3,) the task-space correction to send with row k [m] (recorded as sent)."""
+        if self.onsets and self.cancel_ringing > 0 and k < len(self.sent):
+            self.sent[k] = self._planned(k)
+        else:
+            self.sent[k] = -self._R[k] @ self.displacement
+        return self.sent[k].copy()
+
+    def _planned(self, k: int) -> np.ndarray:
+        """Row k's correction from the corrections c(k..) that minimise the fitted load's predicted
+        deviation over the rest of the run through the arm's response, |a + H c|^2 + mu |c - c_static|^2."""
+        n = len(self.sent)
+        rows = np.arange(k, n)
+        static = -np.einsum("kij,j->ki", self._R[rows], self.displacement)
+        sent = self.sent.copy()
+        sent[k:] = 0.0
+        a = self._model(rows) + self._H[rows] @ sent    # the load and what was sent, nothing more
+        H = self._H[np.ix_(rows, rows)]
+        A = H.T @ H
+        mu = self.cancel_ringing * float(np.max(np.diag(A))) + 1e-12
+        c = np.linalg.solve(A + mu * np.eye(len(rows)), -H.T @ a + mu * static)
+        return c[0]
+
+    def _regressor(self, onset: int, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), 3, 3) M(k) of a unit load step from `onset` on at these rows (0 before it)."""
+        if onset not in self._regressors:
+            n = len(self.h)
+            M = np.zeros((n, 9))
+            R = self._R[onset:].reshape(-1, 9)
+            for e in range(9):
+                M[onset:, e] = np.convolve(self.h[:n - onset], R[:, e])[:n - onset]
+            self._regressors[onset] = M.reshape(n, 3, 3)
+        return self._regressors[onset][rows]
+
+    def _fit(self, onsets: list[int], upto: int):
+        """The steps D (m, 3) for these onsets over rows onsets[0]..upto, and the residual's sum of squares."""
+        rows = np.arange(onsets[0], upto + 1)
+        rows = rows[np.all(np.isfinite(self.deviation[rows]), axis=1)]
+        if len(rows) == 0:
+            return np.zeros((len(onsets), 3)), 0.0
+        A = np.concatenate([self._regressor(o, rows) for o in onsets], axis=2).reshape(3 * len(rows), -1)
+        y = self.deviation[rows].reshape(-1)
+        if not np.any(A):
+            return np.zeros((len(onsets), 3)), 0.0
+        steps, *_ = np.linalg.lstsq(A, y, rcond=None)
+        return steps.reshape(len(onsets), 3), float(np.sum((y - A @ steps) ** 2))
+
+    def _refit(self, k: int) -> None:
+        if not self.onsets:
+            return
+        if self._candidates and k <= self._choose_until:   # the latest change's onset chosen again
+            fits = [(self._fit(self.onsets[:-1] + [c], k), c) for c in self._candidates]
+            (steps, _), onset = min(fits, key=lambda item: item[0][1])
+            self.onsets[-1], self.steps = onset, steps
+        else:
+            self.steps, _ = self._fit(self.onsets, k)
+
+    def _model(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), 3) the fitted steps' response at these rows [m]."""
+        out = np.zeros((len(rows), 3))
+        for onset, step in zip(self.onsets, self.steps):
+            out += self._regressor(onset, rows) @ step
+        return out
+
+    def _misfit(self, k: int) -> float:
+        """How far row k's deviation is from the fit [m] (class doc): before any load the deviation
+        itself; after, the mean residual over the last `change_window` rows since the latest change
+        (0 until there are that many)."""
+        if not self.onsets:
+            return float(np.linalg.norm(self.deviation[k]))
+        if k - self.onsets[-1] + 1 < self.change_window:
+            return 0.0
+        rows = np.arange(k - self.change_window + 1, k + 1)
+        rows = rows[np.all(np.isfinite(self.deviation[rows]), axis=1)]
+        if len(rows) == 0:
+            return 0.0
+        return float(np.linalg.norm(np.mean(self.deviation[rows] - self._model(rows), axis=0)))
+
+    def _threshold(self, k: int) -> float:
+        """[m] allowed_error, plus `uncertainty` times the moves row k's expectation rests on: the
+        learning's change since the run before and the response to the corrections sent in this run
+        (both through the learning's unit-gain model of the arm)."""
+        return self.allowed_error + self.uncertainty * (self._change[k] + float(np.linalg.norm(self._H[k] @ self.sent)))
+
+    def observe(self, k: int, measured) -> list[tuple[str, str, tuple]]:
+        """Row k's measured tip position (3,) [m] (NaN: none came, no evidence); returns the events
+        (kind, message, values) as contarm_planner.tracking's load kinds."""
+        measured = np.asarray(measured, float).reshape(3)
+        self.deviation[k] = measured - self.expected[k] - self._H[k] @ self.sent
+        events = []
+        self._refit(k)
+        if self._carried and not self.loaded and k > self._choose_until:
+            self._carried = False
+            events.append((LOAD_REMOVED, f"load removed at point {k}: the displacement is back to "
+                           f"{np.linalg.norm(self.displacement) * 1000:.1f} mm; the commands back to the "
+                           "learned ones", tuple(self.displacement)))
+        if not np.all(np.isfinite(self.deviation[k])) or k < self.first_row:
+            return events
+        if self._misfit(k) <= self._threshold(k):
+            self._count, self._first = 0, None
+            return events
+        self._first = k if self._count == 0 else self._first
+        self._count += 1
+        if self._count < self.consecutive:
+            return events
+        first, self._count = self._first, 0
+        # the onset among the samples before the first exceedance: `search` of them for the first change;
+        # after, the window's mean rises over up to a window after the change
+        back = self.search if not self.onsets else self.change_window
+        earliest = max(self.onsets[-1] + 1 if self.onsets else 0, first - back)
+        self._candidates, self._choose_until = list(range(earliest, first + 1)), k + 2 * self.search
+        self.onsets.append(first)
+        self.steps = np.vstack([self.steps, np.zeros((1, 3))])
+        self._refit(k)
+        if not self._carried:
+            events.append((LOAD_DETECTED, f"load detected at point {k}: the tip "
+                           f"{np.linalg.norm(self.deviation[k]) * 1000:.1f} mm off the learned run for "
+                           f"{self.consecutive} samples", tuple(self.deviation[k])))
+        if self._carried and not self.loaded:
+            events.append((LOAD_REMOVED, f"load removed at point {k}: the displacement is back to "
+                           f"{np.linalg.norm(self.displacement) * 1000:.1f} mm; the commands back to the "
+                           "learned ones", tuple(self.displacement)))
+            self._carried = False
+            return events
+        events.append((LOAD_COMPENSATED, f"compensating a load's displacement of "
+                       f"{np.linalg.norm(self.displacement) * 1000:.1f} mm (a change fitted from point "
+                       f"{self.onsets[-1]} on through the arm's response; refined every sample)",
+                       tuple(self.displacement)))
+        self._carried = True
+        return events

@@ -39,7 +39,7 @@ from contarm_interfaces.msg import ArmEvent, TendonCommand
 from contarm_interfaces.srv import ForwardKinematics, InverseKinematics, PlanPath
 from contarm_planner.avoidance import Obstacle, UnreachableError, check_clear, clearance
 from contarm_planner.geometry import PathError
-from contarm_planner.learning import IterativeLearning, smoothing_half_width
+from contarm_planner.learning import IterativeLearning, LoadOnRepeatedRun, smoothing_half_width
 from contarm_planner.planning import LINE, POLYLINE, PathSpec, discretise
 from contarm_planner.shaping import SHAPERS, Shaper, identification_step, identify_mode, residual_amplitude, shape_path
 from contarm_planner import tracking
@@ -208,6 +208,10 @@ class PlannerNode(Node):
             "learning_run_up": (30, "iterative learning: samples before a run's first point whose commands "
                                 "are learned too, so that the arm is moving when the path starts (about a period "
                                 "of the arm's first mode: 0.9 s at 33 Hz)", (0, 300)),
+            "learning_load_regularisation": (1.0, "iterative learning with compensate_load: mu of the load "
+                                             "compensation's ringing cancellation, relative to its largest "
+                                             "diagonal (0: the load's static offset only, no cancellation; "
+                                             "smaller: faster cancellation with larger corrections)", (0.0, 100.0)),
             "jacobian_step": (0.01, "input step of the finite-difference Jacobians [input unit]", (1e-6, 10.0)),
             "load_allowed_error": (0.004, "|X_real - X_est| above which a load is suspected [m]", (1e-5, 1.0)),
             "load_compensation": ("replan", "replan: aim the rest of the path off by the measured displacement, "
@@ -609,9 +613,9 @@ class PlannerNode(Node):
             refusal = f"residual_time must be within [0, 60] s, got {goal.residual_time}"
         elif goal.learning_runs > 100:
             refusal = f"learning_runs must be at most 100, got {goal.learning_runs}"
-        elif goal.learning_runs > 1 and (goal.closed_loop or goal.compensate_load or shaping):
+        elif goal.learning_runs > 1 and (goal.closed_loop or shaping):
             refusal = ("learning_runs is open loop within each run (the learning is the correction): not with "
-                       "closed_loop, compensate_load or input_shaping")
+                       "closed_loop or input_shaping (compensate_load: against the run before, from the second run)")
         if refusal:
             goal_handle.abort()
             result.message = refusal
@@ -650,7 +654,8 @@ class PlannerNode(Node):
         with self._position_cv:
             self._measurement_log, self._point_stamps = [], []
         if learning:
-            return self._track_learning(goal_handle, int(goal.learning_runs), plan, jacobians, dt, result)
+            return self._track_learning(goal_handle, int(goal.learning_runs), plan, jacobians, dt, result,
+                                        goal.compensate_load)
         settings = TrackingSettings(
             closed_loop=goal.closed_loop, compensate_load=goal.compensate_load,
             load_compensation=self.p["load_compensation"],   # read once: a change applies to the next goal
@@ -735,13 +740,17 @@ class PlannerNode(Node):
                     values=[result.max_abs_error.x, result.max_abs_error.y, result.max_abs_error.z])
         return result
 
-    def _track_learning(self, goal_handle, runs: int, plan: Plan, jacobians: np.ndarray, dt: float, result):
+    def _track_learning(self, goal_handle, runs: int, plan: Plan, jacobians: np.ndarray, dt: float, result,
+                        compensate_load: bool = False):
         """The path `runs` times with iterative learning (contarm_planner.learning): each run a ramp to its
         first command, the settle, a run-up of `learning_run_up` samples at the first point, the points
         open loop, then the last command held `learning_rest` (the run's last samples come in, the arm's
         ringing decays: a run must start from the same state to be repeatable); the run's measured
         errors (matched by stamp) correct the next run's commands. The commands stream at every sample
-        throughout, between runs too. The result's statistics are the last run's."""
+        throughout, between runs too. The result's statistics are the last run's. With `compensate_load`,
+        from the second run on a load is detected against where the run before puts the tip and
+        compensated within the run (LoadOnRepeatedRun); what was sent for it is learned from with the
+        rest (the first run has nothing to compare with: no detection there)."""
         pace, n, run_up = self.p["pace"], len(plan.points), int(self.p["learning_run_up"])
         lead = int(self.p["learning_lead"])
         points = np.vstack([np.repeat(plan.points[:1], run_up, axis=0), plan.points])
@@ -751,7 +760,7 @@ class PlannerNode(Node):
             gain=self.p["learning_gain"], lead=None if lead < 0 else lead,
             smoothing=smoothing_half_width(self._learning_bandwidth(None), dt), lead_in=run_up, dt=dt,
             regularisation=self.p["learning_regularisation"])
-        mode = f"open loop, {runs} runs of iterative learning"
+        mode = f"open loop, {runs} runs of iterative learning" + (", load compensation" if compensate_load else "")
         self._event(ArmEvent.KIND_PATH_STARTED, ArmEvent.SEVERITY_OK, f"tracking {n} points ({mode})")
         approach = int(round(self.p["approach_time"] / dt))
         settle = int(round(self.p["settle_time"] / dt))
@@ -770,21 +779,29 @@ class PlannerNode(Node):
             with self._position_cv:
                 self._measurement_log, self._point_stamps = [], []
             measured = np.full((len(points), 3), np.nan)
+            expected, change = learner.expected_positions(), learner.expected_change()
+            watch = self._load_watch(learner, points, dt) if compensate_load and run > 0 else None
             t0 = due if settle > 0 else time.monotonic()
             for k in range(len(points)):
                 if goal_handle.is_cancel_requested:
                     self._late_measurements(measured, k)
                     return self._finish_canceled(goal_handle, result, plan, measured[run_up:],
                                                  max(0, k - run_up), late=0)
+                command = commands[k]
+                if watch is not None and watch.onsets:   # a load seen in this run: compensated from now on
+                    command = learner.command_at(k, watch.compensation(k))
                 if pace == "clock":
                     t0 = self._on_schedule(t0, k, dt)
-                sent_ns = self._send(commands[k])
+                sent_ns = self._send(command)
                 self._point_stamps.append(sent_ns)
                 deadline = t0 + (k + 1) * dt if pace == "clock" else time.monotonic() + self.p["measurement_timeout"]
                 measured[k] = self._measure(sent_ns, deadline, pace)
+                if watch is not None:
+                    for kind, message, values in watch.observe(k, measured[k]):
+                        self._event(*TRACKING_EVENTS[kind], message, values=values)
                 if k >= run_up:
-                    self._publish_feedback(goal_handle, k - run_up, n, plan, measured[run_up:], commands[k],
-                                           sent_ns, False, False)
+                    self._publish_feedback(goal_handle, k - run_up, n, plan, measured[run_up:], command,
+                                           sent_ns, watch is not None and watch.loaded, False)
                 if pace == "clock":
                     delay = deadline - time.monotonic()
                     if delay > 0:
@@ -796,14 +813,15 @@ class PlannerNode(Node):
             rest_from = self.get_clock().now().nanoseconds
             learned: dict = {}
 
-            def learn(run=run, measured=measured, rest_from=rest_from, learned=learned):
+            def learn(run=run, measured=measured, rest_from=rest_from, learned=learned, watch=watch,
+                      expected=expected, change=change):
                 started = time.perf_counter()
                 try:
-                    learn_now(run, measured, rest_from, learned)
+                    learn_now(run, measured, rest_from, learned, watch, expected, change)
                 finally:
                     learned["seconds"] = time.perf_counter() - started
 
-            def learn_now(run, measured, rest_from, learned):
+            def learn_now(run, measured, rest_from, learned, watch, expected, change):
                 if run == 0 and runs > 1 and self.p["learning_mode"] == "measured":
                     with self._position_cv:
                         ring = np.array([xyz for stamp, xyz in (self._measurement_log or []) if stamp >= rest_from])
@@ -811,20 +829,27 @@ class PlannerNode(Node):
                 missing = ~np.all(np.isfinite(measured), axis=1)
                 self._late_measurements(measured, len(points))
                 learned["late"] = int(np.sum(missing[run_up:] & np.all(np.isfinite(measured[run_up:]), axis=1)))
+                off = np.linalg.norm(measured - expected, axis=1)[run_up:]
+                if np.any(np.isfinite(off)):
+                    learned["expectation"] = (float(np.nanmax(off)),
+                                              float(np.max(np.linalg.norm(change, axis=1)[run_up:])))
                 try:
                     learned["stats"] = tracking_errors(plan.points, measured[run_up:], self.config.length)
                 except ValueError:
                     return   # no point was measured: nothing to learn from
                 if run + 1 < runs:
+                    if watch is not None and watch.onsets:
+                        learner.add_offsets(watch.sent)   # what the load's compensation sent: learned on
                     learner.update(measured)
                     learned["next"] = learner.commands()
 
+            last = self.last_command.copy()   # the run's last command (with a load's compensation, if any)
             job: list = []
-            if not self._hold(commands[-1], commands[-1], rest, dt, goal_handle,
+            if not self._hold(last, last, rest, dt, goal_handle,
                               work=(min(rest - 1, max(3, rest - 10)), lambda: job.append(self._replans.submit(learn)))):
                 return self._finish_canceled(goal_handle, result, plan, measured[run_up:], n)
             while job and not job[0].done():   # (not seen: 5-30 ms against 300) held on meanwhile
-                if not self._hold(commands[-1], commands[-1], 1, dt, goal_handle):
+                if not self._hold(last, last, 1, dt, goal_handle):
                     return self._finish_canceled(goal_handle, result, plan, measured[run_up:], n)
             if job:
                 job[0].result()   # its own errors end the goal (as internal errors)
@@ -838,12 +863,28 @@ class PlannerNode(Node):
             result.run_max_abs_error_percent.append(_vector([stats[a]["max_pct_L"] for a in "xyz"]))
             self.get_logger().info(f"learning run {run + 1}/{runs}: max error " + " / ".join(
                 f"{stats[a]['max_pct_L']:.3f}" for a in "xyz") + f" % L (learned from in "
-                f"{learned.get('seconds', 0.0) * 1000:.1f} ms, beside the hold)")
+                f"{learned.get('seconds', 0.0) * 1000:.1f} ms, beside the hold)" + (
+                    "; the tip within {:.1f} mm of where the run before said (the learning's change: up to "
+                    "{:.1f} mm)".format(*(1000 * v for v in learned["expectation"])) if "expectation" in learned else ""))
         goal_handle.succeed()
         self._fill_result(result, plan, path_measured, n, late)
         result.learning_lead = int(learner.lead or 0)
         return self._finished(result, f"tracked {n} points ({mode}; the last run's errors, lead "
                                       f"{result.learning_lead} samples)")
+
+    def _load_watch(self, learner: IterativeLearning, points: np.ndarray, dt: float) -> LoadOnRepeatedRun | None:
+        """The load detector and compensator of a learning run after the first (LoadOnRepeatedRun): the
+        tip expected where the last run put it, moved by what the learning changed; a change of the
+        load judged over a period of the learned mode (without one: the consecutive samples)."""
+        expected = learner.expected_positions()
+        if not np.any(np.isfinite(expected)):
+            return None
+        window = int(round(1.0 / (learner.mode[0] * dt))) if learner.mode is not None else None
+        return LoadOnRepeatedRun(expected, points, learner.step_response(), self.p["load_allowed_error"],
+                                 self.p["load_consecutive"], self.config.base_position[:2], change_window=window,
+                                 cancel_ringing=self.p["learning_load_regularisation"],
+                                 expected_change=learner.expected_change(),
+                                 first_row=learner.lead_in)
 
     def _aligned_start(self, dt: float) -> float:
         """The monotonic time within half a sample of now that lies half a sample after the arm's ticks

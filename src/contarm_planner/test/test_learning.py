@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from contarm_planner.learning import IterativeLearning, estimate_lead, zero_phase_average
+from contarm_planner.detection import rotate_about_z
+from contarm_planner.learning import IterativeLearning, LoadOnRepeatedRun, estimate_lead, zero_phase_average
+from contarm_planner.tracking import LOAD_COMPENSATED, LOAD_DETECTED, LOAD_REMOVED
 
 N = 100
 T = np.arange(N) / N
@@ -109,22 +111,31 @@ def test_the_filter_width_for_a_bandwidth_passes_half_the_power_there():
     assert smoothing_half_width(0.0, dt) == 0 and smoothing_half_width(50.0, dt) == 0
 
 
-def run_resonant(commands, frequency=1.3, damping=0.05, dt=0.03, lag=0.02, substeps=20):
+class ResonantArm:
     """A lightly damped mode behind a first-order actuator lag, integrated finely here (not the
-    learning's ZOH response): x'' + 2 zeta w x' + w^2 (x - X_true(T_lagged)) = 0, measured after each
-    sample, from rest at the first command."""
-    w, h = 2 * np.pi * frequency, dt / substeps
-    steady = lambda u: ORIGIN + TRUE @ (u - 1.0) + OFFSET          # noqa: E731
-    x, v, tau = steady(commands[0]), np.zeros(3), commands[0].copy()
-    out = []
-    for u in commands:
-        for _ in range(substeps):
-            tau = tau + (u - tau) * h / lag
-            a = -2 * damping * w * v - w ** 2 * (x - steady(tau))
-            v = v + a * h
-            x = x + v * h
-        out.append(x.copy())
-    return np.array(out)
+    learning's ZOH response): x'' + 2 zeta w x' + w^2 (x - X_true(T_lagged) - load) = 0, measured after
+    each sample, from rest at the first command; `load` a displacement of the equilibrium (a carried mass)."""
+
+    def __init__(self, first_command, frequency=1.3, damping=0.05, dt=0.03, lag=0.02, substeps=20):
+        self.w, self.damping, self.h, self.lag, self.substeps = 2 * np.pi * frequency, damping, dt / substeps, lag, substeps
+        self.x, self.v, self.tau = self.steady(np.asarray(first_command, float)), np.zeros(3), np.array(first_command, float)
+
+    @staticmethod
+    def steady(u):
+        return ORIGIN + TRUE @ (u - 1.0) + OFFSET
+
+    def step(self, u, load=np.zeros(3)) -> np.ndarray:
+        for _ in range(self.substeps):
+            self.tau = self.tau + (u - self.tau) * self.h / self.lag
+            a = -2 * self.damping * self.w * self.v - self.w ** 2 * (self.x - self.steady(self.tau) - load)
+            self.v = self.v + a * self.h
+            self.x = self.x + self.v * self.h
+        return self.x.copy()
+
+
+def run_resonant(commands, dt=0.03, **arm):
+    arm = ResonantArm(commands[0], dt=dt, **arm)
+    return np.array([arm.step(u) for u in commands])
 
 
 def test_a_ringing_arm_learns_through_its_measured_mode_and_the_start_moves_early():
@@ -149,3 +160,114 @@ def test_a_ringing_arm_learns_through_its_measured_mode_and_the_start_moves_earl
     run_up_commands = learning.commands()[:run_up]
     assert np.ptp(run_up_commands, axis=0).max() > 0.01      # the motion starts within the run-up (N)
     assert learning.delay is not None and 0 <= learning.delay <= 2
+
+
+# -- a load within a learned run (LoadOnRepeatedRun) -------------------------------------------------------
+DT, RUN_UP_MODE, MODE = 0.03, 30, (1.3 * 1.05, 0.06)      # the mode as a ring-down would measure it, 5 % off
+LOAD = np.array([-0.006, 0.016, -0.003])                   # [m] in the frame of the azimuth (x radial)
+LOAD_ON = RUN_UP_MODE + 25                                  # the row the mass is put on
+
+
+def learned(runs: int = 4) -> IterativeLearning:
+    points = np.vstack([np.repeat(POINTS[:1], RUN_UP_MODE, axis=0), POINTS])
+    references = np.vstack([np.repeat(REFERENCES[:1], RUN_UP_MODE, axis=0), REFERENCES])
+    learning = IterativeLearning(points, references, np.repeat(MODEL[None], len(points), axis=0), LOW, HIGH,
+                                 smoothing=0, lead_in=RUN_UP_MODE, mode=MODE, dt=DT)
+    for _ in range(runs):
+        learning.update(run_resonant(learning.commands(), dt=DT))
+    return learning
+
+
+def loaded_run(learning: IterativeLearning, compensate: bool, off: int | None = None, cancel_ringing: float = 1.0,
+               drop_every: int = 0):
+    """One run with the load put on at LOAD_ON (taken off at `off`): (measured, events, watch, commands)."""
+    points = learning.points
+    azimuth = np.arctan2(points[:, 1] - ORIGIN[1], points[:, 0] - ORIGIN[0])
+    watch = LoadOnRepeatedRun(learning.expected_positions(), points, learning.step_response(), 0.004, 3,
+                              axis_xy=ORIGIN[:2], change_window=int(round(1 / (MODE[0] * DT))),
+                              cancel_ringing=cancel_ringing, expected_change=learning.expected_change(),
+                              first_row=RUN_UP_MODE)
+    planned = learning.commands()
+    arm = ResonantArm(planned[0], dt=DT)
+    measured, events, sent = np.zeros((len(points), 3)), [], np.zeros_like(planned)
+    rng = np.random.default_rng(1)
+    for k in range(len(points)):
+        on = LOAD_ON <= k < (off if off is not None else len(points))
+        sent[k] = learning.command_at(k, watch.compensation(k)) if compensate and watch.onsets else planned[k]
+        measured[k] = arm.step(sent[k], rotate_about_z(LOAD, azimuth[k]) if on else np.zeros(3))
+        seen = measured[k] + rng.normal(0, 2e-4, 3)
+        if drop_every and k % drop_every == 0:
+            seen[:] = np.nan                           # a dropped camera frame
+        events += [(k, kind) for kind, _, _ in watch.observe(k, seen)]
+    return measured, events, watch, sent
+
+
+def test_the_expected_positions_of_a_run_follow_the_change_the_learning_made():
+    learning = learned(2)
+    before = run_resonant(learning.commands(), dt=DT)      # what run 3 measures: where expected_positions() says
+    expected = learning.expected_positions()
+    learning.update(before)
+    after = run_resonant(learning.commands(), dt=DT)
+    change = np.max(np.abs(after - before))
+    assert change > 0.002
+    # (not exact: the model's 20 % gain error and mixed axes, the lag; the last run's positions alone: 1.0)
+    assert np.max(np.abs(learning.expected_positions() - after)) < 0.6 * change
+    assert np.max(np.abs(expected - before)) < 0.5 * np.max(np.abs(before - run_resonant(learned(1).commands(), dt=DT)))
+
+
+def test_a_load_in_a_learned_run_is_detected_within_a_few_samples_and_its_offset_and_ringing_cancelled():
+    learning = learned()
+    clean, quiet, _, _ = loaded_run(learning, compensate=True, off=0)      # no load at all: nothing seen
+    assert quiet == []
+    measured, events, watch, sent = loaded_run(learning, compensate=True)
+    uncompensated, _, _, _ = loaded_run(learning, compensate=False)
+    assert [kind for _, kind in events] == [LOAD_DETECTED, LOAD_COMPENSATED], events
+    detected = events[0][0]
+    # the load moves the tip through the mode (a few mm a sample at first): seen `consecutive` (3) samples
+    # after the uncompensated tip is twice the allowed error (4 mm) off
+    rises = np.flatnonzero(np.linalg.norm(uncompensated - clean, axis=1) > 0.008)[0]
+    assert LOAD_ON < detected <= rises + 2, (detected, rises)
+    static = np.linalg.norm(LOAD)
+    # the fitted displacement, in the azimuth's frame, is the load's (the model's gain error left in)
+    assert np.linalg.norm(watch.displacement - LOAD) < 0.2 * static, watch.displacement
+    error = np.linalg.norm(measured - clean, axis=1)[detected + 5:]
+    error_open = np.linalg.norm(uncompensated - clean, axis=1)[detected + 5:]
+    assert error.max() < 0.6 * error_open.max()            # the first swing, smaller (15.6 against 31.7 mm)
+    # a period on, the ringing cancelled and the offset taken off up to the model's gain error (7.7 against 28 mm)
+    assert error[30:].max() < 0.35 * error_open[30:].max()
+    assert np.all(sent >= LOW) and np.all(sent <= HIGH)
+
+
+def test_cancelling_the_ringing_beats_the_static_offset_alone_and_a_dropped_frame_neither_counts_nor_resets():
+    learning = learned()
+    clean, _, _, _ = loaded_run(learning, compensate=True, off=0)
+    ringing, events, _, _ = loaded_run(learning, compensate=True, cancel_ringing=0.0)
+    cancelled, dropped_events, _, _ = loaded_run(learning, compensate=True, drop_every=3)
+    detected = events[0][0]
+    assert dropped_events[0][1] == LOAD_DETECTED and dropped_events[0][0] <= detected + 2
+    late_static = np.linalg.norm(ringing - clean, axis=1)[detected + 20:].max()
+    late_cancelled = np.linalg.norm(cancelled - clean, axis=1)[detected + 20:].max()
+    assert late_cancelled < 0.5 * late_static
+
+
+def test_a_removed_load_takes_the_compensation_back_to_the_learned_commands():
+    learning = learned()
+    off = LOAD_ON + 40
+    measured, events, watch, sent = loaded_run(learning, compensate=True, off=off)
+    kinds = [kind for _, kind in events]
+    assert kinds[:2] == [LOAD_DETECTED, LOAD_COMPENSATED] and kinds[-1] == LOAD_REMOVED, events
+    assert off <= events[-1][0] <= off + 25     # seen over a mode's period: 20 samples late
+    # back toward the learned commands (what is left: the cancellation of the removal's own ringing)
+    assert not watch.loaded and np.linalg.norm(watch.sent[-1]) < 0.35 * np.linalg.norm(LOAD)
+    assert np.max(np.abs(sent[-1] - learning.commands()[-1])) < 0.1      # [N]
+
+
+def test_a_load_watch_refuses_shapes_and_settings_it_cannot_use():
+    with pytest.raises(ValueError, match="expected"):
+        LoadOnRepeatedRun(np.zeros((5, 3)), np.zeros((6, 3)), np.ones(6))
+    with pytest.raises(ValueError, match="allowed_error"):
+        LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), allowed_error=0.0)
+    with pytest.raises(ValueError, match="cancel_ringing"):
+        LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), cancel_ringing=-1.0)
+    with pytest.raises(ValueError, match="expected_change"):
+        LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), expected_change=np.zeros((5, 3)))

@@ -42,7 +42,7 @@ import sys
 
 import numpy as np
 from contarm_common.arm import ConfigError, load_config
-from contarm_common.command_age import JUDGEMENTS, CommandAgeGate, CommandSchedule
+from contarm_common.command_age import JUDGEMENTS, CommandAgeGate, CommandSchedule, sample_instants
 from contarm_common.commands import CommandError, in_arm_order
 from contarm_common.ros.node_main import run_node
 from contarm_common.ros.params import DYNAMIC, EMPTY_DOUBLES, ParameterError, declare_validated
@@ -51,6 +51,7 @@ from geometry_msgs.msg import PointStamped, PoseStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.time import Time
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 
@@ -145,6 +146,8 @@ class CosseratNode(Node):
                     else ActuatorLag(tc, np.full(len(self.names), pre)))
         self.commanded = np.full(len(self.names), pre)
         self.schedule = CommandSchedule()
+        self._last_instant: int | None = None    # [ns] the last sample instant simulated on the timer
+        self.skipped_samples = 0
         self.dt = 1.0 / p["rate"]
         self.gravity = p["gravity"]
         self.frame_id = p["frame_id"]
@@ -313,14 +316,25 @@ class CosseratNode(Node):
             self._tick(stamp if (stamp.sec or stamp.nanosec) else None)
 
     def _on_clock(self) -> None:
-        """A sample instant on the timer: the state at this instant, stamped with it (taken before the
-        solve, so a command arriving during the solve is not in a state stamped after it), from the
-        command due by now (CommandSchedule)."""
-        now = self.get_clock().now()
-        due = self.schedule.due(now.nanoseconds * 1e-9)
-        if due is not None:
-            self.commanded = due
-        self._tick(now.to_msg())
+        """The sample instants on the timer: the state at each, stamped with it (taken before the solve,
+        so a command arriving during the solve is not in a state stamped after it), from the command
+        due by then (CommandSchedule). The instants are the timer's own schedule, not when its callback
+        ran (sample_instants): on a loaded machine a callback comes late by up to a sample, and the
+        command a sample reflects would then depend on that lateness."""
+        now = self.get_clock().now().nanoseconds
+        until = self.timer.time_until_next_call()
+        nominal = now + until - self.timer.timer_period_ns if until is not None else now
+        instants, skipped = sample_instants(self._last_instant, min(nominal, now), self.timer.timer_period_ns)
+        if skipped:
+            self.skipped_samples += skipped
+            self.get_logger().warning(f"{skipped} sample(s) skipped: the timer's callback came that late "
+                                      f"({self.skipped_samples} so far)")
+        for instant in instants:
+            due = self.schedule.due(instant * 1e-9)
+            if due is not None:
+                self.commanded = due
+            self._tick(Time(nanoseconds=instant, clock_type=self.get_clock().clock_type).to_msg())
+            self._last_instant = instant
 
     def _tick(self, stamp=None) -> None:
         previous = self.lag.state.copy()
