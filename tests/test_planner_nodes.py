@@ -480,3 +480,87 @@ def test_iterative_learning_lowers_the_error_of_a_repeated_path_in_clock_pace(pr
     assert np.all(own[moving] < first[moving] / 2 + 0.05), (own, per_run)   # the same, as heard here
     print(f"learning, max error per run [% L]: {np.round(per_run, 3).tolist()}; heard here, last run "
           f"{np.round(own, 3).tolist()}; lead {result.learning_lead} samples; largest gap {gaps.max() * 1000:.1f} ms")
+
+
+def test_a_load_put_on_in_a_learned_run_is_detected_against_the_run_before_and_compensated(processes, probe,
+                                                                                         forward_model):
+    """compensate_load with learning_runs on the dynamic rod on its clock, the planner in clock pace: the
+    quasi-static model is millimetres off on the dynamic arm (a detector against it would fire with no
+    load), so a load is judged against where the run before put the tip. Three runs, a 30 g tip mass
+    put on a sixth of the way into the last: no load event before it, detected within a few samples of
+    the simulator's answer, compensated (events), and the last third of the path's error under three
+    quarters of what the mass does to the arm at rest (the statics solver's, at the last command). The
+    commands stream every sample throughout."""
+    from contarm_common.arm import load_config, resolve_config_path
+    from contarm_sim.solver import Loads, StaticSolver
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    forward, workspace = forward_model
+    track = start_clock_graph(processes, probe, forward, learning_rest=1.0)
+    events = probe.collector(ArmEvent, "events", reliable())
+    commands = probe.collector(TendonCommand, "tendon_command", reliable(5000))
+    parameters = probe.node.create_client(SetParameters, "cosserat/set_parameters")
+    probe.wait_for_service(parameters)
+
+    def tip_mass(value):
+        return SetParameters.Request(parameters=[Parameter(name="tip_mass", value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
+
+    assert probe.call(parameters, tip_mass(0.0)).results[0].successful   # matched before it counts (a first call waits)
+    # 30 g: at the circle's tensions (about 0.64 N on the loaded tendon) 10 g sags the small arm 3.6 mm,
+    # under the detector's 4 mm
+    runs, n, MASS = 3, 40, 0.03
+    state = {"run": 0, "index": -1, "future": None, "answered": None}
+
+    def on_answer(_):
+        state["answered"] = probe.node.get_clock().now().nanoseconds
+
+    def on_feedback(feedback):   # the index starts again with each run
+        if feedback.index < state["index"]:
+            state["run"] += 1
+        state["index"] = feedback.index
+        if state["run"] == runs - 1 and feedback.index == n // 6 and state["future"] is None:
+            state["requested"] = probe.node.get_clock().now().nanoseconds
+            state["future"] = parameters.call_async(tip_mass(MASS))
+            state["future"].add_done_callback(on_answer)
+
+    try:
+        result, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=n), sample_time=0.03,
+                                                          learning_runs=runs, compensate_load=True),
+                             on_feedback=on_feedback, timeout=180.0)
+    finally:
+        probe.call(parameters, tip_mass(0.0))
+    assert result.success, result.message
+    assert state["answered"] is not None, "the tip mass was not set"
+    probe.spin_for(0.3)
+
+    def ns(stamp):
+        return stamp.sec * 10 ** 9 + stamp.nanosec
+
+    load_events = [e for e in events if e.kind in (ArmEvent.KIND_LOAD_DETECTED, ArmEvent.KIND_LOAD_COMPENSATED,
+                                                   ArmEvent.KIND_LOAD_REMOVED)]
+    messages = [e.message for e in load_events]
+    assert all(ns(e.header.stamp) > state["requested"] for e in load_events), messages   # none without a load
+    assert [e.kind for e in load_events][:2] == [ArmEvent.KIND_LOAD_DETECTED, ArmEvent.KIND_LOAD_COMPENSATED], \
+        messages
+    delay = (ns(load_events[0].header.stamp) - state["answered"]) * 1e-9
+    # the mass lowers the small rod's mode to about 2 Hz: its sag passes the detector's threshold (4 mm and
+    # the runs' repeatability) within 0.1-0.2 s, then 3 samples in a row
+    assert delay < 0.5, delay
+    # what the mass does at rest, at the last command: the statics, with and without it
+    last = np.array(sorted(commands, key=lambda c: ns(c.header.stamp))[-1].values)
+    solver = StaticSolver(load_config(resolve_config_path(CONFIG)))
+    sag = float(np.linalg.norm(solver.solve(Loads(last, tip_mass=MASS)).tip_position
+                               - solver.solve(Loads(last)).tip_position))
+    planned = np.array([vector(p) for p in result.planned])
+    measured = np.array([vector(p) for p in result.measured])
+    tail = np.linalg.norm(measured - planned, axis=1)[2 * n // 3:]
+    # uncompensated the tip would sit a whole sag off and ring about it (the mass drops on at once); the
+    # compensation's model of the arm is the unloaded mode (4 Hz; the mass brings it to about 2 Hz)
+    assert np.nanmax(tail) < 0.75 * sag, (np.round(tail * 1000, 2), sag * 1000, messages)
+    gaps = np.diff(np.array(sorted(ns(c.header.stamp) for c in commands))) * 1e-9
+    assert gaps.max() <= 1.5 * 0.03 or result.schedule_slips >= 1, (gaps.max(), result.schedule_slips)
+    print(f"load in a learned run: detected {delay * 1000:.0f} ms after the mass was set, {len(load_events)} load "
+          f"events; the path's last third within {np.nanmax(tail) * 1000:.2f} mm (the mass sags the arm at rest "
+          f"{sag * 1000:.2f} mm); largest gap {gaps.max() * 1000:.1f} ms")

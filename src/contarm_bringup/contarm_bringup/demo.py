@@ -270,6 +270,8 @@ class Runs:
                 return
             if fb.index >= requested_at and state["future"] is None:
                 state["future"] = client.request_tip_mass(mass)  # never wait in a callback
+                # answered once set (between two of the simulator's samples): the next point's shows it
+                state["future"].add_done_callback(lambda _: state.setdefault("answered_at", state["index"] + 1))
             if fb.load_detected and not detections:
                 detections.append(int(fb.index))
 
@@ -286,6 +288,10 @@ class Runs:
         before = float(np.nanmax(norms[:requested_at + 1]))
         jumped = [k for k in range(requested_at + 1, len(norms)) if norms[k] > max(0.002, 3 * before)]
         on_at = jumped[0] if jumped else requested_at + 1
+        if learning_runs > 1 and "answered_at" in state:
+            # a learned run's error before the load is no yardstick for a jump: the point after the
+            # simulator's answer to the parameter request (within a sample of it)
+            on_at = int(state["answered_at"])
         summary["load_mass_kg"] = mass
         summary["load_requested_after_point"] = requested_at
         summary["load_on_at_point"] = on_at

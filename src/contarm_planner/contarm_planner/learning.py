@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from contarm_planner.detection import rotate_about_z
 from contarm_planner.tracking import LOAD_COMPENSATED, LOAD_DETECTED, LOAD_REMOVED
 
 
@@ -362,6 +361,9 @@ class LoadOnRepeatedRun:
     three times as much). A removed load (the sum back under `allowed_error`) takes the correction
     back to zero the same way.
 
+    The first samples of a change say little of its size: the displacement is held to `reach` times the
+    largest deviation seen since (a glitch taken for a load is not answered with many times its size).
+
     What it cannot do: the load is seen only after it has moved the tip (consecutive samples over
     `allowed_error`), and a correction acts through the arm's mode: a step load rings at the mode
     whatever follows (on the twin: 10 g moves the tip 55 mm and rings to 83 mm at 0.94 Hz; a step
@@ -371,7 +373,7 @@ class LoadOnRepeatedRun:
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
                  axis_xy=(0.0, 0.0), search: int = 4, change_window: int | None = None,
                  cancel_ringing: float = 1.0, expected_change=None, uncertainty: float = 0.5,
-                 first_row: int = 0) -> None:
+                 repeatability: float = 0.0, first_row: int = 0, reach: float = 2.0) -> None:
         self.expected = np.asarray(expected, float)
         self.points = np.asarray(points, float)
         n = len(self.points)
@@ -389,6 +391,9 @@ class LoadOnRepeatedRun:
         if not (np.isfinite(uncertainty) and uncertainty >= 0):
             raise ValueError(f"uncertainty must be >= 0, got {uncertainty}")
         self.uncertainty = float(uncertainty)
+        if not (np.isfinite(repeatability) and repeatability >= 0 and np.isfinite(reach) and reach > 0):
+            raise ValueError(f"repeatability must be >= 0 m and reach > 0, got {repeatability}, {reach}")
+        self.repeatability, self.reach = float(repeatability), float(reach)
         self._change = np.linalg.norm(change, axis=1)
         self.first_row = int(first_row)
         self.h = np.diff(np.concatenate([[0.0], s]))
@@ -477,6 +482,15 @@ class LoadOnRepeatedRun:
             self.onsets[-1], self.steps = onset, steps
         else:
             self.steps, _ = self._fit(self.onsets, k)
+        # the first samples of a step say little of its size (D = d / s, s small): the displacement is
+        # held to `reach` times the largest deviation seen since the first change, so that a glitch taken
+        # for a load is not answered with a correction many times its size
+        seen = self.deviation[self.onsets[0]:k + 1]
+        seen = seen[np.all(np.isfinite(seen), axis=1)]
+        bound = self.reach * (float(np.max(np.linalg.norm(seen, axis=1))) if len(seen) else 0.0)
+        size = float(np.linalg.norm(self.displacement))
+        if size > bound:
+            self.steps = self.steps * (bound / size)
 
     def _model(self, rows: np.ndarray) -> np.ndarray:
         """(len(rows), 3) the fitted steps' response at these rows [m]."""
@@ -500,10 +514,12 @@ class LoadOnRepeatedRun:
         return float(np.linalg.norm(np.mean(self.deviation[rows] - self._model(rows), axis=0)))
 
     def _threshold(self, k: int) -> float:
-        """[m] allowed_error, plus `uncertainty` times the moves row k's expectation rests on: the
-        learning's change since the run before and the response to the corrections sent in this run
-        (both through the learning's unit-gain model of the arm)."""
-        return self.allowed_error + self.uncertainty * (self._change[k] + float(np.linalg.norm(self._H[k] @ self.sent)))
+        """[m] allowed_error plus `repeatability` (how far the arm's runs differ with the same commands,
+        measured), plus `uncertainty` times the moves row k's expectation rests on: the learning's change
+        since the run before and the response to the corrections sent in this run (both through the
+        learning's unit-gain model of the arm)."""
+        return self.allowed_error + self.repeatability + self.uncertainty * (
+            self._change[k] + float(np.linalg.norm(self._H[k] @ self.sent)))
 
     def observe(self, k: int, measured) -> list[tuple[str, str, tuple]]:
         """Row k's measured tip position (3,) [m] (NaN: none came, no evidence); returns the events

@@ -202,9 +202,13 @@ class PlannerNode(Node):
             "learning_regularisation": (0.2, "iterative learning with a measured mode: mu of the lifted update, "
                                         "relative to its largest diagonal (larger: slower, safer; fast errors "
                                         "are chased less)", (1e-6, 100.0)),
-            "learning_rest": (5.0, "iterative learning: the last command held between runs [s], so that each "
-                              "run starts from an arm at rest (the twin's 1.3 Hz mode, zeta 0.07, decays by "
-                              "e^-1 in 1.7 s)", (0.0, 60.0)),
+            "learning_rest": (20.0, "iterative learning: the longest the last command is held between runs [s] "
+                              "(each run must start from an arm at rest to repeat: on the twin, after 5 s a run "
+                              "came 7-10 mm off the one before with the same commands, after 15 s 0.3 mm); the "
+                              "rest ends sooner once the arm is still (learning_still)", (0.0, 120.0)),
+            "learning_still": (0.001, "iterative learning: the rest between runs ends once the tip moved less than "
+                               "this [m] (peak to peak of its 5-sample average) over the last second (and 1 s "
+                               "has passed); 0: always the whole learning_rest", (0.0, 0.1)),
             "learning_run_up": (30, "iterative learning: samples before a run's first point whose commands "
                                 "are learned too, so that the arm is moving when the path starts (about a period "
                                 "of the arm's first mode: 0.9 s at 33 Hz)", (0, 300)),
@@ -558,11 +562,12 @@ class PlannerNode(Node):
             return self._position.copy() if fresh else np.full(3, np.nan)
 
     def _hold(self, start: np.ndarray, end: np.ndarray, steps: int, dt: float, goal_handle, work=None,
-              shift: float = 0.0):
+              shift: float = 0.0, until=None):
         """Ramp linearly from start to end over `steps` samples. work: (k, callable) called right after
         sample k's command (within that sample's slack). shift [s]: the schedule moved by that much
         over the ramp, a fraction of it per sample (onto the arm's clock: _aligned_start), so that no
-        interval changes by more than shift / steps. Returns the time the next sample is due
+        interval changes by more than shift / steps. until: (k, predicate) ends the hold early, after
+        sample k or later, once predicate() is true. Returns the time the next sample is due
         (monotonic [s]), False when canceled."""
         t0 = time.monotonic()
         for k in range(steps):
@@ -575,7 +580,23 @@ class PlannerNode(Node):
             delay = t0 + (k + 1) * dt + shift * (k + 1) / steps - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+            if until is not None and k + 1 >= until[0] and until[1]():
+                return t0 + (k + 1) * dt + shift * (k + 1) / steps
         return t0 + steps * dt + (shift if steps else 0.0)
+
+    def _still(self, since_ns: int, dt: float) -> bool:
+        """The tip moved less than learning_still over the last second (peak to peak of a 5-sample moving
+        average of the ee_position samples stamped since `since_ns`, at least 80 % of them there)."""
+        window = int(round(1.0 / dt))
+        now = self.get_clock().now().nanoseconds
+        with self._position_cv:
+            recent = np.array([xyz for stamp, xyz in (self._measurement_log or [])
+                               if stamp >= max(since_ns, now - 10 ** 9)]).reshape(-1, 3)
+        if len(recent) < max(5, 0.8 * window):
+            return False
+        smooth = np.cumsum(recent, axis=0)
+        smooth = (smooth[5:] - smooth[:-5]) / 5
+        return bool(np.max(np.ptp(smooth, axis=0)) < self.p["learning_still"])
 
     def _execute(self, goal_handle):
         if not self._tracking.acquire(blocking=False):
@@ -615,7 +636,7 @@ class PlannerNode(Node):
             refusal = f"learning_runs must be at most 100, got {goal.learning_runs}"
         elif goal.learning_runs > 1 and (goal.closed_loop or shaping):
             refusal = ("learning_runs is open loop within each run (the learning is the correction): not with "
-                       "closed_loop or input_shaping (compensate_load: against the run before, from the second run)")
+                       "closed_loop or input_shaping (compensate_load: against the run before, from the third run)")
         if refusal:
             goal_handle.abort()
             result.message = refusal
@@ -748,9 +769,10 @@ class PlannerNode(Node):
         ringing decays: a run must start from the same state to be repeatable); the run's measured
         errors (matched by stamp) correct the next run's commands. The commands stream at every sample
         throughout, between runs too. The result's statistics are the last run's. With `compensate_load`,
-        from the second run on a load is detected against where the run before puts the tip and
+        a load is detected against where the run before puts the tip and
         compensated within the run (LoadOnRepeatedRun); what was sent for it is learned from with the
-        rest (the first run has nothing to compare with: no detection there)."""
+        rest (from the third run: the first has nothing to compare with, the second measures how well
+        runs repeat)."""
         pace, n, run_up = self.p["pace"], len(plan.points), int(self.p["learning_run_up"])
         lead = int(self.p["learning_lead"])
         points = np.vstack([np.repeat(plan.points[:1], run_up, axis=0), plan.points])
@@ -765,7 +787,8 @@ class PlannerNode(Node):
         approach = int(round(self.p["approach_time"] / dt))
         settle = int(round(self.p["settle_time"] / dt))
         path_measured, late = np.full((n, 3), np.nan), 0
-        upcoming = learner.commands()
+        upcoming, rests = learner.commands(), []
+        repeatability = None   # [m] how far the last run without a load came from where the run before said
         for run in range(runs):
             commands = upcoming
             if not self._hold(self.last_command.copy(), commands[0], approach, dt, goal_handle):
@@ -780,7 +803,8 @@ class PlannerNode(Node):
                 self._measurement_log, self._point_stamps = [], []
             measured = np.full((len(points), 3), np.nan)
             expected, change = learner.expected_positions(), learner.expected_change()
-            watch = self._load_watch(learner, points, dt) if compensate_load and run > 0 else None
+            watch = self._load_watch(learner, points, dt, repeatability) \
+                if compensate_load and repeatability is not None else None
             t0 = due if settle > 0 else time.monotonic()
             for k in range(len(points)):
                 if goal_handle.is_cancel_requested:
@@ -806,10 +830,11 @@ class PlannerNode(Node):
                     delay = deadline - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
-            # the last command held (streamed) while the run's last samples come in and the arm comes to rest;
-            # what the run taught is worked out beside that hold (a worker thread, started 10 samples before
-            # its end, when the ring-down the mode is measured from is in): nothing waits for it
-            rest = max(3, settle if run + 1 == runs else int(round(self.p["learning_rest"] / dt)))
+            # the last command held (streamed) while the run's last samples come in and the arm comes to rest
+            # (until it is still, at most `rest`); what the run taught is worked out beside the hold after that
+            # (a worker thread; the mode is measured from the ring-down): nothing waits for it
+            final = run + 1 == runs
+            rest = max(3, settle if final else int(round(self.p["learning_rest"] / dt)))
             rest_from = self.get_clock().now().nanoseconds
             learned: dict = {}
 
@@ -844,15 +869,19 @@ class PlannerNode(Node):
                     learned["next"] = learner.commands()
 
             last = self.last_command.copy()   # the run's last command (with a load's compensation, if any)
+            still = None if final or self.p["learning_still"] <= 0 else (
+                min(rest, int(round(1.0 / dt))), lambda rest_from=rest_from: self._still(rest_from, dt))
             job: list = []
-            if not self._hold(last, last, rest, dt, goal_handle,
-                              work=(min(rest - 1, max(3, rest - 10)), lambda: job.append(self._replans.submit(learn)))):
+            # the last run's statistics within its final hold (its length is the settle's, as a plain goal's)
+            work = (min(rest - 1, max(3, rest - 10)), lambda: job.append(self._replans.submit(learn))) if final else None
+            if self._hold(last, last, rest, dt, goal_handle, until=still, work=work) is False:
                 return self._finish_canceled(goal_handle, result, plan, measured[run_up:], n)
-            while job and not job[0].done():   # (not seen: 5-30 ms against 300) held on meanwhile
+            rests.append((self.get_clock().now().nanoseconds - rest_from) * 1e-9)
+            job = job or [self._replans.submit(learn)]
+            while not job[0].done():   # (5-80 ms) held on meanwhile
                 if not self._hold(last, last, 1, dt, goal_handle):
                     return self._finish_canceled(goal_handle, result, plan, measured[run_up:], n)
-            if job:
-                job[0].result()   # its own errors end the goal (as internal errors)
+            job[0].result()   # its own errors end the goal (as internal errors)
             path_measured, late = measured[run_up:], learned.get("late", 0)
             if "stats" not in learned:
                 goal_handle.abort()
@@ -860,22 +889,28 @@ class PlannerNode(Node):
                 result.message = f"learning run {run + 1}: no point was measured"
                 return result
             stats, upcoming = learned["stats"], learned.get("next")
+            if "expectation" in learned and (watch is None or not watch.onsets):
+                repeatability = learned["expectation"][0]
             result.run_max_abs_error_percent.append(_vector([stats[a]["max_pct_L"] for a in "xyz"]))
             self.get_logger().info(f"learning run {run + 1}/{runs}: max error " + " / ".join(
                 f"{stats[a]['max_pct_L']:.3f}" for a in "xyz") + f" % L (learned from in "
                 f"{learned.get('seconds', 0.0) * 1000:.1f} ms, beside the hold)" + (
                     "; the tip within {:.1f} mm of where the run before said (the learning's change: up to "
-                    "{:.1f} mm)".format(*(1000 * v for v in learned["expectation"])) if "expectation" in learned else ""))
+                    "{:.1f} mm)".format(*(1000 * v for v in learned["expectation"])) if "expectation" in learned else "")
+                + f"; rested {rests[-1]:.1f} s")
         goal_handle.succeed()
         self._fill_result(result, plan, path_measured, n, late)
         result.learning_lead = int(learner.lead or 0)
         return self._finished(result, f"tracked {n} points ({mode}; the last run's errors, lead "
                                       f"{result.learning_lead} samples)")
 
-    def _load_watch(self, learner: IterativeLearning, points: np.ndarray, dt: float) -> LoadOnRepeatedRun | None:
-        """The load detector and compensator of a learning run after the first (LoadOnRepeatedRun): the
-        tip expected where the last run put it, moved by what the learning changed; a change of the
-        load judged over a period of the learned mode (without one: the consecutive samples)."""
+    def _load_watch(self, learner: IterativeLearning, points: np.ndarray, dt: float,
+                    repeatability: float) -> LoadOnRepeatedRun | None:
+        """The load detector and compensator of a learning run (LoadOnRepeatedRun), from the third on:
+        the tip expected where the last run put it, moved by what the learning changed, within the
+        `repeatability` the runs before showed (the second run is the first with an expectation to
+        measure it by); a change of the load judged over a period of the learned mode (without one:
+        the consecutive samples)."""
         expected = learner.expected_positions()
         if not np.any(np.isfinite(expected)):
             return None
@@ -883,7 +918,7 @@ class PlannerNode(Node):
         return LoadOnRepeatedRun(expected, points, learner.step_response(), self.p["load_allowed_error"],
                                  self.p["load_consecutive"], self.config.base_position[:2], change_window=window,
                                  cancel_ringing=self.p["learning_load_regularisation"],
-                                 expected_change=learner.expected_change(),
+                                 expected_change=learner.expected_change(), repeatability=repeatability,
                                  first_row=learner.lead_in)
 
     def _aligned_start(self, dt: float) -> float:
