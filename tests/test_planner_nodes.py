@@ -426,14 +426,16 @@ def test_input_shaping_leaves_less_vibration_after_a_fast_move_on_the_dynamic_ro
     assert vector(shaped.residual_vibration).max() < vector(plain.residual_vibration).max() / 3
 
 
-def test_iterative_learning_lowers_the_error_of_a_repeated_path_in_clock_pace(processes, probe, forward_model):
+def test_iterative_learning_in_clock_pace_lowers_the_error_and_compensates_a_load_put_on_in_a_run(processes, probe,
+                                                                                                 forward_model):
     """learning_runs on the dynamic rod (cosserat_node's default) on its own 33 Hz clock, the planner
     in clock pace: the quasi-static model's circle lags and rings on the dynamic arm; over five runs
     the learning (through the mode it measures on the arm) halves the largest error of the run on
     every axis that has one, judged here from what this test hears itself
     (each point's ee_position stamped between its command and the next). Commands stream every sample
     from the first approach to the last hold, between runs too (no gap above 1.5 samples but for a
-    slip the result reports)."""
+    slip the result reports). Then, on the same graph, a load put on in a learned run
+    (check_a_load_put_on_in_a_learned_run)."""
     forward, workspace = forward_model
     # the one-section arm rings at about 4 Hz (zeta ~0.14): 1 s of rest between runs lets it settle
     track = start_clock_graph(processes, probe, forward, learning_rest=1.0)
@@ -480,10 +482,10 @@ def test_iterative_learning_lowers_the_error_of_a_repeated_path_in_clock_pace(pr
     assert np.all(own[moving] < first[moving] / 2 + 0.05), (own, per_run)   # the same, as heard here
     print(f"learning, max error per run [% L]: {np.round(per_run, 3).tolist()}; heard here, last run "
           f"{np.round(own, 3).tolist()}; lead {result.learning_lead} samples; largest gap {gaps.max() * 1000:.1f} ms")
+    check_a_load_put_on_in_a_learned_run(probe, track, workspace)   # on the same graph (its start: 10 s)
 
 
-def test_a_load_put_on_in_a_learned_run_is_detected_against_the_run_before_and_compensated(processes, probe,
-                                                                                         forward_model):
+def check_a_load_put_on_in_a_learned_run(probe, track, workspace):
     """compensate_load with learning_runs on the dynamic rod on its clock, the planner in clock pace: the
     quasi-static model is millimetres off on the dynamic arm (a detector against it would fire with no
     load), so a load is judged against where the run before put the tip. Three runs, a 30 g tip mass
@@ -496,8 +498,6 @@ def test_a_load_put_on_in_a_learned_run_is_detected_against_the_run_before_and_c
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
-    forward, workspace = forward_model
-    track = start_clock_graph(processes, probe, forward, learning_rest=1.0)
     events = probe.collector(ArmEvent, "events", reliable())
     commands = probe.collector(TendonCommand, "tendon_command", reliable(5000))
     parameters = probe.node.create_client(SetParameters, "cosserat/set_parameters")

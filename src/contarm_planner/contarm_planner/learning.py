@@ -342,10 +342,10 @@ class LoadOnRepeatedRun:
 
     h the impulse response behind IterativeLearning.step_response (a load on the tip rings through
     the same first mode as a correction), R(az) the rotation about the arm's axis. A change is
-    detected, from `first_row` on, when the fit's residual exceeds a threshold (_threshold: `allowed_error`
-    plus `uncertainty` times the moves the expectation rests on, the learning's `expected_change` since
-    the run before and the response to the corrections sent, which its unit-gain model of the arm gets
-    only roughly) for `consecutive` samples (a missing sample
+    detected, from `first_row` on, when the fit's residual exceeds a threshold (_threshold: `allowed_error`,
+    the runs' `repeatability`, `uncertainty` times the learning's `expected_change` since the run before
+    and half the response to the corrections sent, which its unit-gain model of the arm gets only
+    roughly) for `consecutive` samples (a missing sample
     neither counts nor resets; after a first change, the residual's mean over `change_window` samples:
     a mode the fit has slightly wrong leaves a residual that rings about zero, a change of the load
     one that does not); its onset is the one before the first exceedance (within `search` samples, a
@@ -372,7 +372,7 @@ class LoadOnRepeatedRun:
 
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
                  axis_xy=(0.0, 0.0), search: int = 4, change_window: int | None = None,
-                 cancel_ringing: float = 1.0, expected_change=None, uncertainty: float = 0.5,
+                 cancel_ringing: float = 1.0, expected_change=None, uncertainty: float = 1.0,
                  repeatability: float = 0.0, first_row: int = 0, reach: float = 2.0) -> None:
         self.expected = np.asarray(expected, float)
         self.points = np.asarray(points, float)
@@ -515,11 +515,13 @@ class LoadOnRepeatedRun:
 
     def _threshold(self, k: int) -> float:
         """[m] allowed_error plus `repeatability` (how far the arm's runs differ with the same commands,
-        measured), plus `uncertainty` times the moves row k's expectation rests on: the learning's change
-        since the run before and the response to the corrections sent in this run (both through the
-        learning's unit-gain model of the arm)."""
-        return self.allowed_error + self.repeatability + self.uncertainty * (
-            self._change[k] + float(np.linalg.norm(self._H[k] @ self.sent)))
+        measured), plus the uncertainty of the moves row k's expectation rests on (through the learning's
+        unit-gain model of the arm): `uncertainty` times the learning's change since the run before, half
+        the response to the corrections sent in this run."""
+        # the corrections' own response counts at half: a removed load shows as the whole of it, and must
+        # still be seen (at half, one of more than twice the allowed error is)
+        return self.allowed_error + self.repeatability + self.uncertainty * self._change[k] + \
+            0.5 * float(np.linalg.norm(self._H[k] @ self.sent))
 
     def observe(self, k: int, measured) -> list[tuple[str, str, tuple]]:
         """Row k's measured tip position (3,) [m] (NaN: none came, no evidence); returns the events

@@ -671,7 +671,7 @@ class PlannerNode(Node):
             self.get_logger().warning(f"track_path refused: {result.message}")
             return result
         self._publish_plan(plan.points, obstacles)
-        self._send_times, self._schedule_slips = [], 0
+        self._send_times, self._schedule_slips, self._filled_late = [], 0, set()
         with self._position_cv:
             self._measurement_log, self._point_stamps = [], []
         if learning:
@@ -805,6 +805,7 @@ class PlannerNode(Node):
             expected, change = learner.expected_positions(), learner.expected_change()
             watch = self._load_watch(learner, points, dt, repeatability) \
                 if compensate_load and repeatability is not None else None
+            observed, self._filled_late = 0, set()   # the rows the watch has seen, and those filled late for it
             t0 = due if settle > 0 else time.monotonic()
             for k in range(len(points)):
                 if goal_handle.is_cancel_requested:
@@ -821,8 +822,7 @@ class PlannerNode(Node):
                 deadline = t0 + (k + 1) * dt if pace == "clock" else time.monotonic() + self.p["measurement_timeout"]
                 measured[k] = self._measure(sent_ns, deadline, pace)
                 if watch is not None:
-                    for kind, message, values in watch.observe(k, measured[k]):
-                        self._event(*TRACKING_EVENTS[kind], message, values=values)
+                    observed = self._watch_rows(watch, measured, k, observed)
                 if k >= run_up:
                     self._publish_feedback(goal_handle, k - run_up, n, plan, measured[run_up:], command,
                                            sent_ns, watch is not None and watch.loaded, False)
@@ -853,7 +853,9 @@ class PlannerNode(Node):
                     self._learning_mode(learner, ring, dt, result)
                 missing = ~np.all(np.isfinite(measured), axis=1)
                 self._late_measurements(measured, len(points))
-                learned["late"] = int(np.sum(missing[run_up:] & np.all(np.isfinite(measured[run_up:]), axis=1)))
+                filled = np.zeros(len(points), bool)
+                filled[list(self._filled_late)] = True       # matched late already, for the load watch
+                learned["late"] = int(np.sum(((missing & np.all(np.isfinite(measured), axis=1)) | filled)[run_up:]))
                 off = np.linalg.norm(measured - expected, axis=1)[run_up:]
                 if np.any(np.isfinite(off)):
                     learned["expectation"] = (float(np.nanmax(off)),
@@ -903,6 +905,28 @@ class PlannerNode(Node):
         result.learning_lead = int(learner.lead or 0)
         return self._finished(result, f"tracked {n} points ({mode}; the last run's errors, lead "
                                       f"{result.learning_lead} samples)")
+
+    def _watch_rows(self, watch: LoadOnRepeatedRun, measured: np.ndarray, k: int, observed: int) -> int:
+        """Rows observed..k to the load watch, in order, their events published: a row without a
+        measurement at its deadline gets the sample stamped in its interval if that came since (the
+        dynamic twin's samples arrive late by a few ms when a load slows its solve); a row still
+        without one a sample later is observed as missing. Returns the rows seen so far."""
+        with self._position_cv:
+            log = list(self._measurement_log[-3 * (k + 2 - observed) - 3:]) if self._measurement_log else []
+        stamps = self._point_stamps
+        for j in range(observed, min(k, len(stamps) - 1)):
+            if not np.all(np.isfinite(measured[j])):
+                inside = [xyz for stamp, xyz in log if stamps[j] <= stamp < stamps[j + 1]]
+                if inside:
+                    measured[j] = inside[-1]
+                    self._filled_late.add(j)
+        while observed <= k:
+            if not np.all(np.isfinite(measured[observed])) and observed >= k - 1:
+                break    # its sample may still come
+            for kind, message, values in watch.observe(observed, measured[observed]):
+                self._event(*TRACKING_EVENTS[kind], message, values=values)
+            observed += 1
+        return observed
 
     def _load_watch(self, learner: IterativeLearning, points: np.ndarray, dt: float,
                     repeatability: float) -> LoadOnRepeatedRun | None:
