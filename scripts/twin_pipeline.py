@@ -15,7 +15,8 @@
    with output feedback whose sequence IK cannot follow the circle); with `--learning-runs N` the
    circle once more with iterative learning over N runs (track_path learning_runs, plot
    <out>/learning.png); with `--load` the circle with compensate_load and a 10 g tip mass put on half
-   way (the demo's case), its error from 5 samples after the detection.
+   way (the demo's case; with --learning-runs in the last of as many learning runs), its error from 5
+   samples after the detection, beside the same without compensation (plot <out>/load.png).
 
 Writes <out>/twin.json and prints both tables. `--quasi-static` runs the same on today's
 quasi-static simulator for the side-by-side.
@@ -68,6 +69,32 @@ def plot_learning(path: Path, open_loop, learned, arm_length: float) -> None:
                         color=color, ls=":", lw=1)
     axes[1].set(xlabel="run", ylabel="max error [% L]", title="iterative learning (dotted: open loop)")
     axes[1].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_load(path: Path, loaded: dict, unloaded: dict, arm_length: float) -> None:
+    """Error per axis over the circle with a 10 g load put on, compensated against not, the load's
+    onset and the detection marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for label, run, style in (("compensate_load", loaded, "-"), ("uncompensated", unloaded, "--")):
+        error = (np.array(run["measured"]) - np.array(run["planned"])) / arm_length * 100
+        for a, ax in enumerate(axes):
+            ax.plot(error[:, a], style, label=label)
+    for a, ax in enumerate(axes):
+        ax.axvline(loaded["load_on_at_point"], color="k", lw=1, label="10 g on (the simulator's answer)")
+        if loaded["detected_at_point"] is not None:
+            ax.axvline(loaded["detected_at_point"], color="tab:red", lw=1, ls=":", label="load detected")
+        ax.set_ylabel(f"{'xyz'[a]} error [% L]")
+    axes[0].legend(fontsize=8)
+    axes[0].set_title("100 mm circle on the twin, clock pace, the learned run with a 10 g load put on")
+    axes[-1].set_xlabel("path point (one per 30 ms)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -136,9 +163,12 @@ def main(argv=None) -> int:
                   if args.shaping else None)
         learned = client.track(spec, timeout=1800.0, learning_runs=args.learning_runs) \
             if args.learning_runs > 1 else None
-        loaded = demo.Runs(client, {}, config.length).load(
-            "load", case, compensate=True, learning_runs=args.learning_runs if args.learning_runs > 1 else 0) \
+        learning = args.learning_runs if args.learning_runs > 1 else 0
+        loaded = demo.Runs(client, {}, config.length).load("load", case, compensate=True, learning_runs=learning) \
             if args.load else None
+        # the same without compensation: what the mass does to the learned (or open-loop) circle
+        unloaded = demo.Runs(client, {}, config.length).load("load_uncompensated", case, compensate=False,
+                                                              learning_runs=learning) if args.load else None
     finally:
         if client is not None:
             client.close()
@@ -184,7 +214,16 @@ def main(argv=None) -> int:
                        load_max_pct_L_from_5_after_detection=(np.nanmax(after, axis=0) / L * 100).tolist()
                        if len(after) else None,
                        load_max_command_gap_s=loaded["max_command_gap_s"], load_message=loaded["message"])
+        plain = np.abs(np.array(unloaded["measured"]) - np.array(unloaded["planned"]))
+        figures.update(load_uncompensated_whole_path_max_pct_L=unloaded["max_pct_L"],
+                       load_uncompensated_on_at_point=unloaded["load_on_at_point"],
+                       load_uncompensated_max_pct_L_from_5_after_detection=(
+                           np.nanmax(plain[detected + 5:], axis=0) / L * 100).tolist() if detected is not None else None)
         (out / "twin.json").write_text(json.dumps(figures, indent=1))
+        plot_load(out / "load.png", loaded, unloaded, L)
+        print(f"the same, uncompensated: on at point {unloaded['load_on_at_point']}; max [% L] whole path "
+              f"{np.round(unloaded['max_pct_L'], 3).tolist()}, from 5 samples after the compensated run's detection "
+              f"{figures['load_uncompensated_max_pct_L_from_5_after_detection']} (plot {out / 'load.png'})")
         print(f"10 g load, compensate_load: on at point {loaded['load_on_at_point']}, detected "
               f"{loaded['detected_after_samples']} samples later; max [% L] whole path "
               f"{np.round(loaded['max_pct_L'], 3).tolist()}, from 5 samples after the detection "
