@@ -252,11 +252,6 @@ class IterativeLearning:
             return np.cumsum(mode_impulse_response(n, self.dt, *self.mode, self.delay or 0))
         return (np.arange(n) >= (self.lead or 0)).astype(float)
 
-    def add_offsets(self, extra: np.ndarray) -> None:
-        """Corrections sent on top of the learned ones in the last run (a load's compensation, (n, 3) [m])
-        become part of what was learned: the next update starts from what the arm was sent."""
-        self.offsets = self.offsets + np.where(np.isfinite(extra), extra, 0.0)
-
     def expected_change(self) -> np.ndarray:
         """(n, 3) how far the next run should move the tip from where the last run learned from took it
         [m]: the response (step_response) to the change of the corrections since (zero before any update)."""
@@ -325,6 +320,9 @@ class IterativeLearning:
         self.runs += 1
 
 
+CARRIED = -1    # the onset of a load carried over from the run before (LoadOnRepeatedRun)
+
+
 class LoadOnRepeatedRun:
     """A carried load detected and compensated within a run of a learned path (no ROS, no clock).
 
@@ -364,6 +362,10 @@ class LoadOnRepeatedRun:
     The first samples of a change say little of its size: the displacement is held to `reach` times the
     largest deviation seen since (a glitch taken for a load is not answered with many times its size).
 
+    A load the run before ended with (`carried`, its displacement) is on the arm from this run's start:
+    fitted as a step settled before it (R(az_k) D), compensated from the first row; a removal shows as
+    a change.
+
     What it cannot do: the load is seen only after it has moved the tip (consecutive samples over
     `allowed_error`), and a correction acts through the arm's mode: a step load rings at the mode
     whatever follows (on the twin: 10 g moves the tip 55 mm and rings to 83 mm at 0.94 Hz; a step
@@ -373,7 +375,7 @@ class LoadOnRepeatedRun:
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
                  axis_xy=(0.0, 0.0), search: int = 4, change_window: int | None = None,
                  cancel_ringing: float = 1.0, expected_change=None, uncertainty: float = 1.0,
-                 repeatability: float = 0.0, first_row: int = 0, reach: float = 2.0) -> None:
+                 repeatability: float = 0.0, first_row: int = 0, reach: float = 2.0, carried=None) -> None:
         self.expected = np.asarray(expected, float)
         self.points = np.asarray(points, float)
         n = len(self.points)
@@ -413,6 +415,11 @@ class LoadOnRepeatedRun:
         self._regressors: dict[int, np.ndarray] = {}
         self._choose_until = -1
         self._carried = False                    # a load detected and not removed since
+        if carried is not None and np.linalg.norm(carried) >= self.allowed_error:
+            # a load the run before ended with: on the arm at rest before this run, its displacement there
+            # from the start (onset CARRIED: no transient), compensated from the first row, refitted as any
+            self.onsets, self.steps = [CARRIED], np.asarray(carried, float).reshape(1, 3).copy()
+            self._carried = True
         self.cancel_ringing = float(cancel_ringing)
         if not (np.isfinite(self.cancel_ringing) and self.cancel_ringing >= 0):
             raise ValueError(f"cancel_ringing must be >= 0, got {cancel_ringing}")
@@ -450,7 +457,10 @@ class LoadOnRepeatedRun:
         return c[0]
 
     def _regressor(self, onset: int, rows: np.ndarray) -> np.ndarray:
-        """(len(rows), 3, 3) M(k) of a unit load step from `onset` on at these rows (0 before it)."""
+        """(len(rows), 3, 3) M(k) of a unit load step from `onset` on at these rows (0 before it); a
+        carried load (onset CARRIED) settled before the run: R(az_k)."""
+        if onset == CARRIED:
+            return self._R[rows]
         if onset not in self._regressors:
             n = len(self.h)
             M = np.zeros((n, 9))
@@ -462,7 +472,7 @@ class LoadOnRepeatedRun:
 
     def _fit(self, onsets: list[int], upto: int):
         """The steps D (m, 3) for these onsets over rows onsets[0]..upto, and the residual's sum of squares."""
-        rows = np.arange(onsets[0], upto + 1)
+        rows = np.arange(max(onsets[0], 0), upto + 1)
         rows = rows[np.all(np.isfinite(self.deviation[rows]), axis=1)]
         if len(rows) == 0:
             return np.zeros((len(onsets), 3)), 0.0
@@ -485,7 +495,7 @@ class LoadOnRepeatedRun:
         # the first samples of a step say little of its size (D = d / s, s small): the displacement is
         # held to `reach` times the largest deviation seen since the first change, so that a glitch taken
         # for a load is not answered with a correction many times its size
-        seen = self.deviation[self.onsets[0]:k + 1]
+        seen = self.deviation[max(self.onsets[0], 0):k + 1]
         seen = seen[np.all(np.isfinite(seen), axis=1)]
         bound = self.reach * (float(np.max(np.linalg.norm(seen, axis=1))) if len(seen) else 0.0)
         size = float(np.linalg.norm(self.displacement))
@@ -505,7 +515,7 @@ class LoadOnRepeatedRun:
         (0 until there are that many)."""
         if not self.onsets:
             return float(np.linalg.norm(self.deviation[k]))
-        if k - self.onsets[-1] + 1 < self.change_window:
+        if k - max(self.onsets[-1], 0) + 1 < self.change_window:
             return 0.0
         rows = np.arange(k - self.change_window + 1, k + 1)
         rows = rows[np.all(np.isfinite(self.deviation[rows]), axis=1)]

@@ -770,9 +770,9 @@ class PlannerNode(Node):
         errors (matched by stamp) correct the next run's commands. The commands stream at every sample
         throughout, between runs too. The result's statistics are the last run's. With `compensate_load`,
         a load is detected against where the run before puts the tip and
-        compensated within the run (LoadOnRepeatedRun); what was sent for it is learned from with the
-        rest (from the third run: the first has nothing to compare with, the second measures how well
-        runs repeat)."""
+        compensated within the run (LoadOnRepeatedRun), from the third run (the first has nothing to
+        compare with, the second measures how well runs repeat); a run with a load is not learned from,
+        and the next starts compensating the load it ended with."""
         pace, n, run_up = self.p["pace"], len(plan.points), int(self.p["learning_run_up"])
         lead = int(self.p["learning_lead"])
         points = np.vstack([np.repeat(plan.points[:1], run_up, axis=0), plan.points])
@@ -789,6 +789,7 @@ class PlannerNode(Node):
         path_measured, late = np.full((n, 3), np.nan), 0
         upcoming, rests = learner.commands(), []
         repeatability = None   # [m] how far the last run without a load came from where the run before said
+        carried = None         # the load's displacement a run ended with (azimuth frame [m]): on in the next
         for run in range(runs):
             commands = upcoming
             if not self._hold(self.last_command.copy(), commands[0], approach, dt, goal_handle):
@@ -803,7 +804,7 @@ class PlannerNode(Node):
                 self._measurement_log, self._point_stamps = [], []
             measured = np.full((len(points), 3), np.nan)
             expected, change = learner.expected_positions(), learner.expected_change()
-            watch = self._load_watch(learner, points, dt, repeatability) \
+            watch = self._load_watch(learner, points, dt, repeatability, carried) \
                 if compensate_load and repeatability is not None else None
             observed, self._filled_late = 0, set()   # the rows the watch has seen, and those filled late for it
             t0 = due if settle > 0 else time.monotonic()
@@ -865,9 +866,13 @@ class PlannerNode(Node):
                 except ValueError:
                     return   # no point was measured: nothing to learn from
                 if run + 1 < runs:
-                    if watch is not None and watch.onsets:
-                        learner.add_offsets(watch.sent)   # what the load's compensation sent: learned on
-                    learner.update(measured)
+                    # a run with a load (come, gone or carried) is not learned from: its errors are the load's
+                    # and its compensation's, which the next run's expectation cannot follow (learned on, a load
+                    # left on made the next runs 12-17 % L off on the twin, and learning from a run that carried
+                    # it throughout, 6-8 %); the next run repeats the commands, its watch starting with the load
+                    # the run ended with
+                    if watch is None or not watch.onsets:
+                        learner.update(measured)
                     learned["next"] = learner.commands()
 
             last = self.last_command.copy()   # the run's last command (with a load's compensation, if any)
@@ -893,6 +898,7 @@ class PlannerNode(Node):
             stats, upcoming = learned["stats"], learned.get("next")
             if "expectation" in learned and (watch is None or not watch.onsets):
                 repeatability = learned["expectation"][0]
+            carried = watch.displacement.copy() if watch is not None and watch.loaded else None
             result.run_max_abs_error_percent.append(_vector([stats[a]["max_pct_L"] for a in "xyz"]))
             self.get_logger().info(f"learning run {run + 1}/{runs}: max error " + " / ".join(
                 f"{stats[a]['max_pct_L']:.3f}" for a in "xyz") + f" % L (learned from in "
@@ -929,7 +935,7 @@ class PlannerNode(Node):
         return observed
 
     def _load_watch(self, learner: IterativeLearning, points: np.ndarray, dt: float,
-                    repeatability: float) -> LoadOnRepeatedRun | None:
+                    repeatability: float, carried=None) -> LoadOnRepeatedRun | None:
         """The load detector and compensator of a learning run (LoadOnRepeatedRun), from the third on:
         the tip expected where the last run put it, moved by what the learning changed, within the
         `repeatability` the runs before showed (the second run is the first with an expectation to
@@ -943,6 +949,7 @@ class PlannerNode(Node):
                                  self.p["load_consecutive"], self.config.base_position[:2], change_window=window,
                                  cancel_ringing=self.p["learning_load_regularisation"],
                                  expected_change=learner.expected_change(), repeatability=repeatability,
+                                 carried=carried,
                                  first_row=learner.lead_in)
 
     def _aligned_start(self, dt: float) -> float:

@@ -179,20 +179,24 @@ def learned(runs: int = 4) -> IterativeLearning:
 
 
 def loaded_run(learning: IterativeLearning, compensate: bool, off: int | None = None, cancel_ringing: float = 1.0,
-               drop_every: int = 0):
-    """One run with the load put on at LOAD_ON (taken off at `off`): (measured, events, watch, commands)."""
+               drop_every: int = 0, on: int = LOAD_ON, carried=None):
+    """One run with the load put on at row `on` (-1: on the arm at rest before the run, the watch told of
+    it as `carried`), taken off at `off`: (measured, events, watch, commands)."""
     points = learning.points
     azimuth = np.arctan2(points[:, 1] - ORIGIN[1], points[:, 0] - ORIGIN[0])
     watch = LoadOnRepeatedRun(learning.expected_positions(), points, learning.step_response(), 0.004, 3,
                               axis_xy=ORIGIN[:2], change_window=int(round(1 / (MODE[0] * DT))),
                               cancel_ringing=cancel_ringing, expected_change=learning.expected_change(),
-                              first_row=RUN_UP_MODE)
+                              first_row=RUN_UP_MODE, carried=carried)
     planned = learning.commands()
     arm = ResonantArm(planned[0], dt=DT)
+    if on < 0:
+        arm.x = arm.x + rotate_about_z(LOAD, azimuth[0])      # settled under the load before the run
     measured, events, sent = np.zeros((len(points), 3)), [], np.zeros_like(planned)
     rng = np.random.default_rng(1)
+    start = on
     for k in range(len(points)):
-        on = LOAD_ON <= k < (off if off is not None else len(points))
+        on = start <= k < (off if off is not None else len(points))
         sent[k] = learning.command_at(k, watch.compensation(k)) if compensate and watch.onsets else planned[k]
         measured[k] = arm.step(sent[k], rotate_about_z(LOAD, azimuth[k]) if on else np.zeros(3))
         seen = measured[k] + rng.normal(0, 2e-4, 3)
@@ -271,3 +275,20 @@ def test_a_load_watch_refuses_shapes_and_settings_it_cannot_use():
         LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), cancel_ringing=-1.0)
     with pytest.raises(ValueError, match="expected_change"):
         LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), expected_change=np.zeros((5, 3)))
+
+
+def test_a_load_the_run_before_ended_with_is_compensated_from_the_first_row_of_the_next():
+    learning = learned()
+    clean, _, _, _ = loaded_run(learning, compensate=True, off=0)
+    _, _, watch, _ = loaded_run(learning, compensate=True)                 # the run the load came in
+    carried, events, next_watch, sent = loaded_run(learning, compensate=True, on=-1, carried=watch.displacement)
+    uncompensated, _, _, _ = loaded_run(learning, compensate=False, on=-1)
+    assert [kind for _, kind in events] == [], events                      # known: no detection, no change
+    assert next_watch.loaded and np.linalg.norm(next_watch.displacement - LOAD) < 0.2 * np.linalg.norm(LOAD)
+    error = np.linalg.norm(carried - clean, axis=1)[RUN_UP_MODE:]
+    error_open = np.linalg.norm(uncompensated - clean, axis=1)[RUN_UP_MODE:]
+    assert error.max() < 0.5 * error_open.min() < error_open.max()         # along the whole path
+    assert np.all(sent >= LOW) and np.all(sent <= HIGH)
+    # taken off in that run: seen as a change, the compensation back
+    _, events, gone, _ = loaded_run(learning, compensate=True, on=-1, off=RUN_UP_MODE + 20, carried=watch.displacement)
+    assert [kind for _, kind in events][-1] == LOAD_REMOVED and not gone.loaded, events
