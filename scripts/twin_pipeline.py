@@ -2,7 +2,7 @@
 
     scripts/with_env.sh python scripts/twin_pipeline.py [--out runs/twin] [--samples 6000] [--quasi-static]
         [--config roboarm_twin] [--nb 2 --hidden 20] [--pace clock] [--shaping zvd] [--residual-time 2]
-        [--steady-ik] [--learning-runs 6] [--load]
+        [--steady-ik] [--learning-runs 6] [--load] [--load-left-on]
 
 1. identification data: `datagen --dynamics` (the demo's protocol: seed 1, amplitude 0.5);
 2. forward and inverse models with the demo's recipe (`demo.TRAINING`), and the forward model's
@@ -16,7 +16,9 @@
    circle once more with iterative learning over N runs (track_path learning_runs, plot
    <out>/learning.png); with `--load` the circle with compensate_load and a 10 g tip mass put on half
    way (the demo's case; with --learning-runs in the last of as many learning runs), its error from 5
-   samples after the detection, beside the same without compensation (plot <out>/load.png).
+   samples after the detection, beside the same without compensation (plot <out>/load.png); with
+   `--load-left-on` the learned circle once more, the mass put on in the run before the last two and
+   left on, each run's max error.
 
 Writes <out>/twin.json and prints both tables. `--quasi-static` runs the same on today's
 quasi-static simulator for the side-by-side.
@@ -74,6 +76,25 @@ def plot_learning(path: Path, open_loop, learned, arm_length: float) -> None:
     plt.close(fig)
 
 
+def load_left_on(client, spec, runs: int, points: int):
+    """The circle learned over `runs` runs with compensate_load, 10 g put on half way into run runs - 2 (of
+    1..runs) and left on: the result (each run's max error in run_max_abs_error_percent)."""
+    state = {"run": 0, "index": -1, "future": None}
+
+    def feedback(fb):   # the index starts again with each run; never block in a callback
+        if fb.index < state["index"]:
+            state["run"] += 1
+        state["index"] = fb.index
+        if state["run"] == runs - 3 and fb.index >= points // 2 - 1 and state["future"] is None:
+            state["future"] = client.request_tip_mass(demo.LOAD_MASS)
+
+    client.set_tip_mass(0.0)
+    try:
+        return client.track(spec, timeout=1800.0, learning_runs=runs, compensate_load=True, on_feedback=feedback)
+    finally:
+        client.set_tip_mass(0.0)
+
+
 def plot_load(path: Path, loaded: dict, unloaded: dict, arm_length: float) -> None:
     """Error per axis over the circle with a 10 g load put on, compensated against not, the load's
     onset and the detection marked."""
@@ -116,6 +137,9 @@ def main(argv=None) -> int:
     parser.add_argument("--residual-time", type=float, default=2.0, help="[s] held after each open-loop run")
     parser.add_argument("--steady-ik", action="store_true", help="planner ik_sequence false")
     parser.add_argument("--load", action="store_true", help="also the 10 g load case with compensate_load")
+    parser.add_argument("--load-left-on", action="store_true",
+                        help="with --learning-runs: also the learned circle with 10 g put on half way into the run "
+                             "before the last two and left on (each run's max error)")
     parser.add_argument("--learning-runs", type=int, default=0, help="also track the circle with iterative "
                                                                      "learning over this many runs")
     args = parser.parse_args(argv)
@@ -169,6 +193,7 @@ def main(argv=None) -> int:
         # the same without compensation: what the mass does to the learned (or open-loop) circle
         unloaded = demo.Runs(client, {}, config.length).load("load_uncompensated", case, compensate=False,
                                                               learning_runs=learning) if args.load else None
+        left_on = load_left_on(client, spec, learning, case["num_points"]) if args.load_left_on and learning else None
     finally:
         if client is not None:
             client.close()
@@ -229,6 +254,11 @@ def main(argv=None) -> int:
               f"{np.round(loaded['max_pct_L'], 3).tolist()}, from 5 samples after the detection "
               f"{figures['load_max_pct_L_from_5_after_detection']}; largest command gap "
               f"{loaded['max_command_gap_s'] * 1000:.1f} ms")
+    if left_on is not None:
+        figures["load_left_on_run_max_pct_L"] = left_on.run_max_abs_error_percent.tolist()
+        (out / "twin.json").write_text(json.dumps(figures, indent=1))
+        print(f"10 g put on half way into run {args.learning_runs - 2} of {args.learning_runs} and left on: max "
+              f"[% L] per run {np.round(left_on.run_max_abs_error_percent, 2).tolist()}; {left_on.message}")
     print(f"forward model, free run, max [% L] x/y/z: {np.round(fd_max, 3).tolist()} (paper RoboArm "
           f"{list(PAPER_FD_MAX_PCT_L)})")
     print(f"100 mm circle, open loop, max [% L] x/y/z: {np.round(circle_max, 3).tolist()} (paper RoboArm "
