@@ -57,6 +57,9 @@ TRACKING_EVENTS = {
 }
 
 
+RESULT_AFTER_FEEDBACK = 0.05   # [s] between a goal's last feedback and its result (_let_feedback_go)
+
+
 class PlanError(RuntimeError):
     """A plan or a tracking step that cannot be done; the message goes to the caller."""
 
@@ -747,9 +750,16 @@ class PlannerNode(Node):
             if held is None:
                 return self._finish_canceled(goal_handle, result, plan, session.measured, n)
             result.residual_vibration = _vector(residual_amplitude(held, 0))
+        self._let_feedback_go()
         goal_handle.succeed()
         self._fill_result(result, plan, session.measured, n)
         return self._finished(result, f"tracked {n} points ({settings.mode})")
+
+    def _let_feedback_go(self) -> None:
+        """A moment before a goal's result: rclpy's action client drops the feedback it takes after the
+        result (topic and service are separate DDS streams), and a measurement-paced goal publishes its
+        last points' feedback within milliseconds of it (a CI run lost the last 5 of 60)."""
+        time.sleep(RESULT_AFTER_FEEDBACK)
 
     def _finished(self, result, message: str):
         """A succeeded goal's result: its message (with the points measured too late, if any) and the
@@ -906,6 +916,7 @@ class PlannerNode(Node):
                     "; the tip within {:.1f} mm of where the run before said (the learning's change: up to "
                     "{:.1f} mm)".format(*(1000 * v for v in learned["expectation"])) if "expectation" in learned else "")
                 + f"; rested {rests[-1]:.1f} s")
+        self._let_feedback_go()
         goal_handle.succeed()
         self._fill_result(result, plan, path_measured, n, late)
         result.learning_lead = int(learner.lead or 0)
