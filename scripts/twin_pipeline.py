@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 from contarm_bringup import demo
-from contarm_bringup.commander import Commander, circle
+from contarm_bringup.commander import Commander, RunCounter, circle
 from contarm_bringup.graph import ProcessGroup
 from contarm_common.arm import load_config, resolve_config_path
 from contarm_common.executables import find_executable
@@ -79,13 +79,10 @@ def plot_learning(path: Path, open_loop, learned, arm_length: float) -> None:
 def load_left_on(client, spec, runs: int, points: int):
     """The circle learned over `runs` runs with compensate_load, 10 g put on half way into run runs - 2 (of
     1..runs) and left on: the result (each run's max error in run_max_abs_error_percent)."""
-    state = {"run": 0, "index": -1, "future": None}
+    state, counter = {"future": None}, RunCounter()
 
-    def feedback(fb):   # the index starts again with each run; never block in a callback
-        if fb.index < state["index"]:
-            state["run"] += 1
-        state["index"] = fb.index
-        if state["run"] == runs - 3 and fb.index >= points // 2 - 1 and state["future"] is None:
+    def feedback(fb):   # never block in a callback
+        if counter(fb) == runs - 3 and fb.index >= points // 2 - 1 and state["future"] is None:
             state["future"] = client.request_tip_mass(demo.LOAD_MASS)
 
     client.set_tip_mass(0.0)

@@ -88,6 +88,20 @@ def line(start, target, num_points: int = 100):
                     num_points=int(num_points))
 
 
+class RunCounter:
+    """Which learning run a track_path feedback belongs to (0, 1, ...): its index starts again with each
+    run of a `learning_runs` goal. Call it with each feedback, in order; `index` is the latest point's."""
+
+    def __init__(self) -> None:
+        self.run, self.index = 0, -1
+
+    def __call__(self, feedback) -> int:
+        if feedback.index < self.index:
+            self.run += 1
+        self.index = int(feedback.index)
+        return self.run
+
+
 class Commander:
     """A Python handle on a running contarm graph, in the spirit of nav2_simple_commander's
     BasicNavigator: one rclpy node of its own, spun in a background thread, with the graph's

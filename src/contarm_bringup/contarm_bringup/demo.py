@@ -36,7 +36,7 @@ from contarm_common.domains import watch_hint
 from contarm_common.executables import run_in_process
 from contarm_planner.cases import PAPER, circle_case, obstacle_case
 
-from contarm_bringup.commander import Commander, point_msg, xyz
+from contarm_bringup.commander import Commander, RunCounter, point_msg, xyz
 from contarm_bringup.graph import ProcessGroup
 from contarm_bringup.graphs import node_commands
 from contarm_bringup.recipes import DataRecipe, TrainingRecipe
@@ -257,21 +257,18 @@ class Runs:
     def _load_once(self, name, circle, compensate, mode, mass, requested_at, learning_runs=0) -> dict:
         client = self.client
         detections = []
-        # the feedback's index starts again with each learning run: the run counted by that
-        state = {"future": None, "run": 0, "index": -1}
+        state = {"future": None}
+        runs = RunCounter()
         last_run = max(0, int(learning_runs) - 1)
         requested_at = circle["num_points"] // 2 - 1 if requested_at is None else requested_at
 
         def feedback(fb):
-            if fb.index < state["index"]:
-                state["run"] += 1
-            state["index"] = fb.index
-            if state["run"] < last_run:
+            if runs(fb) < last_run:
                 return
             if fb.index >= requested_at and state["future"] is None:
                 state["future"] = client.request_tip_mass(mass)  # never wait in a callback
                 # answered once set (between two of the simulator's samples): the next point's shows it
-                state["future"].add_done_callback(lambda _: state.setdefault("answered_at", state["index"] + 1))
+                state["future"].add_done_callback(lambda _: state.setdefault("answered_at", runs.index + 1))
             if fb.load_detected and not detections:
                 detections.append(int(fb.index))
 

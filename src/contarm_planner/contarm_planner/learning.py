@@ -73,11 +73,17 @@ def mode_impulse_response(n: int, dt: float, frequency: float, damping: float, d
     return np.concatenate([np.zeros(delay), h])[:n]
 
 
+def lower_toeplitz(h: np.ndarray) -> np.ndarray:
+    """(n, n) the response of row i to a unit input change at row j <= i, h(i - j), for the impulse
+    response h (n,) (lower-triangular Toeplitz)."""
+    h = np.asarray(h, float)
+    index = np.arange(len(h))[:, None] - np.arange(len(h))[None, :]
+    return np.where(index >= 0, h[np.clip(index, 0, len(h) - 1)], 0.0)
+
+
 def lifted_response(n: int, dt: float, frequency: float, damping: float, delay: int = 0) -> np.ndarray:
     """(n, n) H: response row i to a unit input change at row j <= i (lower-triangular Toeplitz)."""
-    h = mode_impulse_response(n, dt, frequency, damping, delay)
-    index = np.arange(n)[:, None] - np.arange(n)[None, :]
-    return np.where(index >= 0, h[np.clip(index, 0, n - 1)], 0.0)
+    return lower_toeplitz(mode_impulse_response(n, dt, frequency, damping, delay))
 
 
 def estimate_delay(points: np.ndarray, measured: np.ndarray, dt: float, frequency: float, damping: float,
@@ -255,11 +261,8 @@ class IterativeLearning:
     def expected_change(self) -> np.ndarray:
         """(n, 3) how far the next run should move the tip from where the last run learned from took it
         [m]: the response (step_response) to the change of the corrections since (zero before any update)."""
-        change = self.offsets - self._offsets_sent
-        h = np.diff(np.concatenate([[0.0], self.step_response()]))
-        index = np.arange(len(h))[:, None] - np.arange(len(h))[None, :]
-        H = np.where(index >= 0, h[np.clip(index, 0, len(h) - 1)], 0.0)
-        return H @ change
+        return lower_toeplitz(np.diff(np.concatenate([[0.0], self.step_response()]))) @ (
+            self.offsets - self._offsets_sent)
 
     def expected_positions(self) -> np.ndarray:
         """(n, 3) where the next run should take the tip: the last run's measured positions moved by
@@ -399,8 +402,7 @@ class LoadOnRepeatedRun:
         self._change = np.linalg.norm(change, axis=1)
         self.first_row = int(first_row)
         self.h = np.diff(np.concatenate([[0.0], s]))
-        index = np.arange(n)[:, None] - np.arange(n)[None, :]
-        self._H = np.where(index >= 0, self.h[np.clip(index, 0, n - 1)], 0.0)
+        self._H = lower_toeplitz(self.h)
         d = self.points[:, :2] - np.asarray(axis_xy, float)
         self.azimuth = np.arctan2(d[:, 1], d[:, 0])
         c, si = np.cos(self.azimuth), np.sin(self.azimuth)
@@ -414,12 +416,12 @@ class LoadOnRepeatedRun:
         self._count, self._first = 0, None
         self._regressors: dict[int, np.ndarray] = {}
         self._choose_until = -1
-        self._carried = False                    # a load detected and not removed since
+        self._reported = False                   # a load reported on (detected or carried) and not removed
         if carried is not None and np.linalg.norm(carried) >= self.allowed_error:
             # a load the run before ended with: on the arm at rest before this run, its displacement there
             # from the start (onset CARRIED: no transient), compensated from the first row, refitted as any
             self.onsets, self.steps = [CARRIED], np.asarray(carried, float).reshape(1, 3).copy()
-            self._carried = True
+            self._reported = True
         self.cancel_ringing = float(cancel_ringing)
         if not (np.isfinite(self.cancel_ringing) and self.cancel_ringing >= 0):
             raise ValueError(f"cancel_ringing must be >= 0, got {cancel_ringing}")
@@ -435,7 +437,7 @@ class LoadOnRepeatedRun:
 
     def compensation(self, k: int) -> np.ndarray:
         """(3,) the task-space correction to send with row k [m] (recorded as sent)."""
-        if self.onsets and self.cancel_ringing > 0 and k < len(self.sent):
+        if self.onsets and self.cancel_ringing > 0:
             self.sent[k] = self._planned(k)
         else:
             self.sent[k] = -self._R[k] @ self.displacement
@@ -540,11 +542,8 @@ class LoadOnRepeatedRun:
         self.deviation[k] = measured - self.expected[k] - self._H[k] @ self.sent
         events = []
         self._refit(k)
-        if self._carried and not self.loaded and k > self._choose_until:
-            self._carried = False
-            events.append((LOAD_REMOVED, f"load removed at point {k}: the displacement is back to "
-                           f"{np.linalg.norm(self.displacement) * 1000:.1f} mm; the commands back to the "
-                           "learned ones", tuple(self.displacement)))
+        if self._reported and not self.loaded and k > self._choose_until:
+            events.append(self._removed(k))
         if not np.all(np.isfinite(self.deviation[k])) or k < self.first_row:
             return events
         if self._misfit(k) <= self._threshold(k):
@@ -563,19 +562,23 @@ class LoadOnRepeatedRun:
         self.onsets.append(first)
         self.steps = np.vstack([self.steps, np.zeros((1, 3))])
         self._refit(k)
-        if not self._carried:
+        if not self._reported:
             events.append((LOAD_DETECTED, f"load detected at point {k}: the tip "
                            f"{np.linalg.norm(self.deviation[k]) * 1000:.1f} mm off the learned run for "
                            f"{self.consecutive} samples", tuple(self.deviation[k])))
-        if self._carried and not self.loaded:
-            events.append((LOAD_REMOVED, f"load removed at point {k}: the displacement is back to "
-                           f"{np.linalg.norm(self.displacement) * 1000:.1f} mm; the commands back to the "
-                           "learned ones", tuple(self.displacement)))
-            self._carried = False
+        if self._reported and not self.loaded:
+            events.append(self._removed(k))
             return events
         events.append((LOAD_COMPENSATED, f"compensating a load's displacement of "
                        f"{np.linalg.norm(self.displacement) * 1000:.1f} mm (a change fitted from point "
                        f"{self.onsets[-1]} on through the arm's response; refined every sample)",
                        tuple(self.displacement)))
-        self._carried = True
+        self._reported = True
         return events
+
+    def _removed(self, k: int) -> tuple[str, str, tuple]:
+        """The load-removed event at row k (the load no longer reported on)."""
+        self._reported = False
+        return (LOAD_REMOVED, f"load removed at point {k}: the displacement is back to "
+                f"{np.linalg.norm(self.displacement) * 1000:.1f} mm; the commands back to the learned ones",
+                tuple(self.displacement))

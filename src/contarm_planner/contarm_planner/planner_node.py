@@ -60,6 +60,23 @@ TRACKING_EVENTS = {
 RESULT_AFTER_FEEDBACK = 0.05   # [s] between a goal's last feedback and its result (_let_feedback_go)
 
 
+def fill_by_stamp(measured: np.ndarray, log: list, starts, ends, rows) -> list[int]:
+    """Rows of `measured` (n, 3) without a measurement get the latest logged sample (stamp [ns], xyz)
+    stamped in [starts[k], ends[k]): the state the row's command produced (DESIGN.md's stamp rule).
+    Returns the rows filled."""
+    log = sorted(log, key=lambda item: item[0])
+    times = np.array([stamp for stamp, _ in log])
+    filled = []
+    for k in rows:
+        if np.all(np.isfinite(measured[k])) or not len(times):
+            continue
+        last = int(np.searchsorted(times, ends[k], side="left")) - 1
+        if last >= 0 and times[last] >= starts[k]:
+            measured[k] = log[last][1]
+            filled.append(k)
+    return filled
+
+
 class PlanError(RuntimeError):
     """A plan or a tracking step that cannot be done; the message goes to the caller."""
 
@@ -674,7 +691,7 @@ class PlannerNode(Node):
             self.get_logger().warning(f"track_path refused: {result.message}")
             return result
         self._publish_plan(plan.points, obstacles)
-        self._send_times, self._schedule_slips, self._filled_late = [], 0, set()
+        self._send_times, self._schedule_slips = [], 0
         with self._position_cv:
             self._measurement_log, self._point_stamps = [], []
         if learning:
@@ -814,9 +831,9 @@ class PlannerNode(Node):
                 self._measurement_log, self._point_stamps = [], []
             measured = np.full((len(points), 3), np.nan)
             expected, change = learner.expected_positions(), learner.expected_change()
-            watch = self._load_watch(learner, points, dt, repeatability, carried) \
+            watch = self._load_watch(learner, points, expected, change, dt, repeatability, carried) \
                 if compensate_load and repeatability is not None else None
-            observed, self._filled_late = 0, set()   # the rows the watch has seen, and those filled late for it
+            observed, filled_late = 0, set()   # the rows the watch has seen, and those it had filled late
             t0 = due if settle > 0 else time.monotonic()
             for k in range(len(points)):
                 if goal_handle.is_cancel_requested:
@@ -833,7 +850,7 @@ class PlannerNode(Node):
                 deadline = t0 + (k + 1) * dt if pace == "clock" else time.monotonic() + self.p["measurement_timeout"]
                 measured[k] = self._measure(sent_ns, deadline, pace)
                 if watch is not None:
-                    observed = self._watch_rows(watch, measured, k, observed)
+                    observed = self._watch_rows(watch, measured, k, observed, filled_late)
                 if k >= run_up:
                     self._publish_feedback(goal_handle, k - run_up, n, plan, measured[run_up:], command,
                                            sent_ns, watch is not None and watch.loaded, False)
@@ -850,14 +867,14 @@ class PlannerNode(Node):
             learned: dict = {}
 
             def learn(run=run, measured=measured, rest_from=rest_from, learned=learned, watch=watch,
-                      expected=expected, change=change):
+                      expected=expected, change=change, filled_late=filled_late):
                 started = time.perf_counter()
                 try:
-                    learn_now(run, measured, rest_from, learned, watch, expected, change)
+                    learn_now(run, measured, rest_from, learned, watch, expected, change, filled_late)
                 finally:
                     learned["seconds"] = time.perf_counter() - started
 
-            def learn_now(run, measured, rest_from, learned, watch, expected, change):
+            def learn_now(run, measured, rest_from, learned, watch, expected, change, filled_late):
                 if run == 0 and runs > 1 and self.p["learning_mode"] == "measured":
                     with self._position_cv:
                         ring = np.array([xyz for stamp, xyz in (self._measurement_log or []) if stamp >= rest_from])
@@ -865,7 +882,7 @@ class PlannerNode(Node):
                 missing = ~np.all(np.isfinite(measured), axis=1)
                 self._late_measurements(measured, len(points))
                 filled = np.zeros(len(points), bool)
-                filled[list(self._filled_late)] = True       # matched late already, for the load watch
+                filled[list(filled_late)] = True       # matched late already, for the load watch
                 learned["late"] = int(np.sum(((missing & np.all(np.isfinite(measured), axis=1)) | filled)[run_up:]))
                 off = np.linalg.norm(measured - expected, axis=1)[run_up:]
                 if np.any(np.isfinite(off)):
@@ -923,20 +940,17 @@ class PlannerNode(Node):
         return self._finished(result, f"tracked {n} points ({mode}; the last run's errors, lead "
                                       f"{result.learning_lead} samples)")
 
-    def _watch_rows(self, watch: LoadOnRepeatedRun, measured: np.ndarray, k: int, observed: int) -> int:
+    def _watch_rows(self, watch: LoadOnRepeatedRun, measured: np.ndarray, k: int, observed: int,
+                    filled_late: set) -> int:
         """Rows observed..k to the load watch, in order, their events published: a row without a
         measurement at its deadline gets the sample stamped in its interval if that came since (the
-        dynamic twin's samples arrive late by a few ms when a load slows its solve); a row still
-        without one a sample later is observed as missing. Returns the rows seen so far."""
+        dynamic twin's samples arrive late by a few ms when a load slows its solve; the row goes into
+        `filled_late`); a row still without one a sample later is observed as missing. Returns the rows
+        seen so far."""
         with self._position_cv:
             log = list(self._measurement_log[-3 * (k + 2 - observed) - 3:]) if self._measurement_log else []
         stamps = self._point_stamps
-        for j in range(observed, min(k, len(stamps) - 1)):
-            if not np.all(np.isfinite(measured[j])):
-                inside = [xyz for stamp, xyz in log if stamps[j] <= stamp < stamps[j + 1]]
-                if inside:
-                    measured[j] = inside[-1]
-                    self._filled_late.add(j)
+        filled_late.update(fill_by_stamp(measured, log, stamps, stamps[1:], range(observed, min(k, len(stamps) - 1))))
         while observed <= k:
             if not np.all(np.isfinite(measured[observed])) and observed >= k - 1:
                 break    # its sample may still come
@@ -945,22 +959,21 @@ class PlannerNode(Node):
             observed += 1
         return observed
 
-    def _load_watch(self, learner: IterativeLearning, points: np.ndarray, dt: float,
-                    repeatability: float, carried=None) -> LoadOnRepeatedRun | None:
+    def _load_watch(self, learner: IterativeLearning, points: np.ndarray, expected: np.ndarray, change: np.ndarray,
+                    dt: float, repeatability: float, carried=None) -> LoadOnRepeatedRun | None:
         """The load detector and compensator of a learning run (LoadOnRepeatedRun), from the third on:
         the tip expected where the last run put it, moved by what the learning changed, within the
         `repeatability` the runs before showed (the second run is the first with an expectation to
         measure it by); a change of the load judged over a period of the learned mode (without one:
-        the consecutive samples)."""
-        expected = learner.expected_positions()
+        the consecutive samples). `expected`, `change`: the learner's expected_positions and
+        expected_change for this run."""
         if not np.any(np.isfinite(expected)):
             return None
         window = int(round(1.0 / (learner.mode[0] * dt))) if learner.mode is not None else None
         return LoadOnRepeatedRun(expected, points, learner.step_response(), self.p["load_allowed_error"],
                                  self.p["load_consecutive"], self.config.base_position[:2], change_window=window,
                                  cancel_ringing=self.p["learning_load_regularisation"],
-                                 expected_change=learner.expected_change(), repeatability=repeatability,
-                                 carried=carried,
+                                 expected_change=change, repeatability=repeatability, carried=carried,
                                  first_row=learner.lead_in)
 
     def _aligned_start(self, dt: float) -> float:
@@ -1062,19 +1075,9 @@ class PlannerNode(Node):
         stamps = self._point_stamps[:count]
         if not log or not stamps:
             return 0
-        log.sort(key=lambda item: item[0])
-        times = np.array([stamp for stamp, _ in log])
         # the last point's interval as long as the one before it (what follows is the hold after the path)
         ends = stamps[1:] + [stamps[-1] + (stamps[-1] - stamps[-2] if len(stamps) > 1 else 10 ** 9)]
-        filled = 0
-        for k, (start, end) in enumerate(zip(stamps, ends)):
-            if np.all(np.isfinite(measured[k])):
-                continue
-            last = int(np.searchsorted(times, end, side="left")) - 1
-            if last >= 0 and times[last] >= start:
-                measured[k] = log[last][1]
-                filled += 1
-        return filled
+        return len(fill_by_stamp(measured, log, stamps, ends, range(len(stamps))))
 
     def _fill_result(self, result, plan: Plan, measured: np.ndarray, count: int, late: int | None = None) -> None:
         """late: the points measured late when the caller matched them already (None: matched here)."""
