@@ -102,6 +102,34 @@ class RunCounter:
         return self.run
 
 
+class StreamLog:
+    """`tendon_command` and a position topic as this process receives them, for judging a run by its own
+    measurements (contarm_bringup.own_measurement): per message the arrival [s, time.monotonic()], the
+    stamp [s] and the values. Appended from the executor; read after a run (`since` a mark)."""
+
+    def __init__(self) -> None:
+        self.commands: list[tuple[float, float]] = []                  # (arrival, stamp)
+        self.positions: list[tuple[float, float, float, float]] = []   # (stamp, x, y, z)
+
+    @staticmethod
+    def _seconds(stamp) -> float:
+        return stamp.sec + 1e-9 * stamp.nanosec
+
+    def on_command(self, msg) -> None:
+        import time
+
+        self.commands.append((time.monotonic(), self._seconds(msg.header.stamp)))
+
+    def on_position(self, msg) -> None:
+        self.positions.append((self._seconds(msg.header.stamp), msg.point.x, msg.point.y, msg.point.z))
+
+    def arrays(self):
+        """(command arrivals, command stamps, position stamps, positions (m, 3)) as numpy arrays."""
+        c = np.array(self.commands, float).reshape(-1, 2)
+        p = np.array(self.positions, float).reshape(-1, 4)
+        return c[:, 0], c[:, 1], p[:, 0], p[:, 1:]
+
+
 class Commander:
     """A Python handle on a running contarm graph, in the spirit of nav2_simple_commander's
     BasicNavigator: one rclpy node of its own, spun in a background thread, with the graph's
@@ -125,7 +153,7 @@ class Commander:
         from nav_msgs.msg import Path as PathMsg
         from rcl_interfaces.srv import SetParameters
         from rclpy.action import ActionClient
-        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
         from contarm_interfaces.action import TrackPath
@@ -147,10 +175,26 @@ class Commander:
         self.backbone = None
         self.node.create_subscription(ArmEvent, "events", self.events.append, reliable)
         self.node.create_subscription(PathMsg, "backbone", self._on_backbone, reliable)
-        self.executor = MultiThreadedExecutor(num_threads=2)
+        # one thread: rclpy's MultiThreadedExecutor delivered planner_node's ee_position tens of ms late
+        # at the median and up to 2 s (planner_node's note); this node's callbacks never block
+        self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self._spin = threading.Thread(target=self.executor.spin, daemon=True)
         self._spin.start()
+
+    def record_streams(self, position_topic: str = "ee_position") -> StreamLog:
+        """Subscribe `tendon_command` and `position_topic` (the arm's truth, or what the cameras saw)
+        into a StreamLog of this client's own; every message from now on."""
+        from geometry_msgs.msg import PointStamped
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        from contarm_interfaces.msg import TendonCommand
+
+        log = StreamLog()
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)   # the arm's and stereo_node's
+        self.node.create_subscription(TendonCommand, "tendon_command", log.on_command, deep)
+        self.node.create_subscription(PointStamped, position_topic, log.on_position, deep)
+        return log
 
     def _on_backbone(self, msg) -> None:
         self.backbone = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in msg.poses])

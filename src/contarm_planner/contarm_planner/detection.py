@@ -155,10 +155,21 @@ class TargetShift:
         d = self.planned[k, :2] - self.axis
         return float(np.arctan2(d[1], d[0]))
 
-    def update(self, k: int, measured: np.ndarray) -> np.ndarray:
-        """The error left at point k -> shifted targets for points k.. (row 0: point k)."""
+    def propose(self, k: int, measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The error left at point k -> (the shift for points k.., their shifted targets), row 0 point k.
+        Nothing changes until `accept`: a re-plan that fails leaves the shift as it was (a shift kept
+        without its commands would be added to at the next detection and run away)."""
         total = self.shift[k] + (np.asarray(measured, float) - self.planned[k])
-        self.shift[k] = total
-        for j in range(k + 1, len(self.planned)):
-            self.shift[j] = rotate_about_z(total, self._azimuth(j) - self._azimuth(k))
-        return self.planned[k:] - self.shift[k:]
+        shift = np.array([rotate_about_z(total, self._azimuth(j) - self._azimuth(k))
+                          for j in range(k, len(self.planned))])
+        return shift, self.planned[k:] - shift
+
+    def accept(self, k: int, shift: np.ndarray) -> None:
+        """The shift of a re-plan whose commands were switched in (rows for points k..)."""
+        self.shift[k:] = shift
+
+    def update(self, k: int, measured: np.ndarray) -> np.ndarray:
+        """`propose` and `accept` at once; returns the shifted targets for points k.."""
+        shift, targets = self.propose(k, measured)
+        self.accept(k, shift)
+        return targets

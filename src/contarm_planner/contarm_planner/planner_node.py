@@ -349,15 +349,16 @@ class PlannerNode(Node):
         msg.header.stamp = (stamp or self.get_clock().now()).to_msg()
         return msg
 
-    def _ik(self, targets: np.ndarray, sequence: bool, what: str, names=None):
+    def _ik(self, targets: np.ndarray, sequence: bool, what: str, names=None, max_error: float | None = None):
         """Tensions for the targets; UnreachableError naming the point (`names[k]`, else 'point k of
-        the <what>') and how far off it is."""
+        the <what>') and how far off it is. A refinement that stops short of `ik_tolerance` is taken
+        when its largest predicted error is at most `max_error` [m] (default `ik_max_error`)."""
         request = InverseKinematics.Request(targets=[_point(t) for t in targets], refine=True,
                                             sequence=bool(sequence), tolerance=self.p["ik_tolerance"])
         response = self._call(self.ik_client, request, what)
         errors = np.asarray(response.predicted_errors, float)
         refined_short = (not response.success and len(response.commands) == len(targets) and len(errors)
-                         and errors.max() <= self.p["ik_max_error"])
+                         and errors.max() <= (self.p["ik_max_error"] if max_error is None else max_error))
         if not response.success and not refined_short:
             raise UnreachableError(_unreachable_text(response.message, targets, names, what))
         commands = np.array([c.values for c in response.commands], float)
@@ -1050,9 +1051,12 @@ class PlannerNode(Node):
         return None
 
     def _solve_inverse(self, targets: np.ndarray, sequence: bool, purpose: str) -> np.ndarray:
-        """TrackingSession's inverse model: narx_node's inverse_kinematics."""
+        """TrackingSession's inverse model: narx_node's inverse_kinematics. A load re-plan takes the
+        refinement's best wherever it stops short: aimed-off targets near the edge of what the arm
+        reaches are missed by a few mm, which beats keeping the whole tail the load's 50 mm off (the
+        next detection adds what is left)."""
         try:
-            return self._ik(targets, sequence, purpose)[0]
+            return self._ik(targets, sequence, purpose, max_error=math.inf if purpose == "load re-plan" else None)[0]
         except (UnreachableError, PlanError) as failure:
             raise InverseUnavailable(str(failure)) from None
 

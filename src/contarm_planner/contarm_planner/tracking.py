@@ -132,6 +132,7 @@ class ReplanRequest:
     k: int
     targets: np.ndarray          # (n - k, 3) [m]
     sequence: bool               # the inverse model's sequence form
+    shift: np.ndarray | None = None   # (n - k, 3) [m] the load's displacement the targets are aimed off by
 
 
 @dataclass
@@ -279,7 +280,8 @@ class TrackingSession:
         """Points k+1.. re-planned aimed off by the load's displacement: now, or asked of the caller."""
         events.append(self._detected(measured - target, f" at point {k}"))
         self.load_carried = True
-        request = ReplanRequest(k, self.shifter.update(k, measured), self.settings.ik_sequence)
+        shift, targets = self.shifter.propose(k, measured)
+        request = ReplanRequest(k, targets, self.settings.ik_sequence, shift)
         if self.asynchronous:
             self.pending = request
             return request
@@ -308,6 +310,8 @@ class TrackingSession:
 
     def _switch_in(self, request: ReplanRequest, replanned: np.ndarray, events: list) -> None:
         k = request.k
+        if request.shift is not None:
+            self.shifter.accept(k, request.shift)
         first = max(self.k, k + 1)            # points already sent keep what they were sent with
         if first < len(self):
             self.references[first:] = replanned[first - k:]

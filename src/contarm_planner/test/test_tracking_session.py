@@ -149,6 +149,29 @@ def test_an_inverse_model_that_cannot_answer_is_an_event_not_a_crash():
     assert np.array_equal(s.sent, commands) and s.load_carried
 
 
+def test_a_failed_replan_leaves_the_aim_as_it_was():
+    """The inverse model refuses the first re-plan: its shift is not kept, so the next detection aims
+    off by the load's displacement once (points - drop), not by the refused shift plus it again (a
+    kept shift grew by the whole displacement each sample and ran the targets out of the workspace)."""
+    points, commands = radial_line()
+    drop = np.array([0.0, 0.005, -0.001])
+    asked = []
+
+    def refuse_first(targets, sequence, purpose):
+        asked.append(np.array(targets))
+        if len(asked) == 1:
+            raise InverseUnavailable("the refinement stopped short")
+        return inverse(targets)
+
+    s = session(TrackingSettings(compensate_load=True), points, commands, solve=refuse_first)
+    outcomes = run(s, lambda k, command: model(command) + (drop if k >= 5 else 0.0))
+    assert kinds(outcomes)[:3] == [tracking.LOAD_DETECTED, tracking.COMPENSATION_FAILED, tracking.LOAD_DETECTED]
+    assert len(asked) >= 2
+    second = len(points) - len(asked[1])
+    assert np.allclose(asked[1], points[second:] - drop, atol=1e-12)
+    assert np.allclose(s.measured[second + 1:], points[second + 1:], atol=1e-12)
+
+
 def test_bad_use_is_refused():
     points, commands = circle_path()
     with pytest.raises(ValueError, match="jacobians"):
