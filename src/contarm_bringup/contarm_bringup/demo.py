@@ -61,7 +61,21 @@ def parse_args(argv):
     p.add_argument("--models", type=Path, default=Path("runs/models"), help="model cache directory")
     p.add_argument("--samples", type=int, default=6000, help="identification samples")
     p.add_argument("--quiet", action="store_true", help="no progress bars from datagen and train")
-    return p.parse_args(argv)
+    p.add_argument("--clock", choices=("all", "none", "only"), default="all",
+                   help="the clock-pace goals (twin, hardware path, vision) after the lockstep table (all), "
+                        "not at all (none) or alone (only)")
+    p.add_argument("--clock-graphs", default="twin,hardware,vision",
+                   help="which clock-pace graphs, comma separated (twin, hardware, vision)")
+    p.add_argument("--learning-runs", type=int, default=8, help="runs of the clock-pace learning goals (2..20)")
+    args = p.parse_args(argv)
+    graphs = [g.strip() for g in args.clock_graphs.split(",") if g.strip()]
+    unknown = sorted(set(graphs) - {"twin", "hardware", "vision"})
+    if unknown or not graphs:
+        p.error(f"--clock-graphs: {unknown[0] if unknown else 'none given'}: choose from twin, hardware, vision")
+    if not 2 <= args.learning_runs <= 20:
+        p.error("--learning-runs must be within 2..20")
+    args.clock_graphs = graphs
+    return args
 
 
 def step(text: str) -> None:
@@ -98,10 +112,10 @@ def run_tool(package: str, executable: str, *args) -> None:
 
 
 def ensure_models(config_path: Path, name: str, cache: Path, samples: int, quiet: bool,
-                  training: TrainingRecipe = TRAINING) -> Path:
-    """The forward and inverse models of DATA (with `samples` samples) trained by `training`, from the
-    cache when the same arm, data and recipe made them before."""
-    data_recipe = replace(DATA, samples=samples)
+                  training: TrainingRecipe = TRAINING, dynamics: bool = False) -> Path:
+    """The forward and inverse models of DATA (with `samples` samples; `dynamics`: from the dynamic
+    rod) trained by `training`, from the cache when the same arm, data and recipe made them before."""
+    data_recipe = replace(DATA, samples=samples, dynamics=dynamics)
     key = model_key(config_path.read_text(), data_recipe, training)
     home = cache / f"{name}-{key}"
     done = home / "ready.json"
@@ -333,12 +347,49 @@ def run_demo(args) -> int:
     obstacle = obstacle_case(workspace)
 
     use_own_domain()
-    group = ProcessGroup(out)
-    client = None
     metrics = {"config": config.name, "arm_length_m": L, "models": str(models),
                "model_training": json.loads((models / "ready.json").read_text()),
                "forward_model_test_free_run": forward_meta["metrics"]["test"]["free_run"],
                "cases": {"circle": circle, "obstacle": obstacle}, "paper": PAPER, "runs": {}}
+    if args.clock != "only":
+        status = lockstep_runs(config_path, models, out, metrics, circle, obstacle, L)
+        if status:
+            return status
+    clock = None
+    if args.clock != "none":
+        try:
+            clock = clock_runs(args, config, config_path, models, out, circle)
+        except ToolFailed as error:
+            print(f"demo: {error.tool} failed (exit {error.status}) while making the twin's models; its output is "
+                  "above", file=sys.stderr)
+            return 2
+        except (RuntimeError, TimeoutError, OSError, ValueError) as error:
+            first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            print(f"demo: clock pace: {first_line} (node logs: {out}/clock/*_logs/*.log)", file=sys.stderr)
+            return 2
+    if clock is not None:
+        metrics["clock"] = clock["summary"]
+    metrics["wall_s"] = round(time.monotonic() - started, 1)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=float))
+    figures = []
+    if args.clock != "only":
+        from contarm_planner.plots import demo_plots
+
+        figures = demo_plots(metrics, out)
+        print(summary_table(metrics))
+    if clock is not None:
+        figures += clock["plots"]
+        print(clock["table"])
+    step(f"wrote {out}/metrics.json, {len(figures)} plots" + (f", bag {out / 'bag'}" if args.clock != "only" else "")
+         + f" ({metrics['wall_s']} s)")
+    return 0
+
+
+def lockstep_runs(config_path: Path, models: Path, out: Path, metrics: dict, circle: dict, obstacle: dict,
+                  L: float) -> int:
+    """The paper's cases in lockstep (deterministic, beside the paper's tables); 0, or 2 on a failure."""
+    group = ProcessGroup(out)
+    client = None
     try:
         step("graph: starting cosserat_node, narx_node, planner_node, recorder_node")
         recorder = start_graph(group, config_path, models, out)
@@ -364,14 +415,46 @@ def run_demo(args) -> int:
         if client is not None:
             client.close()
         group.stop_all()
-    metrics["wall_s"] = round(time.monotonic() - started, 1)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
-    from contarm_planner.plots import demo_plots
-
-    figures = demo_plots(metrics, out)
-    print(summary_table(metrics))
-    step(f"wrote {out}/metrics.json, {len(figures)} plots, bag {out / 'bag'} ({metrics['wall_s']} s)")
     return 0
+
+
+def clock_runs(args, config, config_path: Path, models: Path, out: Path, circle: dict) -> dict:
+    """issue 17's goals in clock pace (contarm_bringup.clock_goals): the twin and vision graphs on
+    models identified on the twin (`<config>_twin` when it exists, cached like the others), the
+    hardware path on the demo's; returns {"table", "plots", "summary"} and writes out/clock/."""
+    from contarm_common.arm import ConfigError, resolve_config_path
+
+    from contarm_bringup import clock_goals
+
+    where = out / "clock"
+    where.mkdir(exist_ok=True)
+    results = {}
+    twin_models = twin_path = None
+    if {"twin", "vision"} & set(args.clock_graphs):
+        try:
+            twin_path = resolve_config_path(f"{config.name}_twin") if config.actuation.servo is None else config_path
+        except ConfigError:
+            twin_path = config_path   # no twin file: this arm's own, with the dynamic rod
+        step(f"clock pace: the twin's models ({twin_path.stem}, data from the dynamic rod)")
+        twin_models = ensure_models(twin_path, twin_path.stem, args.models, args.samples, args.quiet, dynamics=True)
+        meta = json.loads((twin_models / "forward" / "model.json").read_text())
+        twin_circle = circle_case(np.asarray(meta["workspace_points"], float).reshape(-1, 3), CIRCLE_RADIUS)
+    calibration = None
+    for which in args.clock_graphs:
+        if which == "vision" and calibration is None:
+            step("clock pace: calibrating the simulated rig from rendered checkerboards")
+            calibration = clock_goals.calibrate_rig(run_tool, where / "rig")
+        step(f"clock pace: the {clock_goals.TITLES[which]} graph")
+        results[which] = clock_goals.run_graph(
+            which, where, config_path if which == "hardware" else twin_path,
+            models if which == "hardware" else twin_models, circle if which == "hardware" else twin_circle,
+            config.length,
+            learning_runs=args.learning_runs, calibration=calibration)
+    summary = clock_goals.write(results, where, args.learning_runs, config.length)
+    table = (f"\ncontarm demo, clock pace ({args.learning_runs} learning runs; every figure from the demo's own "
+             f"subscriptions to tendon_command and the true tip)\n" + clock_goals.goals_table(results, args.learning_runs))
+    (where / "goals.md").write_text(table + "\n")
+    return {"table": table, "plots": summary["plots"], "summary": summary}
 
 
 def use_own_domain() -> None:

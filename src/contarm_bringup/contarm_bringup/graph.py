@@ -123,9 +123,10 @@ class ProcessGroup:
         self.processes: list[NodeProcess] = []
 
     def start_node(self, package: str, executable: str, *args: str, params=None, remaps=None,
-                   name: str | None = None, label: str | None = None) -> NodeProcess:
+                   name: str | None = None, label: str | None = None,
+                   env: dict[str, str] | None = None) -> NodeProcess:
         command = [find_executable(package, executable), *args, *ros_args(params, remaps, name)]
-        return self.start(command, label or name or executable)
+        return self.start(command, label or name or executable, env)
 
     def start_script(self, script: Path, *args: str, params=None, remaps=None, name=None,
                      label=None, env: dict[str, str] | None = None) -> NodeProcess:

@@ -17,19 +17,26 @@ def _number(value) -> str:
 class DataRecipe:
     """`contarm datagen`: the paper's protocol (sum of sines every 0.03 s) of `samples` samples.
 
-    amplitude: fraction of the reachable moment the excitation spans (datagen's default 0.3)."""
+    amplitude: fraction of the reachable moment the excitation spans (datagen's default 0.3);
+    dynamics: the dynamic rod (`datagen --dynamics`: the twin) instead of the quasi-static one."""
     samples: int = 6000
     seed: int = 1
     amplitude: float | None = None
+    dynamics: bool = False
 
     def args(self) -> list[str]:
         out = ["--samples", str(self.samples), "--seed", str(self.seed)]
         if self.amplitude is not None:
             out += ["--amplitude", _number(self.amplitude)]
+        if self.dynamics:
+            out.append("--dynamics")
         return out
 
     def to_json(self) -> dict:
-        return asdict(self)
+        out = asdict(self)
+        if not self.dynamics:   # the quasi-static data as before the field: its model caches stay valid
+            out.pop("dynamics")
+        return out
 
 
 @dataclass(frozen=True)

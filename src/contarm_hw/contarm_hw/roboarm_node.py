@@ -11,6 +11,10 @@ An alarmed servo stays stopped until `~/reset_alarms` (std_srvs/Trigger) succeed
 Watchdog: no command for `watchdog_hold` s holds, for `watchdog_home` s relaxes
 to home at `home_speed`. On shutdown: home at the safe speed, then torque off.
 
+At start the servos' Return Delay Time is set to `return_delay` (default 0 us,
+factory 500 us) where it differs: a cycle's seven transactions each wait it out,
+and at the factory value a 100 Hz cycle does not fit its 10 ms.
+
 Step limit: a goal moves at most `max_step` ticks per cycle period (1/`rate`)
 of time, however fast commands come (a command is written on arrival with the
 fraction of the step its time since the last write allows). Tension: the
@@ -109,6 +113,10 @@ class RoboArmNode(Node):
             "ki": (40.0, "tension loop integral gain [ticks/(N s)]", (0.0, 10000.0)),
             "rate": (33.3, "control and publishing rate [Hz]", (0.1, 1000.0)),
             "timeout": (0.01, "reply timeout per transaction [s]", (0.0005, 1.0)),
+            "return_delay": (0, "the servos' Return Delay Time [us], written at start where it differs (e-Manual "
+                             "address 5; factory 500: seven transactions a cycle wait it, too long for 100 Hz); "
+                             "-1 leaves it", lambda v: (v == -1 or (0 <= v <= 508 and v % 2 == 0))
+                             or "must be -1 or an even number of microseconds in 0..508"),
             "retries": (2, "resends after a timeout", (0, 10)),
         })
         if params["watchdog_hold"] > params["watchdog_home"]:
@@ -129,7 +137,7 @@ class RoboArmNode(Node):
             self.link = SerialLink(params["port"], params["baud"], params["timeout"], params["retries"])
             self.driver = RoboArmDriver(self.link, params["servo_ids"], params["loadcell_id"], self.safety,
                                         cycle_period=self.dt)
-            self.driver.start(params["run_speed"])
+            self.driver.start(params["run_speed"], None if params["return_delay"] < 0 else params["return_delay"])
         except (LinkError, HardwareError) as error:
             raise ParameterError(str(error)) from None
         self.watchdog = Watchdog(params["watchdog_hold"], params["watchdog_home"])

@@ -43,6 +43,28 @@ def test_start_reads_positions_and_sets_them_as_goals(bus):
     assert driver.tensions is not None and np.all(driver.tensions > 0)
 
 
+def test_start_sets_the_return_delay_once_and_replies_come_sooner(bus):
+    """Return Delay Time (address 5, 2 us per unit, factory 250 = 500 us, e-Manual): written where it
+    differs, left where it is already right; a read's round trip shortens by about the 500 us saved."""
+    def round_trip(link):
+        started = time.perf_counter()
+        for _ in range(20):
+            link.transact(p.read(1, ct.PRESENT_POSITION, 2))
+        return (time.perf_counter() - started) / 20
+
+    driver = driver_for(bus)
+    assert all(servo.table[ct.RETURN_DELAY_TIME] == 250 for servo in bus.emulator.servos.values())
+    slow = round_trip(driver.link)
+    driver.start(2.0, return_delay_us=0)
+    assert all(servo.table[ct.RETURN_DELAY_TIME] == 0 for servo in bus.emulator.servos.values())
+    assert slow - round_trip(driver.link) > 0.0003
+    packets = bus.emulator.parser.stats.packets
+    driver.set_return_delay(0)                                   # already right: read, not written
+    assert bus.emulator.parser.stats.packets - packets == len(IDS)
+    with pytest.raises(ValueError, match="even"):
+        driver.set_return_delay(3)
+
+
 @pytest.mark.parametrize("bus", [Faults(silent={3, 100})], indirect=True)
 def test_missing_devices_are_named_at_start(bus):
     with pytest.raises(HardwareError, match=r"no answer from ids \[3, 100\]"):

@@ -41,7 +41,8 @@ from contarm_planner.avoidance import Obstacle, UnreachableError, check_clear, c
 from contarm_planner.geometry import PathError
 from contarm_planner.learning import IterativeLearning, LoadOnRepeatedRun, smoothing_half_width
 from contarm_planner.planning import LINE, POLYLINE, PathSpec, discretise
-from contarm_planner.shaping import SHAPERS, Shaper, identification_step, identify_mode, residual_amplitude, shape_path
+from contarm_planner.shaping import (SHAPERS, Shaper, identification_step, identify_mode, on_sample_clock,
+                                     residual_amplitude, shape_path)
 from contarm_planner import tracking
 from contarm_planner.tracking import (LOAD_COMPENSATIONS, InverseUnavailable, TrackingSession, TrackingSettings,
                                       finite_jacobians, perturbation_steps, tracking_errors)
@@ -60,20 +61,24 @@ TRACKING_EVENTS = {
 RESULT_AFTER_FEEDBACK = 0.05   # [s] between a goal's last feedback and its result (_let_feedback_go)
 
 
-def fill_by_stamp(measured: np.ndarray, log: list, starts, ends, rows) -> list[int]:
+def fill_by_stamp(measured: np.ndarray, log: list, starts, ends, rows, latest: bool = False) -> list[int]:
     """Rows of `measured` (n, 3) without a measurement get the latest logged sample (stamp [ns], xyz)
-    stamped in [starts[k], ends[k]): the state the row's command produced (DESIGN.md's stamp rule).
-    Returns the rows filled."""
+    stamped in [starts[k], ends[k]): the state the row's command produced (DESIGN.md's stamp rule);
+    with `latest` every row does (a row measured in time may have taken an earlier sample of its
+    interval: an arm sampled faster than the commands, e.g. roboarm_node's 100 Hz). Returns the rows
+    that had none."""
     log = sorted(log, key=lambda item: item[0])
     times = np.array([stamp for stamp, _ in log])
     filled = []
     for k in rows:
-        if np.all(np.isfinite(measured[k])) or not len(times):
+        missing = not np.all(np.isfinite(measured[k]))
+        if not (missing or latest) or not len(times):
             continue
         last = int(np.searchsorted(times, ends[k], side="left")) - 1
         if last >= 0 and times[last] >= starts[k]:
             measured[k] = log[last][1]
-            filled.append(k)
+            if missing:
+                filled.append(k)
     return filled
 
 
@@ -760,8 +765,8 @@ class PlannerNode(Node):
                 delay = deadline - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-        if pace == "clock" and not np.all(np.isfinite(session.measured[-3:])):
-            time.sleep(2 * dt)   # the last points' samples may still be on their way (matched by stamp below)
+        if pace == "clock":
+            self._await_samples_through(self._point_stamps[-1] + int(dt * 1e9), 10 * dt)
         if goal.residual_time > 0:
             held = self._residual_samples(plan.commands[-1], int(round(goal.residual_time / dt)), dt, pace,
                                           goal_handle)
@@ -772,6 +777,14 @@ class PlannerNode(Node):
         goal_handle.succeed()
         self._fill_result(result, plan, session.measured, n)
         return self._finished(result, f"tracked {n} points ({settings.mode})")
+
+    def _await_samples_through(self, stamp_ns: int, timeout: float) -> None:
+        """Until a sample stamped at or after `stamp_ns` has come (at most `timeout` s): the last points'
+        samples may still be on their way (an arm whose state is computed after its reads, e.g. the
+        hardware path's simulated rod, answers 0.1-0.2 s late on a loaded machine), and they are
+        matched by stamp into the result."""
+        with self._position_cv:
+            self._position_cv.wait_for(lambda: self._position_stamp >= stamp_ns, timeout=timeout)
 
     def _let_feedback_go(self) -> None:
         """A moment before a goal's result: rclpy's action client drops the feedback it takes after the
@@ -878,7 +891,10 @@ class PlannerNode(Node):
             def learn_now(run, measured, rest_from, learned, watch, expected, change, filled_late):
                 if run == 0 and runs > 1 and self.p["learning_mode"] == "measured":
                     with self._position_cv:
-                        ring = np.array([xyz for stamp, xyz in (self._measurement_log or []) if stamp >= rest_from])
+                        ring = [(stamp, xyz) for stamp, xyz in (self._measurement_log or []) if stamp >= rest_from]
+                    # on the sample clock by stamp: lost samples (camera frames) must not shorten the period
+                    ring = on_sample_clock(np.array([stamp * 1e-9 for stamp, _ in ring]),
+                                           np.array([xyz for _, xyz in ring]).reshape(-1, 3), dt)
                     self._learning_mode(learner, ring, dt, result)
                 missing = ~np.all(np.isfinite(measured), axis=1)
                 self._late_measurements(measured, len(points))
@@ -1071,9 +1087,10 @@ class PlannerNode(Node):
         goal_handle.publish_feedback(feedback)
 
     def _late_measurements(self, measured: np.ndarray, count: int) -> int:
-        """Points 0..count-1 without a measurement in time get the latest ee_position stamped between
-        their command and the next one (the state their command produced, by DESIGN.md's stamp rule)
-        if it came later; returns how many. Stops logging the goal's measurements."""
+        """Points 0..count-1 get the latest ee_position stamped between their command and the next one
+        (the state their command produced, by DESIGN.md's stamp rule), whether it came in time or
+        later: what the result and the learning judge, as an independent client matching stamps
+        would; returns how many had none in time. Stops logging the goal's measurements."""
         with self._position_cv:
             log, self._measurement_log = self._measurement_log or [], None
         stamps = self._point_stamps[:count]
@@ -1081,7 +1098,7 @@ class PlannerNode(Node):
             return 0
         # the last point's interval as long as the one before it (what follows is the hold after the path)
         ends = stamps[1:] + [stamps[-1] + (stamps[-1] - stamps[-2] if len(stamps) > 1 else 10 ** 9)]
-        return len(fill_by_stamp(measured, log, stamps, ends, range(len(stamps))))
+        return len(fill_by_stamp(measured, log, stamps, ends, range(len(stamps)), latest=True))
 
     def _fill_result(self, result, plan: Plan, measured: np.ndarray, count: int, late: int | None = None) -> None:
         """late: the points measured late when the caller matched them already (None: matched here)."""

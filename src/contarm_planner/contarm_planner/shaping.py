@@ -123,6 +123,30 @@ def _extrema(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.array(times), np.array(values)
 
 
+def on_sample_clock(stamps: np.ndarray, values: np.ndarray, dt: float, max_gap: int = 4) -> np.ndarray:
+    """Samples stamped `stamps` [s] (any order; a lost camera frame leaves a hole) on a clock of period
+    dt from the first stamp, linearly interpolated across holes of at most `max_gap` samples; the
+    series ends before a longer hole. A mode identified from the samples as they came would read a
+    lost fifth of them as a period a fifth shorter (the planner's did: 1.6 Hz for the twin's 1.3)."""
+    t = np.asarray(stamps, float)
+    v = np.asarray(values, float)
+    v = v[:, None] if v.ndim == 1 else v
+    if t.ndim != 1 or len(t) != len(v):
+        raise ValueError("one stamp per sample")
+    if not dt > 0:
+        raise ValueError("dt must be > 0")
+    good = np.isfinite(t) & np.all(np.isfinite(v), axis=1)
+    t, v = t[good], v[good]
+    order = np.argsort(t, kind="stable")
+    t, v = t[order], v[order]
+    if len(t) == 0:
+        return np.zeros((0, v.shape[1]))
+    holes = np.flatnonzero(np.diff(t) > (max_gap + 0.5) * dt)
+    end = t[holes[0]] if len(holes) else t[-1]
+    grid = t[0] + dt * np.arange(int(np.floor((end - t[0]) / dt + 1e-6)) + 1)
+    return np.stack([np.interp(grid, t, v[:, axis]) for axis in range(v.shape[1])], axis=1)
+
+
 def identify_mode(response: np.ndarray, dt: float, start: int = 0, min_swing: float | None = None) -> Mode:
     """The dominant ringing mode of a step response (n,) or (n, m) sampled at dt, from sample `start`
     on (after the move): the axis that swings most; the damped period twice the mean spacing of its

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from contarm_planner.shaping import (Mode, Shaper, identification_step, identify_mode, residual_amplitude,
-                                     residual_vibration_ratio, shape_path)
+from contarm_planner.shaping import (Mode, Shaper, identification_step, identify_mode, on_sample_clock,
+                                     residual_amplitude, residual_vibration_ratio, shape_path)
 from scipy.signal import cont2discrete
 
 DT = 0.03          # [s] the arm's sample time
@@ -34,6 +34,29 @@ def test_the_mode_of_a_step_response_is_identified():
         assert found.damping == pytest.approx(mode.damping, abs=0.005), (mode, found)
     with pytest.raises(ValueError, match="does not ring|too few"):
         identify_mode(1.0 - np.exp(-np.arange(200) * DT), DT)      # a first-order lag: no mode
+
+
+def test_a_ring_down_with_lost_samples_is_identified_on_its_stamps():
+    """A fifth of the samples lost at random (camera frames): as they came, the ring-down reads a
+    period a fifth shorter; put back on the sample clock by stamp it gives the mode to 2 %."""
+    response = second_order(np.ones(300), MODE)
+    stamps = 100.0 + DT * np.arange(len(response))
+    kept = np.random.default_rng(4).random(len(response)) > 0.2
+    kept[:2] = kept[-1] = True
+    as_they_came = identify_mode(response[kept], DT)
+    assert as_they_came.frequency > 1.15 * MODE.frequency        # the defect this guards against
+    resampled = on_sample_clock(stamps[kept][::-1], response[kept][::-1], DT)   # any order
+    assert resampled.shape == (len(response), 1)
+    assert np.allclose(resampled[kept, 0], response[kept])
+    found = identify_mode(resampled, DT)
+    assert found.frequency == pytest.approx(MODE.frequency, rel=0.02), found
+    # a hole longer than max_gap ends the series before it; NaN samples are holes
+    values = response.copy()
+    values[100] = np.nan
+    cut = on_sample_clock(np.delete(stamps, range(150, 160)), np.delete(values, range(150, 160)), DT)
+    assert len(cut) == 150 and np.isfinite(cut).all()
+    with pytest.raises(ValueError, match="one stamp"):
+        on_sample_clock(stamps[:3], response[:4], DT)
 
 
 @pytest.mark.parametrize("kind", ["zv", "zvd"])

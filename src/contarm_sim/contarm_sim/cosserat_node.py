@@ -17,7 +17,10 @@ time when the sender does not wait). A bad command is rejected
 with a logged reason and an ArmEvent on `events`; a solver failure keeps the
 last good state. `tip_mass`, `tip_force`, `noise_std` and `obstacle` (a rigid
 sphere the tip sticks to on contact, contarm_sim/contact.py) can be changed at
-run time (`ros2 param set`). With `tension_source:=measured` the rod follows the
+run time (`ros2 param set`). With `cameras` each sample's image pair of the tip
+LED is rendered and published `camera_latency` s after the instant it shows
+(stamped with that instant: a camera's exposure, readout and transfer; settable
+at run time too). With `tension_source:=measured` the rod follows the
 tensions measured on `measured_tensions` (JointState effort) instead of
 `tendon_command`: remapped to roboarm_node's actuator_state against the
 emulator, the hardware graph drives the simulated arm. On its clock (not
@@ -110,6 +113,9 @@ class CosseratNode(Node):
             "cameras": ("none", "publish camera/left|right/image_raw of the tip LED: 'none', 'default' the "
                         "simulated rig of contarm_vision, or a stereo calibration YAML (vision in the loop)",
                         lambda v: bool(v) or "empty: say 'none'"),
+            "camera_latency": (0.0, "with cameras: each image pair is published this long [s] after the sample "
+                               "instant it shows and is stamped with (a camera's exposure, readout and transfer; "
+                               "0: as soon as it is rendered)", (0.0, 1.0), DYNAMIC),
             "lockstep": (False, "advance one sample per accepted command instead of on a timer", None),
             "max_command_age": (0.1, "on the clock (not lockstep): drop a tendon_command older than this on "
                                 "arrival [s]; 0 = never", (0.0, 3600.0)),
@@ -155,6 +161,7 @@ class CosseratNode(Node):
         self.tip_mass = p["tip_mass"]
         self.tip_force = np.array(p["tip_force"], float)
         self.rng = np.random.default_rng(p["seed"])
+        self.camera_latency = p["camera_latency"]
         self.rod = None
         self.contact = self._contact_for(p["obstacle"]) if not p["dynamics"] else None
         if p["dynamics"]:
@@ -234,6 +241,10 @@ class CosseratNode(Node):
                 if not (isinstance(param.value, float) and 0.0 <= param.value <= 1.0):
                     return SetParametersResult(successful=False, reason="tip_mass must be within [0, 1] kg")
                 updates["tip_mass"] = param.value
+            elif param.name == "camera_latency":
+                if not (isinstance(param.value, float) and 0.0 <= param.value <= 1.0):
+                    return SetParametersResult(successful=False, reason="camera_latency must be within [0, 1] s")
+                updates["camera_latency"] = param.value
             elif param.name == "noise_std":
                 if not (isinstance(param.value, float) and 0.0 <= param.value <= 0.1):
                     return SetParametersResult(successful=False, reason="noise_std must be within [0, 0.1] m")
@@ -386,12 +397,30 @@ class CosseratNode(Node):
             self._publish_images(stamp, self.solution.tip_position)  # the cameras see the true tip
 
     def _publish_images(self, stamp, tip) -> None:
+        pair = []
         for side, camera in (("left", self.rig.left), ("right", self.rig.right)):
             frame = self.render_leds(camera, np.asarray(tip)[None], rng=self.rng)
             msg = Image(height=frame.shape[0], width=frame.shape[1], encoding="mono8", step=frame.shape[1],
                         data=frame.tobytes())
             msg.header.stamp = stamp
             msg.header.frame_id = f"camera_{side}"
+            pair.append((side, msg))
+        shown = stamp.sec + 1e-9 * stamp.nanosec
+        wait = self.camera_latency - (self.get_clock().now().nanoseconds * 1e-9 - shown)
+        if wait <= 0.0:
+            self._send_images(pair)
+            return
+        timer = None
+
+        def release():   # a one-shot timer per pair: the pair goes out `camera_latency` after its instant
+            timer.cancel()
+            self.destroy_timer(timer)
+            self._send_images(pair)
+
+        timer = self.create_timer(wait, release)
+
+    def _send_images(self, pair) -> None:
+        for side, msg in pair:
             self.image_pubs[side].publish(msg)
 
 

@@ -1,0 +1,213 @@
+"""Clock pace on the hardware path and with vision in the loop, judged by what this test hears itself.
+
+Hardware path: `emulate` (the AX-12s and the load-cell board on a pty) -> roboarm_node (its tension
+loop on the load cells) -> cosserat_node following the measured tensions -> ee_position; the planner
+in clock pace. Vision: cosserat_node (the dynamic rod) on its clock rendering the simulated rig's
+camera images `camera_latency` after the instants they show, stereo_node triangulating the LED for
+the planner, the simulator's true tip on ee_position_truth for this test. Short paths on the
+one-section arm with the session's small model; each point is judged by the latest sample stamped
+between its command and the next (contarm_bringup.own_measurement), command gaps by arrival here.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from contarm_bringup.own_measurement import largest_gap, point_errors, run_commands
+from contarm_planner.cases import ring_height
+from geometry_msgs.msg import Point, PointStamped
+from rclpy.action import ActionClient
+from ros_harness import action_handshake, reliable
+
+from contarm_interfaces.action import TrackPath
+from contarm_interfaces.msg import PathSpec, TendonCommand
+
+pytestmark = pytest.mark.topic
+CONFIG = "roboarm_1section"
+RADIUS = 0.02
+DT = 0.03
+PLANNER = {"config": CONFIG, "pace": "clock", "approach_time": 0.1, "settle_time": 0.1, "ik_tolerance": 0.0005,
+           "learning_rest": 1.0}
+REFUSED = TrackPath.Goal(spec=PathSpec(type=PathSpec.TYPE_CIRCLE, radius=-1.0))
+
+
+def vector(v):
+    return np.array([v.x, v.y, v.z])
+
+
+def seconds(stamp):
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def circle_goal(workspace, n, **fields):
+    spec = PathSpec(type=PathSpec.TYPE_CIRCLE, radius=RADIUS, num_points=n)
+    spec.center = Point(x=0.0, y=0.0, z=float(ring_height(workspace, RADIUS)))
+    return TrackPath.Goal(spec=spec, sample_time=DT, **fields)
+
+
+class Heard:
+    """tendon_command (arrival here, stamp) and a position topic (stamp, xyz), as this test hears them."""
+
+    def __init__(self, probe, position_topic):
+        self.probe = probe
+        self.commands, self.positions = [], []
+        probe.node.create_subscription(TendonCommand, "tendon_command",
+                                       lambda m: self.commands.append((time.monotonic(), seconds(m.header.stamp))),
+                                       reliable(5000))
+        probe.node.create_subscription(PointStamped, position_topic,
+                                       lambda m: self.positions.append((seconds(m.header.stamp), *vector(m.point))),
+                                       reliable(5000))
+
+    def judge(self, result, first_stamp):
+        """The run whose first command is stamped `first_stamp`: (own point errors, largest arrival gap)."""
+        commands = np.array(self.commands)
+        planned = np.array([vector(p) for p in result.planned])
+        stamps = run_commands(commands[:, 1], first_stamp, len(planned))
+        # the last points' samples may still be on their way
+        self.probe.spin_until(lambda: self.positions and self.positions[-1][0] >= stamps[-1] + DT, 3.0,
+                              "a sample stamped after the run")
+        positions = np.array(self.positions)
+        start = int(np.searchsorted(commands[:, 1], stamps[0] - 1e-9))
+        errors = point_errors(stamps, planned, positions[:, 0], positions[:, 1:], DT)
+        return errors, largest_gap(commands[start:start + len(planned), 0])
+
+
+def track(probe, client, goal, timeout=180.0):
+    """The goal's result and the stamp of its last run's first command (index 0's feedback)."""
+    starts = []
+
+    def collect(msg):
+        if msg.feedback.index == 0:
+            starts.append(seconds(msg.feedback.command.header.stamp))
+
+    sent = client.send_goal_async(goal, feedback_callback=collect)
+    probe.spin_until(lambda: sent.done(), 20.0, "goal response")
+    assert sent.result().accepted
+    result = sent.result().get_result_async()
+    probe.spin_until(lambda: result.done(), timeout, "track_path result")
+    probe.spin_for(0.3)
+    assert len(starts) == max(1, goal.learning_runs), f"{len(starts)} runs' first feedback heard"
+    return result.result().result, starts[-1]
+
+
+def planner_graph(processes, probe, forward):
+    processes.start_node("contarm_model", "narx_node", label="narx",
+                         params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
+    processes.start_node("contarm_planner", "planner_node", label="planner", params=PLANNER).wait_for_log("planning for")
+    client = ActionClient(probe.node, TrackPath, "track_path", feedback_sub_qos_profile=reliable(1000))
+    action_handshake(probe, client, REFUSED)
+    return client
+
+
+def test_the_hardware_path_tracks_on_the_clock_and_learns_without_a_gap(processes, probe, small_forward_model):
+    """Through roboarm_node and the emulator on a pty: a circle open loop, then three learning runs.
+    The planner's per-point figures are the ones this test finds by stamp (to a sample's motion), no
+    command gap above 1.5 samples by arrival here (or a slip the result reports), every point has a
+    sample, and the learning leaves the last run no worse than open loop (the hardware path is not
+    repeatable to better than a few mm: measured below and printed)."""
+    forward, workspace = small_forward_model
+    emulator = processes.start_node("contarm_hw", "emulate", "--config", CONFIG, "--ids", "1,2,3", label="emulate")
+    port = emulator.wait_for_log(r"(/dev/\S+)").group(1)
+    processes.start_node("contarm_hw", "roboarm_node", label="roboarm",
+                         params={"config": CONFIG, "port": port, "rate": 100.0}).wait_for_log("driving")
+    processes.start_node("contarm_sim", "cosserat_node", label="sim",
+                         params={"config": CONFIG, "tension_source": "measured", "time_constant": 0.0,
+                                 "lockstep": True, "dynamics": False},
+                         remaps={"measured_tensions": "actuator_state",
+                                 "actuator_state": "sim/actuator_state"}).wait_for_log("simulating")
+    client = planner_graph(processes, probe, forward)
+    heard = Heard(probe, "ee_position")
+    n = 30
+    open_loop, first = track(probe, client, circle_goal(workspace, n))
+    assert open_loop.success, open_loop.message
+    own_open, gap_open = heard.judge(open_loop, first)
+    learned, last_first = track(probe, client, circle_goal(workspace, n, learning_runs=3))
+    assert learned.success, learned.message
+    own, gap = heard.judge(learned, last_first)
+    first_stamps = {False: first, True: last_first}
+    L = learned.arm_length
+    samples = np.array(sorted(p[0] for p in heard.positions))
+    for result, errors, largest in ((open_loop, own_open, gap_open), (learned, own, gap)):
+        # a point without a sample is counted, here and by the planner alike (roboarm_node's cycle can
+        # stall past a sample time on a loaded machine: it publishes about every 15 ms)
+        start = errors.times[0] + first_stamps[result is learned]
+        during = samples[(samples >= start) & (samples < start + errors.times[-1] + DT)]
+        spacing = np.diff(during) * 1000
+        assert errors.points_unmeasured <= n // 5, (errors.points_unmeasured, np.round(spacing).tolist())
+        assert result.points_unmeasured == errors.points_unmeasured, (result.points_unmeasured,
+                                                                      errors.points_unmeasured)
+        assert largest <= 1.5 * DT or result.schedule_slips >= 1, (largest, result.schedule_slips)
+        # each point the planner measured, it measured with a sample stamped between its command and the
+        # next (DESIGN.md's stamp rule), as heard here
+        measured = np.array([vector(p) for p in result.measured])
+        planned_stamps = errors.times + first_stamps[result is learned]
+        ends = np.append(planned_stamps[1:], planned_stamps[-1] + DT)
+        positions = np.array(heard.positions)
+        for k in np.flatnonzero(np.all(np.isfinite(measured), axis=1)):
+            inside = positions[(positions[:, 0] >= planned_stamps[k] - 1e-6) & (positions[:, 0] < ends[k] + 1e-6), 1:]
+            assert len(inside) and np.min(np.linalg.norm(inside - measured[k], axis=1)) < 1e-9, k
+    open_max, last_max = own_open.max_abs() / L * 100, own.max_abs() / L * 100
+    assert np.all(last_max <= open_max + 0.5), (open_max, last_max)
+    print(f"hardware path, clock pace: open loop {np.round(open_max, 3).tolist()} % L, learning run 3 "
+          f"{np.round(last_max, 3).tolist()} (per run, the planner's: "
+          f"{np.round([vector(v) for v in learned.run_max_abs_error_percent], 3).tolist()}); largest gaps "
+          f"{gap_open * 1000:.1f} / {gap * 1000:.1f} ms")
+
+
+def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_does_not_diverge(
+        processes, probe, small_forward_model, tmp_path):
+    """The dynamic rod on its clock, ee_position from stereo_node on its rendered images (50 ms after
+    their instants, then 100 ms): four learning runs lower the true tip's error on every axis that
+    has one at least by a third, with either latency (the learning matches samples by stamp, so a
+    later camera only makes them later), the last run no worse than the second (no divergence); the
+    commands stream without a gap above 1.5 samples."""
+    from contarm_vision.rig import default_rig
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    import os
+    from pathlib import Path
+
+    from ament_index_python.packages import get_package_share_directory
+
+    forward, workspace = small_forward_model
+    calibration = tmp_path / "stereo.yaml"
+    default_rig().to_yaml(calibration)
+    # the project's Fast DDS profile for the image pairs (README, "Large images over Fast DDS")
+    profile = str(Path(get_package_share_directory("contarm_bringup")) / "config" / "fastdds_large_images.xml")
+    env = {**os.environ, "FASTDDS_DEFAULT_PROFILES_FILE": profile, "FASTRTPS_DEFAULT_PROFILES_FILE": profile}
+    processes.start_node("contarm_vision", "stereo_node", label="stereo", env=env,
+                         params={"calibration": str(calibration)}).wait_for_log("tracking the LED")
+    processes.start_node("contarm_sim", "cosserat_node", label="sim", env=env,
+                         params={"config": CONFIG, "rate": 1 / DT, "cameras": "default", "camera_latency": 0.05},
+                         remaps={"ee_position": "ee_position_truth"}).wait_for_log("dynamics in")
+    client = planner_graph(processes, probe, forward)
+    heard = Heard(probe, "ee_position_truth")
+    seen = probe.collector(PointStamped, "ee_position", reliable(5000))
+    parameters = probe.node.create_client(SetParameters, "cosserat/set_parameters")
+    probe.wait_for_service(parameters)
+    n, runs = 30, 4
+    figures = {}
+    for latency in (0.05, 0.10):
+        answer = probe.call(parameters, SetParameters.Request(parameters=[Parameter(
+            name="camera_latency", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=latency))]))
+        assert answer.results[0].successful
+        learned, first = track(probe, client, circle_goal(workspace, n, learning_runs=runs))
+        assert learned.success, learned.message
+        own, gap = heard.judge(learned, first)
+        per_run = np.array([vector(v) for v in learned.run_max_abs_error_percent])   # seen by the cameras
+        last = own.max_abs() / learned.arm_length * 100                              # the true tip
+        assert own.points_unmeasured <= n // 10
+        assert gap <= 1.5 * DT or learned.schedule_slips >= 1, (gap, learned.schedule_slips)
+        moving = per_run[0] > 0.1
+        assert np.any(moving), per_run
+        # lower, and no run-to-run growth: the learning converges, whatever a late or lost frame did
+        assert np.all(last[moving] < per_run[0][moving] * 2 / 3), (latency, per_run, last)
+        assert np.all(per_run[-1][moving] <= per_run[1][moving] + 0.1), (latency, per_run)
+        figures[latency] = (per_run.round(3).tolist(), last.round(3).tolist(), round(gap * 1000, 1))
+    # the cameras saw the tip: stamps of stereo positions are the simulator's sample instants
+    truth = {round(p[0], 6) for p in heard.positions}
+    assert sum(round(seconds(m.header.stamp), 6) in truth for m in seen) >= len(seen) * 0.9
+    print(f"vision in the loop, clock pace: per camera latency [s]: (per run seen by the cameras [% L], last "
+          f"run's true tip [% L], largest gap [ms]) {figures}")
