@@ -28,7 +28,7 @@ CONFIG = "roboarm_1section"
 RADIUS = 0.02
 DT = 0.03
 PLANNER = {"config": CONFIG, "pace": "clock", "approach_time": 0.1, "settle_time": 0.1, "ik_tolerance": 0.0005,
-           "learning_rest": 1.0}
+           "learning_rest": 1.0, "learning_run_up": 15}
 REFUSED = TrackPath.Goal(spec=PathSpec(type=PathSpec.TYPE_CIRCLE, radius=-1.0))
 
 
@@ -52,12 +52,14 @@ class Heard:
     def __init__(self, probe, position_topic):
         self.probe = probe
         self.commands, self.positions = [], []
-        probe.node.create_subscription(TendonCommand, "tendon_command",
-                                       lambda m: self.commands.append((time.monotonic(), seconds(m.header.stamp))),
-                                       reliable(5000))
-        probe.node.create_subscription(PointStamped, position_topic,
-                                       lambda m: self.positions.append((seconds(m.header.stamp), *vector(m.point))),
-                                       reliable(5000))
+        commands = probe.node.create_subscription(
+            TendonCommand, "tendon_command", lambda m: self.commands.append((time.monotonic(), seconds(m.header.stamp))),
+            reliable(5000))
+        probe.spin_until(lambda: commands.get_publisher_count() >= 1, 20.0, "the planner's tendon_command")
+        positions = probe.node.create_subscription(
+            PointStamped, position_topic, lambda m: self.positions.append((seconds(m.header.stamp), *vector(m.point))),
+            reliable(5000))
+        probe.spin_until(lambda: positions.get_publisher_count() >= 1, 20.0, f"a publisher of {position_topic}")
 
     def judge(self, result, first_stamp):
         """The run whose first command is stamped `first_stamp`: (own point errors, largest arrival gap)."""
@@ -102,10 +104,11 @@ def planner_graph(processes, probe, forward):
 
 def test_the_hardware_path_tracks_on_the_clock_and_learns_without_a_gap(processes, probe, small_forward_model):
     """Through roboarm_node and the emulator on a pty: a circle open loop, then three learning runs.
-    The planner's per-point figures are the ones this test finds by stamp (to a sample's motion), no
-    command gap above 1.5 samples by arrival here (or a slip the result reports), every point has a
-    sample, and the learning leaves the last run no worse than open loop (the hardware path is not
-    repeatable to better than a few mm: measured below and printed)."""
+    Each point the planner measured it measured with a sample stamped between its command and the
+    next, as heard here; the points without one are counted alike (at most a fifth); no command gap
+    above 1.5 samples by arrival here (or a slip the result reports); the learning leaves the last
+    run no worse than open loop (the hardware path is not repeatable to better than a few mm: the
+    figures are printed)."""
     forward, workspace = small_forward_model
     emulator = processes.start_node("contarm_hw", "emulate", "--config", CONFIG, "--ids", "1,2,3", label="emulate")
     port = emulator.wait_for_log(r"(/dev/\S+)").group(1)
@@ -135,8 +138,13 @@ def test_the_hardware_path_tracks_on_the_clock_and_learns_without_a_gap(processe
         during = samples[(samples >= start) & (samples < start + errors.times[-1] + DT)]
         spacing = np.diff(during) * 1000
         assert errors.points_unmeasured <= n // 5, (errors.points_unmeasured, np.round(spacing).tolist())
-        assert result.points_unmeasured == errors.points_unmeasured, (result.points_unmeasured,
+        # the planner waits 10 samples for the last points' samples, this test 3 s: on the graph's first
+        # goal the rod's first solves (compiled on first use) answer the load cells seconds late
+        assert result.points_unmeasured >= errors.points_unmeasured, (result.points_unmeasured,
                                                                       errors.points_unmeasured)
+        if result is learned:
+            assert result.points_unmeasured == errors.points_unmeasured, (result.points_unmeasured,
+                                                                          errors.points_unmeasured)
         assert largest <= 1.5 * DT or result.schedule_slips >= 1, (largest, result.schedule_slips)
         # each point the planner measured, it measured with a sample stamped between its command and the
         # next (DESIGN.md's stamp rule), as heard here

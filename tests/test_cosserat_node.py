@@ -262,6 +262,7 @@ def test_dynamics_in_lockstep_answers_each_command_with_the_dynamic_rods_next_sa
     ee = probe.collector(PointStamped, "ee_position", reliable(100))
     commands = probe.node.create_publisher(TendonCommand, "tendon_command", reliable(100))
     probe.wait_for_subscribers(commands)
+    probe.wait_for_matched_publishers("ee_position")   # an answer sent before the match would be lost
     tensions = [1.5, 0.05, 0.05]
     samples = 20
     for k in range(samples):
@@ -302,6 +303,7 @@ def test_dynamics_with_an_obstacle_the_tip_stops_on_it_and_swings_on_once_it_is_
     ee = probe.collector(PointStamped, "ee_position", reliable(100))
     commands = probe.node.create_publisher(TendonCommand, "tendon_command", reliable(100))
     probe.wait_for_subscribers(commands)
+    probe.wait_for_matched_publishers("ee_position")   # an answer sent before the match would be lost
 
     def answers(first, count):
         for k in range(first, first + count):

@@ -210,7 +210,7 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
     """One graph's goals (which: twin, hardware, vision); the graph is stopped on return."""
     from contarm_common.executables import find_executable
 
-    from contarm_bringup import demo
+    from contarm_bringup.tracking_graph import PLANNER_PARAMS, start_graph
     from contarm_bringup.commander import Commander
     from contarm_bringup.graph import ProcessGroup, ros_args
 
@@ -219,14 +219,14 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
     group = ProcessGroup(out / f"{which}_logs")
     client = None
     saved_env: dict = {}
-    planner = {**demo.PLANNER_PARAMS, "pace": "clock", **(planner or {})}
+    planner = {**PLANNER_PARAMS, "pace": "clock", **(planner or {})}
     try:
         if which == "twin":
-            demo.start_graph(group, config_path, models, out, cosserat={"dynamics": True, "lockstep": False},
+            start_graph(group, config_path, models, out, cosserat={"dynamics": True, "lockstep": False},
                              planner=planner, record=False)
         elif which == "hardware":
             hardware_graph(group, config_path)
-            demo.start_graph(group, config_path, models, out, cosserat=HARDWARE_SIM,
+            start_graph(group, config_path, models, out, cosserat=HARDWARE_SIM,
                              cosserat_remaps=HARDWARE_SIM_REMAPS, planner=planner, record=False)
         elif which == "vision":
             # 640x480 pairs at 33 Hz: Fast DDS's 0.5 MiB shared-memory segment does not hold a pair, and
@@ -237,7 +237,7 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
             os.environ.update({name: str(profile) for name in PROFILE_VARIABLES})
             group.start([find_executable("contarm_vision", "stereo_node"),
                          *ros_args({"calibration": str(calibration)})], "stereo")
-            demo.start_graph(group, config_path, models, out,
+            start_graph(group, config_path, models, out,
                              cosserat={"dynamics": True, "lockstep": False, "cameras": "default",
                                        "camera_latency": camera_latency},
                              cosserat_remaps={"ee_position": "ee_position_truth"}, planner=planner, record=False)

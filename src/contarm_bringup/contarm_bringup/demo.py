@@ -38,17 +38,14 @@ from contarm_planner.cases import PAPER, circle_case, obstacle_case
 
 from contarm_bringup.commander import Commander, RunCounter, point_msg, xyz
 from contarm_bringup.graph import ProcessGroup
-from contarm_bringup.graphs import node_commands
 from contarm_bringup.recipes import DataRecipe, TrainingRecipe
+from contarm_bringup.tracking_graph import PLANNER_PARAMS, start_graph  # noqa: F401 (report, scripts use demo's)
 
 # the paper's protocol (6000 samples, 0.03 s, sum of sines), at half the reachable moment: wider than
 # datagen's default amplitude (0.3), because a 10 g load must be compensated with bends the unloaded
 # arm only makes at up to r = 0.3 m
 DATA = DataRecipe(samples=6000, seed=1, amplitude=0.5)
 TRAINING = TrainingRecipe(na=2, nb=0, hidden=(40,), per_output=True, max_fail=25, weight_decay=1e-3)
-# a noise-free simulator: a tighter load detector than planner_node's defaults (4 mm, 3 samples, for cameras)
-PLANNER_PARAMS = {"pace": "measurement", "ik_sequence": True, "ik_tolerance": 0.0002, "load_allowed_error": 0.003,
-                  "load_consecutive": 2}
 CIRCLE_RADIUS = 0.1   # [m], the issue's floor; the paper's 300 mm is beyond this arm model's shell
 LOAD_POINTS_MEASURED = 5   # points from 10 after the mass took effect that a load run must measure
 LOAD_MASS = 0.010     # [kg]
@@ -167,26 +164,6 @@ def circle_goal(case: dict, closed_loop=False, compensate_load=False, learning_r
     goal.spec.normal = Vector3(x=0.0, y=0.0, z=1.0)
     goal.spec.num_points = case["num_points"]
     return goal
-
-
-def start_graph(group: ProcessGroup, config_path: Path, models: Path, out: Path, *, cosserat: dict | None = None,
-                cosserat_remaps: dict | None = None, planner: dict | None = None, record: bool = True):
-    """The 'sim' graph of contarm_bringup.graphs with cosserat_node in lockstep and quasi-static (the
-    paper's comparison; `cosserat={"dynamics": True}` for the twin) and the planner paced by the
-    measurements, and (with `record`) the 'record' graph's recorder_node, each node a process;
-    returns the recorder's process."""
-    values = {"config": str(config_path), "forward_model": str(models / "forward"),
-              "inverse_model": str(models / "inverse"), "lockstep": "true", "pace": "measurement",
-              "dynamics": "false"}
-    # the rod steps at the identification data's 0.03 s (sim.yaml's 33.3 Hz is the arm's rate rounded)
-    sim = {"rate": 1.0 / 0.03, **(cosserat or {})}
-    for name, argv in node_commands("sim", values, {"cosserat": sim, "planner": planner or PLANNER_PARAMS},
-                                    {"cosserat": cosserat_remaps or {}}):
-        group.start(argv, name)
-    if record:
-        (name, argv), = node_commands("record", {"output": str(out / "bag")})
-        return group.start(argv, name)
-    return None
 
 
 class Runs:

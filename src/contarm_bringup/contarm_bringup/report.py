@@ -48,7 +48,8 @@ from contarm_common.cli import OneLineParser
 from contarm_common.executables import find_executable, run_in_process
 from contarm_planner.cases import PAPER, circle_case, obstacle_case
 
-from contarm_bringup import demo
+from contarm_bringup import clock_goals, demo
+from contarm_bringup.clock_goals import HARDWARE_SIM, HARDWARE_SIM_REMAPS
 from contarm_bringup.graph import ProcessGroup, ros_args
 from contarm_bringup.recipes import TrainingRecipe
 
@@ -71,10 +72,6 @@ PAPER_TABLES = {
     "obstacle_control_point_mm": PAPER["obstacle_control_point_mm"],
 }
 AXES = ("x", "y", "z")
-# cosserat_node on the hardware path: the rod follows roboarm_node's measured tensions, one shape per
-# actuator_state (100 Hz; the servo lag is the emulator's), its own actuator_state out of the way
-HARDWARE_SIM = {"tension_source": "measured", "time_constant": 0.0, "lockstep": True, "dynamics": False}
-HARDWARE_SIM_REMAPS = {"measured_tensions": "actuator_state", "actuator_state": "sim/actuator_state"}
 
 
 @dataclass(frozen=True)
@@ -616,15 +613,8 @@ class Report:
 
     # -- 7. vision in the loop --------------------------------------------------------------------------------
     def step_vision(self) -> dict:
-        vision = self.out / "vision"
-        boards, leds = vision / "boards", vision / "leds"
-        calibration = vision / "stereo.yaml"
-        self.run("contarm_vision", "render", "boards", "--count", "12" if self.fast else "20", "--seed", SEED,
-                 "--out", boards)
-        self.run("contarm_vision", "calibrate", "stereo", "--images", boards, "--out", calibration)
-        self.run("contarm_vision", "render", "leds", "--calibration-leds", "--seed", SEED, "--out", leds)
-        self.run("contarm_vision", "calibrate", "base", "--calibration", calibration, "--images", leds,
-                 "--out", calibration)
+        calibration = clock_goals.calibrate_rig(self.run, self.out / "vision", boards=12 if self.fast else 20,
+                                                seed=SEED)
         truth: dict = {}   # stamp -> the simulator's true tip
         seen: dict = {}    # stereo position -> its stamp (the same as the image's and the truth's)
 
@@ -674,10 +664,7 @@ class Report:
     def hardware_graph(self, group: ProcessGroup, planner: bool) -> None:
         """emulate on a pty, roboarm_node on it, cosserat_node following the load cells' tensions."""
         cfg = str(self.config_path)
-        emulator = group.start([find_executable("contarm_hw", "emulate"), "--config", cfg], "emulate")
-        port = emulator.wait_for_log(r"(/dev/\S+)", 30).group(1)
-        group.start([find_executable("contarm_hw", "roboarm_node"),
-                     *ros_args({"port": port, "config": cfg, "rate": 100.0})], "roboarm").wait_for_log("driving", 30)
+        clock_goals.hardware_graph(group, self.config_path)
         if not planner:  # graph_session starts its own cosserat_node
             group.start([find_executable("contarm_sim", "cosserat_node"),
                          *ros_args({"config": cfg, **HARDWARE_SIM}, HARDWARE_SIM_REMAPS)],
