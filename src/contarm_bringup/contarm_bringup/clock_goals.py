@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +50,9 @@ TITLES = {"twin": "twin (sim)", "hardware": "hardware path (emulate)", "vision":
 HARDWARE_SIM = {"tension_source": "measured", "time_constant": 0.0, "lockstep": True, "dynamics": False}
 HARDWARE_SIM_REMAPS = {"measured_tensions": "actuator_state", "actuator_state": "sim/actuator_state"}
 PROFILE_VARIABLES = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")   # Fast DDS 3.x, 2.x
+CONTACT_LOAD_ALLOWED_ERROR = 0.1   # [m] during the contact run: no load detection
+CONTACT_REST = 3.0                 # [s] before it: the twin's 1.3 Hz mode (zeta ~0.1) rings down
+PLANNER_LOAD_ALLOWED_ERROR = 0.003   # [m] tracking_graph.PLANNER_PARAMS', restored after
 
 
 def step(text: str) -> None:
@@ -119,6 +123,7 @@ class ClockRuns:
         self.client, self.log, self.L = client, log, arm_length
         self.spec = circle(center, radius, points)
         self.runs: dict[str, Judged] = {}
+        self.contact_result: dict | None = None
 
     def _track(self, name: str, learning_runs: int = 0, load: bool = False) -> Judged:
         from contarm_bringup.commander import RunCounter
@@ -171,11 +176,81 @@ class ClockRuns:
                  f"{np.round(judged.load['max_pct_L_from_5_after_detection'], 3).tolist()} % L")
         return judged
 
-    def goals(self, learning_runs: int, with_load: bool) -> None:
+    def goals(self, learning_runs: int, with_load: bool, with_contact: bool = False) -> None:
         self._track("circle_open_loop")
+        if with_contact:
+            self.contact()
         self._track("circle_learned", learning_runs)
         if with_load:
             self._track("load_compensated", learning_runs, load=True)
+
+    def contact(self) -> dict:
+        """The circle with compensate_load and a rigid sphere half way on the path the tip took open
+        loop (cosserat_node `obstacle`: the tip sticks where it meets it): the planner must see the tip stop while its
+        inputs move, stop pushing, hold and say so. Judged here: the first sample of the tip on the
+        sphere, the planner's detection, how far the tip moved after it (the push stopped) and the
+        hold (the commands after the detection all equal)."""
+        from contarm_planner.geometry import circle as circle_points
+
+        step("run: contact (a rigid sphere on the circle, compensate_load)")
+        c, r = np.array([self.spec.center.x, self.spec.center.y, self.spec.center.z]), self.spec.radius
+        points = circle_points(c, r, (0.0, 0.0, 1.0), self.spec.num_points)
+        if "circle_open_loop" in self.runs:   # where the tip goes (the twin's open loop is 4 % L off the plan)
+            went = points + np.asarray(self.runs["circle_open_loop"].errors, float)
+            points = np.where(np.isfinite(went), went, points)
+        k0 = self.spec.num_points // 2
+        spacing = float(np.linalg.norm(points[1] - points[0]))
+        radius = max(0.02, 2.5 * spacing)     # the tip takes several samples to pass it
+        tangent = (points[k0 + 1] - points[k0]) / np.linalg.norm(points[k0 + 1] - points[k0])
+        centre = points[k0] + 1.2 * radius * tangent
+        self.client.set_parameter("cosserat", "obstacle", [*map(float, centre), radius])
+        events_before = len(self.client.events)
+        state: dict = {"first": None}
+
+        def feedback(fb):
+            if state["first"] is None:
+                stamp = fb.command.header.stamp
+                state["first"] = (int(fb.index), stamp.sec + 1e-9 * stamp.nanosec)
+
+        try:
+            # the load detector judges against the model, which is centimetres off the twin: here only the
+            # contact detector (the inputs move the model, the tip does not) is asked for
+            self.client.set_parameter("planner", "load_allowed_error", CONTACT_LOAD_ALLOWED_ERROR)
+            time.sleep(CONTACT_REST)   # the arm rings down from the run before (the same start as open loop)
+            result = self.client.track(self.spec, compensate_load=True, on_feedback=feedback, timeout=600.0)
+            time.sleep(0.5)   # the hold after the abort: its samples come in
+        finally:
+            removed = self.client.node.get_clock().now().nanoseconds * 1e-9
+            self.client.set_parameter("cosserat", "obstacle", [0.0, 0.0, 0.0, 0.0])
+            self.client.set_parameter("planner", "load_allowed_error", float(PLANNER_LOAD_ALLOWED_ERROR))
+        arrivals, stamps, sample_stamps, positions = self.log.arrays()
+        if state["first"] is None:
+            raise RuntimeError("contact: no feedback arrived")
+        index, first = state["first"]
+        t0 = stamps[int(np.argmin(np.abs(stamps - first)))] - index * DT
+        on = (sample_stamps >= t0 - 1e-6)
+        depth = np.linalg.norm(positions[on] - centre, axis=1) - radius
+        touching = np.flatnonzero(depth < 1e-4)
+        found = re.search(r"contact detected at point (\d+)", result.message)
+        detected = int(found.group(1)) if found else None
+        onset = int(np.floor((sample_stamps[on][touching[0]] - t0) / DT + 1e-6)) if len(touching) else None
+        # the hold (the command from contact_window points before) until the sphere is taken away
+        after = on & (sample_stamps >= t0 + ((detected or 0) + 1) * DT) & (sample_stamps < removed)
+        moved = (float(np.max(np.linalg.norm(positions[after] - positions[after][0], axis=1))) * 1000
+                 if detected is not None and after.any() else None)
+        pressed = (float(np.min(np.linalg.norm(positions[after] - centre, axis=1) - radius)) * 1000
+                   if detected is not None and after.any() else None)
+        out = {"sphere_center_m": centre.tolist(), "sphere_radius_m": radius, "onset_point": onset,
+               "detected_point": detected, "samples_to_detection": (detected - onset + 1)
+               if detected is not None and onset is not None else None,
+               "motion_after_detection_mm": moved, "nearest_the_sphere_after_detection_mm": pressed,
+               "message": result.message, "success": bool(result.success),
+               "events": [e.message for e in self.client.events[events_before:] if "contact" in e.message.lower()]}
+        self.contact_result = out
+        step(f"      tip on the sphere from point {onset}, contact detected at {detected}; held, the tip moved "
+             f"{moved if moved is None else round(moved, 2)} mm in the {0.5:g} s after it, at least "
+             f"{pressed if pressed is None else round(pressed, 2)} mm off the sphere's surface; {result.message}")
+        return out
 
 
 def hardware_graph(group, config_path: Path) -> None:
@@ -206,8 +281,9 @@ def calibrate_rig(run_tool, out: Path, boards: int = 20, seed: int = 1) -> Path:
 
 def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict, arm_length: float, *,
               learning_runs: int = LEARNING_RUNS, calibration: Path | None = None,
-              camera_latency: float = CAMERA_LATENCY, planner: dict | None = None) -> dict[str, Judged]:
-    """One graph's goals (which: twin, hardware, vision); the graph is stopped on return."""
+              camera_latency: float = CAMERA_LATENCY, planner: dict | None = None) -> ClockRuns:
+    """One graph's goals (which: twin, hardware, vision; the twin's with the contact run too); the
+    graph is stopped on return."""
     from contarm_common.executables import find_executable
 
     from contarm_bringup.tracking_graph import PLANNER_PARAMS, start_graph
@@ -247,8 +323,8 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
         client.wait_until_ready()
         log = client.record_streams("ee_position_truth" if which == "vision" else "ee_position")
         runs = ClockRuns(client, log, arm_length, case["center"], case["radius"], case["num_points"])
-        runs.goals(learning_runs, with_load=GOALS[which]["load_pct_L"] is not None)
-        return runs.runs
+        runs.goals(learning_runs, with_load=GOALS[which]["load_pct_L"] is not None, with_contact=which == "twin")
+        return runs
     finally:
         if client is not None:
             client.close()
@@ -282,8 +358,9 @@ def _cells(values) -> str:
     return " / ".join(f"{v:.2f}" for v in values) if values is not None else "-"
 
 
-def goals_table(results: dict[str, dict[str, Judged]], learning_runs: int) -> str:
-    """issue 17's table: the graphs as columns, each figure with its bound and whether it is met."""
+def goals_table(results: dict[str, dict[str, Judged]], learning_runs: int, contacts: dict | None = None) -> str:
+    """issue 17's table: the graphs as columns, each figure with its bound and whether it is met;
+    `contacts` per graph: ClockRuns.contact's figures."""
     graphs = [g for g in ("twin", "hardware", "vision") if g in results]
     judged = {g: verdicts(g, results[g]) for g in graphs}
     head = ["| case (clock pace, own measurements) | " + " | ".join(TITLES[g] for g in graphs) + " |",
@@ -309,6 +386,18 @@ def goals_table(results: dict[str, dict[str, Judged]], learning_runs: int) -> st
         row("points without a sample (all runs)",
             lambda g: str(sum(r.points_unmeasured for r in results[g].values()))),
     ]
+    contacts = contacts or {}
+    if any(contacts.get(g) for g in graphs):
+        def contact(g):
+            c = contacts.get(g)
+            if not c:
+                return "-"
+            if c["detected_point"] is None:
+                return f"NOT detected ({c['message']})"
+            moved = "-" if c["motion_after_detection_mm"] is None else f"{c['motion_after_detection_mm']:.2f}"
+            return (f"on the sphere from point {c['onset_point']}, detected {c['samples_to_detection']} samples "
+                    f"later; held (the command from 5 points before): the tip moved {moved} mm in 0.5 s")
+        lines.append(row("contact with a rigid sphere: detected, the push stopped", contact))
     return "\n".join(lines)
 
 
@@ -350,10 +439,11 @@ def plot_graph(which: str, runs: dict[str, Judged], out: Path, arm_length: float
     return path
 
 
-def write(results: dict[str, dict[str, Judged]], out: Path, learning_runs: int, arm_length: float) -> dict:
+def write(results: dict[str, dict[str, Judged]], out: Path, learning_runs: int, arm_length: float,
+          contacts: dict | None = None) -> dict:
     """clock.json (every figure, per sample series left out) and one plot per graph."""
     figures = {g: {name: j.to_json() for name, j in runs.items()} for g, runs in results.items()}
-    summary = {"learning_runs": learning_runs, "dt_s": DT, "goals": GOALS,
+    summary = {"learning_runs": learning_runs, "dt_s": DT, "goals": GOALS, "contact": contacts or {},
                "verdicts": {g: verdicts(g, runs) for g, runs in results.items()}, "runs": figures,
                "plots": [str(plot_graph(g, runs, out, arm_length)) for g, runs in results.items()]}
     (out / "clock.json").write_text(json.dumps(summary, indent=1, default=_json_default))

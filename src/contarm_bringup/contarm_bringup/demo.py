@@ -405,7 +405,7 @@ def clock_runs(args, config, config_path: Path, models: Path, out: Path, circle:
 
     where = out / "clock"
     where.mkdir(exist_ok=True)
-    results = {}
+    results, contacts = {}, {}
     twin_models = twin_path = None
     if {"twin", "vision"} & set(args.clock_graphs):
         try:
@@ -422,14 +422,15 @@ def clock_runs(args, config, config_path: Path, models: Path, out: Path, circle:
             step("clock pace: calibrating the simulated rig from rendered checkerboards")
             calibration = clock_goals.calibrate_rig(run_tool, where / "rig")
         step(f"clock pace: the {clock_goals.TITLES[which]} graph")
-        results[which] = clock_goals.run_graph(
+        graph = clock_goals.run_graph(
             which, where, config_path if which == "hardware" else twin_path,
             models if which == "hardware" else twin_models, circle if which == "hardware" else twin_circle,
-            config.length,
-            learning_runs=args.learning_runs, calibration=calibration)
-    summary = clock_goals.write(results, where, args.learning_runs, config.length)
+            config.length, learning_runs=args.learning_runs, calibration=calibration)
+        results[which], contacts[which] = graph.runs, graph.contact_result
+    summary = clock_goals.write(results, where, args.learning_runs, config.length, contacts)
     table = (f"\ncontarm demo, clock pace ({args.learning_runs} learning runs; every figure from the demo's own "
-             f"subscriptions to tendon_command and the true tip)\n" + clock_goals.goals_table(results, args.learning_runs))
+             f"subscriptions to tendon_command and the true tip)\n"
+             + clock_goals.goals_table(results, args.learning_runs, contacts))
     (where / "goals.md").write_text(table + "\n")
     return {"table": table, "plots": summary["plots"], "summary": summary}
 

@@ -242,7 +242,8 @@ class PlannerNode(Node):
                                              "diagonal (0: the load's static offset only, no cancellation; "
                                              "smaller: faster cancellation with larger corrections)", (0.0, 100.0)),
             "jacobian_step": (0.01, "input step of the finite-difference Jacobians [input unit]", (1e-6, 10.0)),
-            "load_allowed_error": (0.004, "|X_real - X_est| above which a load is suspected [m]", (1e-5, 1.0)),
+            "load_allowed_error": (0.004, "|X_real - X_est| above which a load is suspected [m] (settable at run "
+                                   "time: read when a goal starts)", (1e-5, 1.0), DYNAMIC),
             "load_compensation": ("replan", "replan: aim the rest of the path off by the measured displacement, "
                                   "turned with the azimuth, and re-plan it (repeated while the error stays); "
                                   "offset: the paper's dT = T_sent - IK(X_real) added once",
@@ -305,6 +306,11 @@ class PlannerNode(Node):
     # -- plumbing ------------------------------------------------------------------
     def _on_parameters(self, params) -> SetParametersResult:
         for param in params:
+            if param.name == "load_allowed_error":
+                if not (isinstance(param.value, float) and 1e-5 <= param.value <= 1.0):
+                    return SetParametersResult(successful=False, reason="load_allowed_error must be within "
+                                                                        "[1e-05, 1] m")
+                continue
             if param.name != "load_compensation":
                 return SetParametersResult(successful=False, reason=f"{param.name} is read-only")
             if param.value not in LOAD_COMPENSATIONS:
