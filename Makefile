@@ -7,7 +7,7 @@ RUN := scripts/with_env.sh
 
 help:
 	@echo "make setup   install pinned dependencies into .venv and build src/ into install/"
-	@echo "make demo    set up if needed, then the main job: track a circle, the obstacle case and a load (runs/)"
+	@echo "make demo    set up if needed, then the main job: a circle, the obstacle case and a load in lockstep, then the clock-pace goals (runs/)"
 	@echo "make report  set up if needed, then the paper's results through the graph (runs/report-*/; STEPS=data,models,...)"
 	@echo "make test    set up if needed, then run every test (unit and topic-level)"
 	@echo "make bench   set up if needed, then run the benchmarks (JSON in bench/results/)"
