@@ -15,6 +15,11 @@
 4. runs/<timestamp>/: metrics.json, PNG plots (3D planned vs measured with the
    obstacle, error over time per axis, backbone snapshots), the bag and the logs;
    a summary table beside the paper's numbers is printed.
+5. Clock pace (`--clock all`, the default; `only`, `none`): issue 17's goals on the
+   twin, the hardware path and with vision in the loop, every arm on its clock and
+   the planner in clock pace, judged by the demo's own subscriptions
+   (contarm_bringup.clock_goals): runs/<timestamp>/clock/ (goals.md, clock.json,
+   clock_<graph>.png); the goals table is printed.
 """
 from __future__ import annotations
 
