@@ -186,10 +186,10 @@ class ClockRuns:
 
     def contact(self) -> dict:
         """The circle with compensate_load and a rigid sphere half way on the path the tip took open
-        loop (cosserat_node `obstacle`: the tip sticks where it meets it): the planner must see the tip stop while its
-        inputs move, stop pushing, hold and say so. Judged here: the first sample of the tip on the
-        sphere, the planner's detection, how far the tip moved after it (the push stopped) and the
-        hold (the commands after the detection all equal)."""
+        loop (cosserat_node `obstacle`: the tip sticks where it meets it): the planner must see the tip
+        stop while its inputs move, stop pushing, hold and say so. Judged here: the first sample of the
+        tip on the sphere, the planner's detection, how far the tip moved while held (0.5 s) and how
+        near the sphere's surface it stayed."""
         from contarm_planner.geometry import circle as circle_points
 
         step("run: contact (a rigid sphere on the circle, compensate_load)")
