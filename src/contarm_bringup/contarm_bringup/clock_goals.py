@@ -50,6 +50,10 @@ TITLES = {"twin": "twin (sim)", "hardware": "hardware path (emulate)", "vision":
 HARDWARE_SIM = {"tension_source": "measured", "time_constant": 0.0, "lockstep": True, "dynamics": False}
 HARDWARE_SIM_REMAPS = {"measured_tensions": "actuator_state", "actuator_state": "sim/actuator_state"}
 PROFILE_VARIABLES = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")   # Fast DDS 3.x, 2.x
+# the hardware path's rests between learning runs: a fixed 3 s. Ended once the tip was still (1 mm over 1 s,
+# at once on the rod that follows the load cells), consecutive runs came 6.5-10.5 mm apart with the same
+# commands; after 3 s, 3.3-4.2 mm (as far as plain goals with their 1.5 s approach and settle)
+HARDWARE_PLANNER = {"learning_still": 0.0, "learning_rest": 3.0}
 CONTACT_LOAD_ALLOWED_ERROR = 0.1   # [m] during the contact run: no load detection
 CONTACT_REST = 3.0                 # [s] before it: the twin's 1.3 Hz mode (zeta ~0.1) rings down
 PLANNER_LOAD_ALLOWED_ERROR = 0.003   # [m] tracking_graph.PLANNER_PARAMS', restored after
@@ -301,6 +305,7 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
             start_graph(group, config_path, models, out, cosserat={"dynamics": True, "lockstep": False},
                              planner=planner, record=False)
         elif which == "hardware":
+            planner = {**planner, **HARDWARE_PLANNER}
             hardware_graph(group, config_path)
             start_graph(group, config_path, models, out, cosserat=HARDWARE_SIM,
                              cosserat_remaps=HARDWARE_SIM_REMAPS, planner=planner, record=False)
