@@ -1,4 +1,5 @@
-"""Clock pace: issue 17's goals table, measured by the client's own subscriptions (`demo`, `report`).
+"""Clock pace: issue 17's goals table, measured by the client's own subscriptions (`demo`; `report`
+shares its hardware graph and rig calibration).
 
 Three graphs, each with the arm on its own clock and planner_node in clock pace (one point per
 sample, nothing waits for the planner):
@@ -14,15 +15,15 @@ sample, nothing waits for the planner):
 
 On each: the 100 mm circle open loop; the closed-loop mode, iterative learning over `runs` runs
 (within a run the twin's lag and ringing are beyond a 30 ms correction: measured, README); on the
-twin and with vision the 10 g load put on half way into the last learned run with compensate_load.
-Every figure is the client's own (contarm_bringup.own_measurement): `tendon_command` and the
-position topic as they arrive, each sample against the point in effect at its stamp, gaps by
-arrival. Plain functions around a Commander; the graphs are processes of a ProcessGroup.
+twin and with vision the 10 g load put on half way into the last learned run with compensate_load;
+on the twin a rigid sphere on the path (contact). Every figure is the client's own
+(contarm_bringup.own_measurement): `tendon_command` and the position topic as they arrive, each
+point judged by the latest sample stamped between its command and the next, gaps by arrival.
+Plain functions around a Commander; the graphs are processes of a ProcessGroup.
 """
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import time
@@ -456,10 +457,7 @@ def write(results: dict[str, dict[str, Judged]], out: Path, learning_runs: int, 
 
 
 def _json_default(value):
-    if isinstance(value, (np.floating, np.integer)):
+    """numpy scalars as Python numbers (NaN stays NaN, as json writes a float's)."""
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
         return value.item()
-    if isinstance(value, np.bool_):
-        return bool(value)
-    if isinstance(value, float) and math.isnan(value):
-        return None
     raise TypeError(type(value).__name__)
