@@ -271,6 +271,27 @@ def hardware_graph(group, config_path: Path) -> None:
                  *ros_args({"port": port, "config": cfg, "rate": 100.0})], "roboarm").wait_for_log("driving", 30)
 
 
+def use_large_image_profile() -> dict:
+    """The project's Fast DDS profile (32 MiB shared-memory segments) for the processes started from
+    now on, in this process's environment; returns what to give `restore_environment`. A 640x480 pair
+    does not fit Fast DDS's 0.5 MiB default segment, and a frame sent over UDP in fragments is lost
+    with any one of them (README, "Large images over Fast DDS")."""
+    from ament_index_python.packages import get_package_share_directory
+
+    saved = {name: os.environ.get(name) for name in PROFILE_VARIABLES}
+    profile = Path(get_package_share_directory("contarm_bringup")) / "config" / "fastdds_large_images.xml"
+    os.environ.update({name: str(profile) for name in PROFILE_VARIABLES})
+    return saved
+
+
+def restore_environment(saved: dict) -> None:
+    for name, value in saved.items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
+
+
 def calibrate_rig(run_tool, out: Path, boards: int = 20, seed: int = 1) -> Path:
     """The simulated rig calibrated as a lab would: rendered checkerboards (calibrate stereo), then the
     base registered on calibration LEDs (calibrate base). `run_tool(package, executable, *args)`."""
@@ -295,8 +316,6 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
     from contarm_bringup.commander import Commander
     from contarm_bringup.graph import ProcessGroup, ros_args
 
-    from ament_index_python.packages import get_package_share_directory
-
     group = ProcessGroup(out / f"{which}_logs")
     client = None
     saved_env: dict = {}
@@ -304,25 +323,23 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
     try:
         if which == "twin":
             start_graph(group, config_path, models, out, cosserat={"dynamics": True, "lockstep": False},
-                             planner=planner, record=False)
+                        planner=planner, record=False)
         elif which == "hardware":
             planner = {**planner, **HARDWARE_PLANNER}
             hardware_graph(group, config_path)
             start_graph(group, config_path, models, out, cosserat=HARDWARE_SIM,
-                             cosserat_remaps=HARDWARE_SIM_REMAPS, planner=planner, record=False)
+                        cosserat_remaps=HARDWARE_SIM_REMAPS, planner=planner, record=False)
         elif which == "vision":
             # 640x480 pairs at 33 Hz: Fast DDS's 0.5 MiB shared-memory segment does not hold a pair, and
             # a frame sent over UDP in fragments is lost with any one of them (29 of 100 points had no
             # position without the project's profile); README "Large images over Fast DDS"
-            saved_env = {name: os.environ.get(name) for name in PROFILE_VARIABLES}
-            profile = Path(get_package_share_directory("contarm_bringup")) / "config" / "fastdds_large_images.xml"
-            os.environ.update({name: str(profile) for name in PROFILE_VARIABLES})
+            saved_env = use_large_image_profile()
             group.start([find_executable("contarm_vision", "stereo_node"),
                          *ros_args({"calibration": str(calibration)})], "stereo")
             start_graph(group, config_path, models, out,
-                             cosserat={"dynamics": True, "lockstep": False, "cameras": "default",
-                                       "camera_latency": camera_latency},
-                             cosserat_remaps={"ee_position": "ee_position_truth"}, planner=planner, record=False)
+                        cosserat={"dynamics": True, "lockstep": False, "cameras": "default",
+                                  "camera_latency": camera_latency},
+                        cosserat_remaps={"ee_position": "ee_position_truth"}, planner=planner, record=False)
         else:
             raise ValueError(f"no graph {which!r}")
         client = Commander()
@@ -335,11 +352,7 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
         if client is not None:
             client.close()
         group.stop_all()
-        for name, value in saved_env.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
+        restore_environment(saved_env)
 
 
 def verdicts(which: str, runs: dict[str, Judged]) -> dict:

@@ -636,8 +636,12 @@ class Report:
                 deep)
             runs.tracked("vision_circle_open_loop", demo.circle_goal(cases["circle"]))
 
-        sub = self.graph_session("vision", body, cosserat={"cameras": "default"},
-                                 cosserat_remaps={"ee_position": "ee_position_truth"}, extra=extra)
+        saved = clock_goals.use_large_image_profile()   # no lost frame (each held the lockstep loop)
+        try:
+            sub = self.graph_session("vision", body, cosserat={"cameras": "default"},
+                                     cosserat_remaps={"ee_position": "ee_position_truth"}, extra=extra)
+        finally:
+            clock_goals.restore_environment(saved)
         run = sub["runs"]["vision_circle_open_loop"]
         planned, measured = np.array(run["planned"]), np.array(run["measured"])
         # each point's true tip: the simulator's sample with the stamp of the stereo position the planner took
