@@ -93,8 +93,9 @@ def judge(log, name: str, result, first: tuple[int, float], arm_length: float, m
     arrivals, stamps, sample_stamps, positions = log.arrays()
     index, stamp = first
     at = int(np.argmin(np.abs(stamps - stamp)))
-    if abs(stamps[at] - stamp) > 1e-6:
-        raise RuntimeError(f"{name}: the run's command stamped {stamp:.6f} s was not heard on tendon_command")
+    if abs(stamps[at] - stamp) > 1e-6 or at < index:
+        raise RuntimeError(f"{name}: the run's command stamped {stamp:.6f} s was not heard on tendon_command "
+                           f"with the {index} before it")
     planned = np.asarray(result.planned, float)
     n = len(planned)
     commands = run_commands(stamps, stamps[at - index], n)
@@ -117,6 +118,16 @@ def judge(log, name: str, result, first: tuple[int, float], arm_length: float, m
                        "max_pct_L_from_5_after_detection": (after / L * 100).tolist(),
                        "events": marks.get("events", [])}
     return judged
+
+
+def sphere_on_path(points: np.ndarray, k: int) -> tuple[np.ndarray, float]:
+    """A rigid sphere (centre [m], radius [m]) for the contact case: its centre on the path 1.2 radii
+    past point k along the path, so the tip meets it near k; at least 20 mm and 2.5 point spacings in
+    radius, so the tip takes several samples to pass it (the contact detector's window is 5)."""
+    points = np.asarray(points, float)
+    radius = max(0.02, 2.5 * float(np.linalg.norm(points[1] - points[0])))
+    tangent = (points[k + 1] - points[k]) / np.linalg.norm(points[k + 1] - points[k])
+    return points[k] + 1.2 * radius * tangent, radius
 
 
 class ClockRuns:
@@ -203,11 +214,7 @@ class ClockRuns:
         if "circle_open_loop" in self.runs:   # where the tip goes (the twin's open loop is 4 % L off the plan)
             went = points + np.asarray(self.runs["circle_open_loop"].errors, float)
             points = np.where(np.isfinite(went), went, points)
-        k0 = self.spec.num_points // 2
-        spacing = float(np.linalg.norm(points[1] - points[0]))
-        radius = max(0.02, 2.5 * spacing)     # the tip takes several samples to pass it
-        tangent = (points[k0 + 1] - points[k0]) / np.linalg.norm(points[k0 + 1] - points[k0])
-        centre = points[k0] + 1.2 * radius * tangent
+        centre, radius = sphere_on_path(points, self.spec.num_points // 2)
         self.client.set_parameter("cosserat", "obstacle", [*map(float, centre), radius])
         events_before = len(self.client.events)
         state: dict = {"first": None}

@@ -584,12 +584,7 @@ class Report:
         from contarm_planner.geometry import circle as circle_points
 
         points = circle_points(circle["center"], circle["radius"], (0.0, 0.0, 1.0), circle["num_points"])
-        k0 = circle["num_points"] // 2
-        spacing = float(np.linalg.norm(points[1] - points[0]))
-        radius = max(0.02, 2.5 * spacing)  # the tip passes it in several samples (the detector's window is 5)
-        # the sphere's centre sits on the path a radius past point k0: the tip meets it near k0
-        tangent = points[k0 + 1] - points[k0]
-        centre = points[k0] + radius * 1.2 * tangent / np.linalg.norm(tangent)
+        centre, radius = clock_goals.sphere_on_path(points, circle["num_points"] // 2)
         runs.client.set_parameter("cosserat", "obstacle", [*map(float, centre), radius])
         runs.client.set_load_compensation("replan")
         try:

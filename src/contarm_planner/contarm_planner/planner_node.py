@@ -754,7 +754,7 @@ class PlannerNode(Node):
             outcome = session.observe(measured)
             if outcome.replan is not None:
                 replanning = (outcome.replan, self._replans.submit(
-                    self._solve_inverse, outcome.replan.targets, outcome.replan.sequence, "load re-plan"))
+                    self._solve_inverse, outcome.replan.targets, outcome.replan.sequence, tracking.LOAD_REPLAN))
             for event in outcome.events:
                 kind, severity = TRACKING_EVENTS[event.kind]
                 self._event(kind, severity, event.message, values=event.values)
@@ -1078,7 +1078,8 @@ class PlannerNode(Node):
         reaches are missed by a few mm, which beats keeping the whole tail the load's 50 mm off (the
         next detection adds what is left)."""
         try:
-            return self._ik(targets, sequence, purpose, max_error=math.inf if purpose == "load re-plan" else None)[0]
+            short_ok = math.inf if purpose == tracking.LOAD_REPLAN else None
+            return self._ik(targets, sequence, purpose, max_error=short_ok)[0]
         except (UnreachableError, PlanError) as failure:
             raise InverseUnavailable(str(failure)) from None
 

@@ -71,6 +71,7 @@ def tracking_errors(planned: np.ndarray, measured: np.ndarray, arm_length: float
 
 # -- the tracking state machine ------------------------------------------------------------------
 LOAD_COMPENSATIONS = ("replan", "offset")
+LOAD_REPLAN = "load re-plan"   # the purpose a load re-plan asks solve_inverse for (it may fall short)
 
 
 @dataclass(frozen=True)
@@ -286,7 +287,7 @@ class TrackingSession:
             self.pending = request
             return request
         try:
-            replanned = np.asarray(self.solve_inverse(request.targets, request.sequence, "load re-plan"), float)
+            replanned = np.asarray(self.solve_inverse(request.targets, request.sequence, LOAD_REPLAN), float)
         except InverseUnavailable as failure:
             events.append(TrackingEvent(COMPENSATION_FAILED, f"no load compensation: {failure}"))
             return None
