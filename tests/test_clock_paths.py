@@ -219,3 +219,68 @@ def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_doe
     assert sum(round(seconds(m.header.stamp), 6) in truth for m in seen) >= len(seen) * 0.9
     print(f"vision in the loop, clock pace: per camera latency [s]: (per run seen by the cameras [% L], last "
           f"run's true tip [% L], largest gap [ms]) {figures}")
+
+
+def test_contact_on_the_clock_is_detected_the_push_stopped_and_the_arm_held(processes, probe, small_forward_model):
+    """The dynamic rod on its clock, the planner in clock pace: a rigid sphere (cosserat_node `obstacle`,
+    the tip sticks where it meets it) put on the path the tip took open loop, a third of the way. With
+    compensate_load (and the model-based load detector out of the way: the small model is millimetres
+    off the dynamic rod) the planner sees the inputs move while the tip does not, stops the goal with a
+    CONTACT_DETECTED event within a few samples of the tip meeting the sphere (as heard here: the first
+    true sample on its surface), and holds: the tip moves less than 1 mm over the next 0.5 s, and no
+    sample is ever inside the sphere."""
+    from contarm_bringup.clock_goals import sphere_on_path
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    from contarm_interfaces.msg import ArmEvent
+
+    forward, workspace = small_forward_model
+    processes.start_node("contarm_sim", "cosserat_node", label="sim",
+                         params={"config": CONFIG, "rate": 1 / DT}).wait_for_log("dynamics in")
+    processes.start_node("contarm_model", "narx_node", label="narx",
+                         params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
+    processes.start_node("contarm_planner", "planner_node", label="planner",
+                         params={**PLANNER, "load_allowed_error": 0.1}).wait_for_log("planning for")
+    client = ActionClient(probe.node, TrackPath, "track_path", feedback_sub_qos_profile=reliable(1000))
+    action_handshake(probe, client, REFUSED)
+    heard = Heard(probe, "ee_position")
+    events = probe.collector(ArmEvent, "events", reliable())
+    n = 40
+    open_loop, first = track(probe, client, circle_goal(workspace, n))
+    assert open_loop.success, open_loop.message
+    went, _ = heard.judge(open_loop, first)
+    path = np.array([vector(p) for p in open_loop.planned]) + went.error   # where the tip went
+    centre, radius = sphere_on_path(path, n // 3)
+    parameters = probe.node.create_client(SetParameters, "cosserat/set_parameters")
+    probe.wait_for_service(parameters)
+
+    def obstacle(values):
+        return SetParameters.Request(parameters=[Parameter(name="obstacle", value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[float(v) for v in values]))])
+
+    assert probe.call(parameters, obstacle([*centre, radius])).results[0].successful
+    probe.spin_for(1.5)                    # the rod rings down after the open-loop goal
+    try:
+        result, contact_first = track(probe, client, circle_goal(workspace, n, compensate_load=True), timeout=60.0)
+        probe.spin_for(0.5)
+        held_until = probe.node.get_clock().now().nanoseconds * 1e-9
+    finally:
+        probe.call(parameters, obstacle([0.0, 0.0, 0.0, 0.0]))
+    assert not result.success and "contact detected at point" in result.message, result.message
+    assert any(e.kind == ArmEvent.KIND_CONTACT_DETECTED for e in events), [e.message for e in events]
+    detected = int(result.message.split("contact detected at point ")[1].split(";")[0])
+    samples = np.array(heard.positions)
+    during = samples[(samples[:, 0] >= contact_first) & (samples[:, 0] < held_until)]
+    depth = np.linalg.norm(during[:, 1:] - centre, axis=1) - radius
+    assert depth.min() > -1e-4, depth.min()                          # never inside the rigid sphere
+    on = np.flatnonzero(depth < 1e-4)
+    assert len(on), "the tip never met the sphere"
+    onset = int((during[on[0], 0] - contact_first) // DT)            # the point in effect when it met it
+    # the detector judges motion over its window (5 samples): detected within a window and a few of meeting it
+    assert 0 <= detected - onset <= 10, (onset, detected)
+    after = during[during[:, 0] >= contact_first + (detected + 1) * DT, 1:]
+    motion = np.max(np.linalg.norm(after - after[0], axis=1))
+    assert motion < 0.001, motion                                    # held, not pushing on
+    print(f"contact on the clock: the tip on the sphere from point {onset}, detected at {detected}, "
+          f"{1000 * motion:.2f} mm of motion over the 0.5 s hold")
