@@ -249,6 +249,23 @@ def test_a_stale_command_is_dropped_on_the_clock_with_an_event(sim, probe):
     settle_on(probe, topics["ee"], expected_tip([1.5, 0.05, 0.3, 0.05, 0.8, 0.05]), "the fresh command")
 
 
+def answered_at_rest(probe, commands, answers: list, config) -> int:
+    """Lockstep: rest commands (pretension) until one is answered; returns how many were (each one more
+    sample at rest). Our writer can match the node's reader before that reader has matched it, and a
+    command sent then is lost (seen once in a full run: no answer to the first command in 20 s)."""
+    for _ in range(20):
+        commands.publish(TendonCommand(mode=TendonCommand.MODE_TENSION, names=config.tendon_names,
+                                       values=[config.actuation.pretension] * config.n_tendons))
+        deadline = time.monotonic() + 1.0
+        while not answers and time.monotonic() < deadline:
+            probe.spin_for(0.02)
+        if answers:
+            break
+    probe.spin_for(0.5)   # a resent rest command's answer, if the one before was only slow
+    assert answers, "no answer to a rest command in 20 s"
+    return len(answers)
+
+
 def test_dynamics_in_lockstep_answers_each_command_with_the_dynamic_rods_next_sample(processes, probe):
     """dynamics:=true: a tendon pulled at once makes the tip move over several samples and overshoot
     the static shape (it rings), each answer the core's DynamicRod after that many sub-steps."""
@@ -263,16 +280,20 @@ def test_dynamics_in_lockstep_answers_each_command_with_the_dynamic_rods_next_sa
     commands = probe.node.create_publisher(TendonCommand, "tendon_command", reliable(100))
     probe.wait_for_subscribers(commands)
     probe.wait_for_matched_publishers("ee_position")   # an answer sent before the match would be lost
+    rest = np.full(3, config.actuation.pretension)
+    at_rest = answered_at_rest(probe, commands, ee, config)
     tensions = [1.5, 0.05, 0.05]
     samples = 20
     for k in range(samples):
         msg = TendonCommand(mode=TendonCommand.MODE_TENSION, names=config.tendon_names, values=tensions)
         msg.header.stamp.sec = k + 1
         commands.publish(msg)
-        probe.spin_until(lambda: len(ee) == k + 1, 20, f"the answer to command {k}")
-    got = np.array([xyz(m) for m in ee])
+        probe.spin_until(lambda: len(ee) == at_rest + k + 1, 20, f"the answer to command {k}")
+    got = np.array([xyz(m) for m in ee[at_rest:]])
     rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=0.005))   # the node's default step
-    rod.rest(Loads(np.full(3, config.actuation.pretension)))
+    rod.rest(Loads(rest))
+    for _ in range(at_rest * 6):   # the samples at rest the node made before the pull
+        rod.step(Loads(rest))
     expected = []
     for _ in range(samples):
         for _ in range(6):
@@ -304,14 +325,15 @@ def test_dynamics_with_an_obstacle_the_tip_stops_on_it_and_swings_on_once_it_is_
     commands = probe.node.create_publisher(TendonCommand, "tendon_command", reliable(100))
     probe.wait_for_subscribers(commands)
     probe.wait_for_matched_publishers("ee_position")   # an answer sent before the match would be lost
+    at_rest = answered_at_rest(probe, commands, ee, config)
 
     def answers(first, count):
         for k in range(first, first + count):
             msg = TendonCommand(mode=TendonCommand.MODE_TENSION, names=config.tendon_names, values=tensions)
             msg.header.stamp.sec = k + 1
             commands.publish(msg)
-            probe.spin_until(lambda: len(ee) == k + 1, 20, f"the answer to command {k}")
-        return np.array([xyz(m) for m in ee[first:]])
+            probe.spin_until(lambda: len(ee) == at_rest + k + 1, 20, f"the answer to command {k}")
+        return np.array([xyz(m) for m in ee[at_rest + first:]])
 
     held = answers(0, 40)                  # 1.2 s
     distance = np.linalg.norm(held - centre, axis=1)
