@@ -177,8 +177,10 @@ class RecorderNode(Node):
 
 
 def drain(executor: SingleThreadedExecutor, node: RecorderNode, quiet_s: float = 0.1,
-          limit_s: float = 5.0) -> None:
-    """Take every message already delivered: spin until none arrives for `quiet_s`."""
+          limit_s: float = 1.0) -> None:
+    """Take every message already delivered: spin until none arrives for `quiet_s`, at most `limit_s`
+    (a stream that never pauses, a live arm's 100 Hz ee_position, would otherwise be recorded on after
+    the stop: with 5 s, Ctrl-C on the hardware graph took 5 s to close the bag)."""
     deadline = time.monotonic() + limit_s
     last, quiet_since = node.received, time.monotonic()
     while time.monotonic() < deadline:

@@ -297,20 +297,21 @@ class Report:
                                              "start_delay": 2.0, "min_subscribers": 2})], "excitation")
         say(f"{self.current}: {n} samples at 0.03 s {where} (about {n * 0.03 + 3:.0f} s)")
         t0 = time.monotonic()
-        deadline = t0 + n * 0.03 * 3 + 60
+        deadline, shown = t0 + n * 0.03 * 3 + 60, t0
         while excitation.running:
             if time.monotonic() > deadline:
                 raise StepFailed("excitation_node did not finish")
-            time.sleep(2.0)
-            if not self.quiet:
-                elapsed = time.monotonic() - t0
+            time.sleep(0.1)   # its end noticed within 0.1 s (the recording stops after it)
+            if not self.quiet and time.monotonic() - shown >= 2.0:
+                shown = time.monotonic()
+                elapsed = shown - t0
                 print(f"\r  {self.current}: {min(n, int(max(0.0, elapsed - 2.0) / 0.03))} / {n} samples sent "
                       f"({elapsed:.0f} s)", end="", flush=True)
         if not self.quiet:
             print()
         if excitation.returncode != 0:
             raise StepFailed(f"excitation_node exited with {excitation.returncode}")
-        time.sleep(1.0)  # the last answers reach the recorder
+        time.sleep(0.5)  # the last answers reach the recorder (the arm answers within a sample)
         recorder.send_signal(signal.SIGINT)
         recorder.wait(30)
 
