@@ -11,7 +11,7 @@ from ros_harness import run_tool
 pytestmark = pytest.mark.topic
 
 TABLES = ("data", "fk", "ik", "disturbance", "scalability", "circle", "obstacle", "load", "contact", "vision",
-          "hardware", "twin", "goals")
+          "hardware", "twin", "clock", "goals")
 
 
 def numbers(cell):
@@ -31,7 +31,7 @@ def test_fast_report_writes_every_table_and_figure(tmp_path):
                                                         for name, entry in metrics["steps"].items()})
     assert {name: entry["status"] for name, entry in metrics["steps"].items()} == {
         name: "ok" for name in ("data", "models", "disturbance", "scalability", "tracking", "load", "vision",
-                                "hardware", "twin")}
+                                "hardware", "twin", "clock")}
     assert set(TABLES) <= set(metrics["tables"])
     for key in TABLES:
         table = metrics["tables"][key]

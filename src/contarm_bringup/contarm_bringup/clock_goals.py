@@ -314,9 +314,10 @@ def calibrate_rig(run_tool, out: Path, boards: int = 20, seed: int = 1) -> Path:
 
 def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict, arm_length: float, *,
               learning_runs: int = LEARNING_RUNS, calibration: Path | None = None,
-              camera_latency: float = CAMERA_LATENCY, planner: dict | None = None) -> ClockRuns:
-    """One graph's goals (which: twin, hardware, vision; the twin's with the contact run too); the
-    graph is stopped on return."""
+              camera_latency: float = CAMERA_LATENCY, planner: dict | None = None, load: bool | None = None,
+              contact: bool | None = None) -> ClockRuns:
+    """One graph's goals (which: twin, hardware, vision); the 10 g load where GOALS has a bound for it and
+    the contact run on the twin unless `load` / `contact` say otherwise; the graph is stopped on return."""
     from contarm_common.executables import find_executable
 
     from contarm_bringup.tracking_graph import PLANNER_PARAMS, start_graph
@@ -353,7 +354,8 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
         client.wait_until_ready()
         log = client.record_streams("ee_position_truth" if which == "vision" else "ee_position")
         runs = ClockRuns(client, log, arm_length, case["center"], case["radius"], case["num_points"])
-        runs.goals(learning_runs, with_load=GOALS[which]["load_pct_L"] is not None, with_contact=which == "twin")
+        runs.goals(learning_runs, with_load=GOALS[which]["load_pct_L"] is not None if load is None else load,
+                   with_contact=which == "twin" if contact is None else contact)
         return runs
     finally:
         if client is not None:
@@ -384,9 +386,10 @@ def _cells(values) -> str:
     return " / ".join(f"{v:.2f}" for v in values) if values is not None else "-"
 
 
-def goals_table(results: dict[str, dict[str, Judged]], learning_runs: int, contacts: dict | None = None) -> str:
+def goals_table(results: dict[str, dict[str, Judged]], learning_runs: int, contacts: dict | None = None,
+                radius: float = 0.1) -> str:
     """issue 17's table: the graphs as columns, each figure with its bound and whether it is met;
-    `contacts` per graph: ClockRuns.contact's figures."""
+    `contacts` per graph: ClockRuns.contact's figures; `radius` [m] the circle's (the issue's: 100 mm)."""
     graphs = [g for g in ("twin", "hardware", "vision") if g in results]
     judged = {g: verdicts(g, results[g]) for g in graphs}
     head = ["| case (clock pace, own measurements) | " + " | ".join(TITLES[g] for g in graphs) + " |",
@@ -399,7 +402,7 @@ def goals_table(results: dict[str, dict[str, Judged]], learning_runs: int, conta
         return f"{_cells(v['value'])} (<= {bound_text}: {'met' if v['met'] else 'NOT met'})"
 
     lines = head + [
-        row("100 mm circle, open loop, max per axis [% L]", lambda g: _cells(results[g]["circle_open_loop"].max_pct_L)),
+        row(f"{radius * 1000:.0f} mm circle, open loop, max per axis [% L]", lambda g: _cells(results[g]["circle_open_loop"].max_pct_L)),
         row(f"the same, closed loop (iterative learning, run {learning_runs}), max per axis [% L]",
             lambda g: verdict(judged[g]["closed_loop"], _cells(judged[g]["closed_loop"]["bound"]))),
         row("10 g load, from 5 samples after detection [% L]",

@@ -17,9 +17,14 @@ a failed step is reported and the rest still run):
                rig calibrated from rendered checkerboards first
   hardware     the circle through roboarm_node against `emulate` on a pty, the simulated rod driven
                by the load cells' tensions (cosserat_node tension_source:=measured)
-  twin         the paper's open-loop pipeline on the dynamic twin (roboarm_twin: rod dynamics, tendon
+  twin         the paper's identification on the dynamic twin (roboarm_twin: rod dynamics, tendon
                friction, servo dynamics; cosserat_node dynamics:=true, lockstep): data through the graph,
-               a forward model with output feedback, the circle open loop, beside the paper's RoboArm
+               a forward model with output feedback, beside the paper's RoboArm (its circle: the clock step)
+  clock        issue 17's goals in clock pace (contarm_bringup.clock_goals, as `make demo`): every arm on
+               its clock, the planner in clock pace, judged by the report's own subscriptions: the
+               circle open loop and learned, the 10 g load and the contact on the twin (its models from
+               the twin step), the hardware path and vision in the loop; error over time per axis with
+               the events marked (--fast: the twin only, 2 learning runs, no load)
 
 Writes runs/report-<timestamp>/: report.md and report.html (one table per paper table: ours, the
 paper's, the ratio), figures/*.png, metrics.json (every number), logs/ and the bags. --fast runs
@@ -53,7 +58,7 @@ from contarm_bringup.clock_goals import HARDWARE_SIM, HARDWARE_SIM_REMAPS
 from contarm_bringup.graph import ProcessGroup, ros_args
 from contarm_bringup.recipes import TrainingRecipe
 
-STEPS = ("data", "models", "disturbance", "scalability", "tracking", "load", "vision", "hardware", "twin")
+STEPS = ("data", "models", "disturbance", "scalability", "tracking", "load", "vision", "hardware", "twin", "clock")
 SEED = 1
 # the paper's numbers (paper-notes.md), [x, y, z] unless said
 PAPER_TABLES = {
@@ -90,10 +95,16 @@ class Profile:
     # the twin's forward model: output feedback, trained on its free run (contarm train's default for nb > 0)
     twin_forward: TrainingRecipe = TrainingRecipe(na=2, nb=2, hidden=(20,), max_fail=10, weight_decay=1e-3)
     twin_circle_radius: float = demo.CIRCLE_RADIUS   # [m]; --fast: smaller, inside its few samples' workspace
-    twin_ik_tolerance: float | None = None           # [m] planner ik_tolerance (None: the demo's); --fast: loose
     # a model identified on disturbed inputs: more input lags to average the noise out
     disturbance: TrainingRecipe = TrainingRecipe(na=6, nb=0, hidden=(20,), per_output=True, max_fail=25,
                                                  weight_decay=1e-3)
+    # the clock step: which graphs, how many learning runs, with the 10 g load and the contact run (twin)
+    clock_graphs: tuple = ("twin", "hardware", "vision")
+    clock_learning_runs: int = clock_goals.LEARNING_RUNS
+    clock_load: bool = True
+    # planner parameters of the clock step beside clock_goals' (--fast: its models' loose ik_tolerance, and
+    # a fixed 1 s rest between learning runs instead of waiting for a still tip)
+    clock_planner: tuple = ()
 
 
 FULL = Profile(
@@ -113,7 +124,9 @@ FAST = Profile(
     demo_train=TrainingRecipe(na=2, nb=0, hidden=(8,), max_fail=6, epochs=60),
     hardware_samples=200, disturbance=TrainingRecipe(na=3, nb=0, hidden=(4,), max_fail=4, epochs=40),
     twin_samples=450, twin_forward=TrainingRecipe(na=2, nb=1, hidden=(4,), max_fail=4, epochs=40),
-    twin_circle_radius=0.05, twin_ik_tolerance=0.1)
+    twin_circle_radius=0.05,
+    clock_graphs=("twin",), clock_learning_runs=2, clock_load=False,
+    clock_planner=(("ik_tolerance", 0.1), ("learning_rest", 1.0), ("learning_still", 0.0)))
 
 
 class StepFailed(RuntimeError):
@@ -760,37 +773,87 @@ class Report:
                           config=str(twin))
             for path in sorted((self.figures_dir / "twin_forward").glob("*.png")):
                 self.figure(f"Forward model of the dynamic twin (output feedback): {path.stem}", path)
-        radius = self.profile.twin_circle_radius
-        sub = self.graph_session("twin", lambda runs, cases: runs.tracked(
-            "twin_circle_open_loop", demo.circle_goal(dict(cases["circle"], radius=radius))),
-            cosserat={"dynamics": True}, models=models, config_path=twin,
-            planner={**demo.PLANNER_PARAMS, **({"ik_tolerance": self.profile.twin_ik_tolerance}
-                                               if self.profile.twin_ik_tolerance else {})})
-        run = sub["runs"]["twin_circle_open_loop"]
         fd_max = [fd["free_run"][a]["max_pct_L"] for a in AXES]
         training = forward["meta"]["training"]
         t = self.table("twin", Table(f"The dynamic twin ({Path(twin).stem}: rod dynamics, tendon friction, servo "
-                                     f"dynamics), circle r = {radius * 1000:.0f} mm, x / y / z [% L]",
+                                     f"dynamics), x / y / z [% L]",
                                      ["quantity", "ours (twin)", "paper (RoboArm, the real arm)", "ours / paper"]))
         fd_static_max = [planner_forward["meta"]["metrics"]["test"]["free_run"][a]["max_pct_L"] for a in AXES]
         t.add("forward model with output feedback, free-run max error (test block)", fd_max,
               PAPER_TABLES["roboarm_fd_max_pct_L"], ratio(fd_max, PAPER_TABLES["roboarm_fd_max_pct_L"]))
         t.add("forward model without output feedback (the planner's), free-run max error", fd_static_max,
               PAPER_TABLES["roboarm_fd_max_pct_L"], ratio(fd_static_max, PAPER_TABLES["roboarm_fd_max_pct_L"]))
-        t.add("circle, open loop, max error", run["max_pct_L"], PAPER_TABLES["roboarm_circle_max_pct_L"],
-              ratio(run["max_pct_L"], PAPER_TABLES["roboarm_circle_max_pct_L"]))
-        t.add("circle, open loop (planner on the model without feedback), MAE", run["mae_pct_L"], None, None)
         t.notes.append(f"data: excitation_node -> cosserat_node (dynamics:=true, lockstep) -> recorder_node, {n} "
                        f"samples; forward model {forward['meta']['spec']['na']} input / "
                        f"{forward['meta']['spec']['nb']} output lags, trained {training.get('training')} "
                        f"({training.get('simulation_epochs', 0)} simulation-error epochs)")
         t.notes.append("the twin's damping, friction and servo values are assumed (roboarm_twin.yaml says which); "
-                       "the paper's figures are the physical arm's")
+                       "the paper's figures are the physical arm's; the circle on the twin (open loop and closed, "
+                       "in clock pace as the arm runs): the clock step's table")
         out = {"config": str(twin), "samples": len(data), "fd_max_pct_L": fd_max,
-               "fd_without_feedback_max_pct_L": fd_static_max, "circle": run,
-               "forward_training": training}
+               "fd_without_feedback_max_pct_L": fd_static_max, "forward_training": training}
         self.metrics["twin"] = out
-        return out
+        return {**out, "models": models}
+
+    # -- 10. clock pace --------------------------------------------------------------------------------------------
+    def step_clock(self) -> dict:
+        """issue 17's goals table in clock pace (clock_goals.run_graph per graph, as the demo's)."""
+        graphs = self.profile.clock_graphs
+        runs = self.profile.clock_learning_runs
+        where = self.out / "clock"
+        where.mkdir(parents=True, exist_ok=True)
+        twin = self.need("twin") if {"twin", "vision"} & set(graphs) else None
+        calibration = None
+        results, contacts = {}, {}
+        for which in graphs:
+            if which == "hardware":
+                config_path, models = self.config_path, self.tracking_models()
+                radius = demo.CIRCLE_RADIUS
+            else:
+                config_path, models = Path(twin["config"]), twin["models"]
+                radius = self.profile.twin_circle_radius
+            meta = json.loads((models / "forward" / "model.json").read_text())
+            case = dict(circle_case(np.asarray(meta["workspace_points"], float).reshape(-1, 3), radius),
+                        num_points=self.profile.circle_points)
+            if which == "vision" and calibration is None:
+                calibration = self.out / "vision" / "stereo.yaml"   # the vision step's rig, when it ran
+                if not calibration.exists():
+                    calibration = clock_goals.calibrate_rig(self.run, where / "rig", boards=12 if self.fast else 20,
+                                                            seed=SEED)
+            say(f"clock: the {clock_goals.TITLES[which]} graph ({runs} learning runs)")
+            self.commands.append({"step": self.current, "command": f"clock_goals.run_graph({which!r}, learning_runs="
+                                  f"{runs}, load={self.profile.clock_load})"})
+            try:
+                graph = clock_goals.run_graph(which, where, config_path, models, case, self.L, learning_runs=runs,
+                                              calibration=calibration, planner=dict(self.profile.clock_planner),
+                                              load=self.profile.clock_load, contact=self.profile.clock_load)
+            except (RuntimeError, TimeoutError) as error:
+                raise StepFailed(f"{which}: {error}") from None
+            results[which], contacts[which] = graph.runs, graph.contact_result
+        summary = clock_goals.write(results, where, runs, self.L, contacts)
+        (where / "goals.md").write_text(clock_goals.goals_table(results, runs, contacts,
+                                                                radius=self.profile.twin_circle_radius) + "\n")
+        for path in summary["plots"]:
+            self.figure(f"clock pace: {Path(path).stem}, error over time per axis, the load's events marked",
+                        Path(path))
+        t = self.table("clock", Table("Clock pace (issue 17's goals; every arm on its clock, own measurements), "
+                                      "max per axis x / y / z [% L]",
+                                      ["case", *(clock_goals.TITLES[g] for g in graphs), "bound"]))
+        verdicts = summary["verdicts"]
+        t.add("circle, open loop", *(results[g]["circle_open_loop"].max_pct_L for g in graphs),
+              "the paper's RoboArm (real arm, open loop): " + fmt(PAPER_TABLES["roboarm_circle_max_pct_L"], 1))
+        t.add(f"circle, closed loop (iterative learning, run {runs})",
+              *(results[g]["circle_learned"].max_pct_L for g in graphs),
+              " | ".join(f"{g}: {_bound(verdicts[g]['closed_loop'])}" for g in graphs))
+        if all("load" in verdicts[g] for g in graphs):
+            t.add("10 g load, from 5 samples after detection", *(verdicts[g]["load"]["value"] for g in graphs),
+                  " | ".join(f"{g}: {_bound(verdicts[g]['load'])}" for g in graphs))
+        t.add("largest command gap [samples], by arrival", *(verdicts[g]["gaps"]["value"] for g in graphs),
+              " | ".join(f"{g}: {_bound(verdicts[g]['gaps'])}" for g in graphs))
+        t.notes.append(f"the whole table with the detections and the contact: clock/goals.md; every figure: "
+                       f"clock/clock.json ({runs} learning runs)")
+        self.metrics["clock"] = {k: v for k, v in summary.items() if k != "runs"}
+        return summary
 
     # -- writing ------------------------------------------------------------------------------------------------
     def goals(self) -> Table:
@@ -830,6 +893,12 @@ class Report:
         if "load" in m:
             half("10 g after compensation (re-planned)", "Fig. 21",
                  m["load"]["runs"]["load_compensated"]["max_pct_L_after_compensation"], PAPER_TABLES["load_max_pct_L"])
+        for graph, verdicts in m.get("clock", {}).get("verdicts", {}).items():   # issue 17's, in clock pace
+            for key, what in (("closed_loop", "closed loop"), ("load", "10 g load from 5 samples after detection"),
+                              ("gaps", "largest command gap")):
+                if key in verdicts:
+                    checks.append((f"clock pace, {clock_goals.TITLES[graph]}: {what} {_bound(verdicts[key])}",
+                                   "issue 17", bool(verdicts[key]["met"])))
         for goal, rows, met in checks:
             t.add(goal, rows, bool(met))
         return t
@@ -873,6 +942,12 @@ class Report:
         text = "\n".join(lines)
         (self.out / "report.md").write_text(text)
         (self.out / "report.html").write_text(markdown_to_html(text, "contarm report"))
+
+
+def _bound(verdict: dict) -> str:
+    """'<= 0.50 / 0.50 / 0.23' of a clock_goals verdict."""
+    bound = verdict["bound"]
+    return "<= " + (" / ".join(f"{b:.2f}" for b in bound) if isinstance(bound, (list, tuple)) else f"{bound:g}")
 
 
 def without_snapshots(sub: dict) -> dict:
