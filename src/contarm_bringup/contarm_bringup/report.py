@@ -776,7 +776,7 @@ class Report:
         fd_max = [fd["free_run"][a]["max_pct_L"] for a in AXES]
         training = forward["meta"]["training"]
         t = self.table("twin", Table(f"The dynamic twin ({Path(twin).stem}: rod dynamics, tendon friction, servo "
-                                     f"dynamics), x / y / z [% L]",
+                                     "dynamics), x / y / z [% L]",
                                      ["quantity", "ours (twin)", "paper (RoboArm, the real arm)", "ours / paper"]))
         fd_static_max = [planner_forward["meta"]["metrics"]["test"]["free_run"][a]["max_pct_L"] for a in AXES]
         t.add("forward model with output feedback, free-run max error (test block)", fd_max,
@@ -834,8 +834,8 @@ class Report:
         (where / "goals.md").write_text(clock_goals.goals_table(results, runs, contacts,
                                                                 radius=self.profile.twin_circle_radius) + "\n")
         for path in summary["plots"]:
-            self.figure(f"clock pace: {Path(path).stem}, error over time per axis, the load's events marked",
-                        Path(path))
+            self.figure(f"clock pace, {Path(path).stem}: error over time per axis (own measurement), the load's "
+                        f"put-on and detection marked where it ran", Path(path))
         t = self.table("clock", Table("Clock pace (issue 17's goals; every arm on its clock, own measurements), "
                                       "max per axis x / y / z [% L]",
                                       ["case", *(clock_goals.TITLES[g] for g in graphs), "bound"]))
@@ -844,12 +844,12 @@ class Report:
               "the paper's RoboArm (real arm, open loop): " + fmt(PAPER_TABLES["roboarm_circle_max_pct_L"], 1))
         t.add(f"circle, closed loop (iterative learning, run {runs})",
               *(results[g]["circle_learned"].max_pct_L for g in graphs),
-              " | ".join(f"{g}: {_bound(verdicts[g]['closed_loop'])}" for g in graphs))
+              "; ".join(f"{g}: {_bound(verdicts[g]['closed_loop'])}" for g in graphs))
         if all("load" in verdicts[g] for g in graphs):
             t.add("10 g load, from 5 samples after detection", *(verdicts[g]["load"]["value"] for g in graphs),
-                  " | ".join(f"{g}: {_bound(verdicts[g]['load'])}" for g in graphs))
+                  "; ".join(f"{g}: {_bound(verdicts[g]['load'])}" for g in graphs))
         t.add("largest command gap [samples], by arrival", *(verdicts[g]["gaps"]["value"] for g in graphs),
-              " | ".join(f"{g}: {_bound(verdicts[g]['gaps'])}" for g in graphs))
+              "; ".join(f"{g}: {_bound(verdicts[g]['gaps'])}" for g in graphs))
         t.notes.append(f"the whole table with the detections and the contact: clock/goals.md; every figure: "
                        f"clock/clock.json ({runs} learning runs)")
         self.metrics["clock"] = {k: v for k, v in summary.items() if k != "runs"}
