@@ -424,6 +424,11 @@ def goals_table(results: dict[str, dict[str, Judged]], learning_runs: int, conta
             if c["detected_point"] is None:
                 return f"NOT detected ({c['message']})"
             moved = "-" if c["motion_after_detection_mm"] is None else f"{c['motion_after_detection_mm']:.2f}"
+            if c["onset_point"] is None or c["detected_point"] < c["onset_point"]:
+                # the tip slowed (the twin's ringing) while the model moved it: no contact, yet held
+                touched = "never" if c["onset_point"] is None else f"from point {c['onset_point']}"
+                return (f"FALSE detection at point {c['detected_point']}, the tip not on the sphere ({touched}); "
+                        f"the hold moved the tip {moved} mm in 0.5 s")
             return (f"on the sphere from point {c['onset_point']}, detected {c['samples_to_detection']} samples "
                     f"later; held (the command from 5 points before): the tip moved {moved} mm in 0.5 s")
         lines.append(row("contact with a rigid sphere: detected, the push stopped", contact))

@@ -98,7 +98,8 @@ class Profile:
     # a model identified on disturbed inputs: more input lags to average the noise out
     disturbance: TrainingRecipe = TrainingRecipe(na=6, nb=0, hidden=(20,), per_output=True, max_fail=25,
                                                  weight_decay=1e-3)
-    # the clock step: which graphs, how many learning runs, with the 10 g load and the contact run (twin)
+    # the clock step: which graphs, how many learning runs, with the 10 g load (twin, vision: clock_goals.GOALS)
+    # and the contact run (twin), as make demo
     clock_graphs: tuple = ("twin", "hardware", "vision")
     clock_learning_runs: int = clock_goals.LEARNING_RUNS
     clock_load: bool = True
@@ -826,7 +827,8 @@ class Report:
             try:
                 graph = clock_goals.run_graph(which, where, config_path, models, case, self.L, learning_runs=runs,
                                               calibration=calibration, planner=dict(self.profile.clock_planner),
-                                              load=self.profile.clock_load, contact=self.profile.clock_load)
+                                              load=None if self.profile.clock_load else False,   # None: per graph
+                                              contact=None if self.profile.clock_load else False)
             except (RuntimeError, TimeoutError) as error:
                 raise StepFailed(f"{which}: {error}") from None
             results[which], contacts[which] = graph.runs, graph.contact_result
