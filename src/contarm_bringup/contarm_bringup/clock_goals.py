@@ -204,13 +204,14 @@ class ClockRuns:
         """The circle with compensate_load and a rigid sphere half way on the path the tip took open
         loop (cosserat_node `obstacle`: the tip sticks where it meets it): the planner must see the tip
         stop while its inputs move, stop pushing, hold and say so. Judged here: the first sample of the
-        tip on the sphere, the planner's detection, how far the tip moved while held (0.5 s) and how
+        tip on the sphere (within one path step of its surface), the planner's detection, how far the tip moved while held (0.5 s) and how
         near the sphere's surface it stayed."""
         from contarm_planner.geometry import circle as circle_points
 
         step("run: contact (a rigid sphere on the circle, compensate_load)")
         c, r = np.array([self.spec.center.x, self.spec.center.y, self.spec.center.z]), self.spec.radius
         points = circle_points(c, r, (0.0, 0.0, 1.0), self.spec.num_points)
+        path_step = float(np.linalg.norm(points[1] - points[0]))   # [m] the planned move per sample
         if "circle_open_loop" in self.runs:   # where the tip goes (the twin's open loop is 4 % L off the plan)
             went = points + np.asarray(self.runs["circle_open_loop"].errors, float)
             points = np.where(np.isfinite(went), went, points)
@@ -242,7 +243,11 @@ class ClockRuns:
         t0 = stamps[int(np.argmin(np.abs(stamps - first)))] - index * DT
         on = (sample_stamps >= t0 - 1e-6)
         depth = np.linalg.norm(positions[on] - centre, axis=1) - radius
-        touching = np.flatnonzero(depth < 1e-4)
+        # on the sphere from the first sample within one path step of its surface: the tip reaches it before
+        # the next sample, and on the dynamic rod it bounces a few mm off before the pin holds (measured: 3.8 mm
+        # off at one sample at 11.6 mm per sample, then 0.5-3.5 mm off for 7 samples, within 0.1 mm after)
+        touch = max(1e-4, path_step)
+        touching = np.flatnonzero(depth < touch)
         found = re.search(r"contact detected at point (\d+)", result.message)
         detected = int(found.group(1)) if found else None
         onset = int(np.floor((sample_stamps[on][touching[0]] - t0) / DT + 1e-6)) if len(touching) else None
@@ -425,7 +430,7 @@ def goals_table(results: dict[str, dict[str, Judged]], learning_runs: int, conta
                 return f"NOT detected ({c['message']})"
             moved = "-" if c["motion_after_detection_mm"] is None else f"{c['motion_after_detection_mm']:.2f}"
             if c["onset_point"] is None or c["detected_point"] < c["onset_point"]:
-                # the tip slowed (the twin's ringing) while the model moved it: no contact, yet held
+                # the planner stopped the arm before the tip reached the sphere: no contact, yet held
                 touched = "never" if c["onset_point"] is None else f"from point {c['onset_point']}"
                 return (f"FALSE detection at point {c['detected_point']}, the tip not on the sphere ({touched}); "
                         f"the hold moved the tip {moved} mm in 0.5 s")

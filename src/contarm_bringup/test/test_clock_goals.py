@@ -80,8 +80,7 @@ def test_the_goals_are_the_issue_s_floors_and_the_table_says_which_are_met(tmp_p
     assert "detected 7 samples later" in with_contact and with_contact.splitlines()[-1].endswith("| - |")
     missed = clock_goals.goals_table(runs, 8, {"twin": dict(contact, detected_point=None, message="tracked")})
     assert "NOT detected (tracked)" in missed
-    # a detection before the tip was on the sphere is no contact found (seen on the twin: the tip slowed as
-    # it rang while the model moved it, the arm was held and swung 26 mm)
+    # a detection before the tip was on the sphere is no contact found, however it is counted
     early = clock_goals.goals_table(runs, 8, {"twin": dict(contact, onset_point=72, detected_point=56,
                                                            samples_to_detection=-15, motion_after_detection_mm=26.5)})
     assert "FALSE detection at point 56, the tip not on the sphere (from point 72)" in early
