@@ -204,8 +204,8 @@ class ClockRuns:
         """The circle with compensate_load and a rigid sphere half way on the path the tip took open
         loop (cosserat_node `obstacle`: the tip sticks where it meets it): the planner must see the tip
         stop while its inputs move, stop pushing, hold and say so. Judged here: the first sample of the
-        tip on the sphere (within one path step of its surface), the planner's detection, how far the tip moved while held (0.5 s) and how
-        near the sphere's surface it stayed."""
+        tip on the sphere (within one path step of its surface), the planner's detection, how far the tip
+        moved while held (0.5 s) and how near the sphere's surface it stayed."""
         from contarm_planner.geometry import circle as circle_points
 
         step("run: contact (a rigid sphere on the circle, compensate_load)")
@@ -407,7 +407,8 @@ def goals_table(results: dict[str, dict[str, Judged]], learning_runs: int, conta
         return f"{_cells(v['value'])} (<= {bound_text}: {'met' if v['met'] else 'NOT met'})"
 
     lines = head + [
-        row(f"{radius * 1000:.0f} mm circle, open loop, max per axis [% L]", lambda g: _cells(results[g]["circle_open_loop"].max_pct_L)),
+        row(f"{radius * 1000:.0f} mm circle, open loop, max per axis [% L]",
+            lambda g: _cells(results[g]["circle_open_loop"].max_pct_L)),
         row(f"the same, closed loop (iterative learning, run {learning_runs}), max per axis [% L]",
             lambda g: verdict(judged[g]["closed_loop"], _cells(judged[g]["closed_loop"]["bound"]))),
         row("10 g load, from 5 samples after detection [% L]",
