@@ -201,8 +201,14 @@ def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_doe
         answer = probe.call(parameters, SetParameters.Request(parameters=[Parameter(
             name="camera_latency", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=latency))]))
         assert answer.results[0].successful
-        learned, first = track(probe, client, circle_goal(workspace, n, learning_runs=runs))
-        assert learned.success, learned.message
+        for attempt in range(2):
+            learned, first = track(probe, client, circle_goal(workspace, n, learning_runs=runs))
+            assert learned.success, learned.message
+            # a goal whose schedule slipped (the machine stalled the planner: points skipped, the runs no
+            # repetitions; seen once in CI, a run 13 mm off the one before) is run once more to judge the learning
+            if learned.schedule_slips == 0:
+                break
+            print(f"the schedule slipped {learned.schedule_slips} time(s): the goal once more")
         own, gap = heard.judge(learned, first)
         per_run = np.array([vector(v) for v in learned.run_max_abs_error_percent])   # seen by the cameras
         last = own.max_abs() / learned.arm_length * 100                              # the true tip

@@ -445,11 +445,17 @@ def test_iterative_learning_in_clock_pace_lowers_the_error_and_compensates_a_loa
     refused, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=30), learning_runs=3,
                                                        closed_loop=True))
     assert not refused.success and "learning_runs" in refused.message
-    commands.clear()
     runs, n = 5, 30
-    result, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=n), sample_time=0.03,
-                                                      learning_runs=runs), timeout=180.0)
-    assert result.success, result.message
+    for attempt in range(2):
+        commands.clear()
+        result, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=n), sample_time=0.03,
+                                                          learning_runs=runs), timeout=180.0)
+        assert result.success, result.message
+        # a goal whose schedule slipped (the machine stalled the planner: it skipped points, so the runs are no
+        # repetitions; seen once in CI, the last run 1.04 % L after 0.27) is run once more to judge the learning
+        if result.schedule_slips == 0:
+            break
+        print(f"the schedule slipped {result.schedule_slips} time(s): the goal once more")
     probe.spin_for(0.3)
     per_run = np.array([vector(v) for v in result.run_max_abs_error_percent])
     assert per_run.shape == (runs, 3)

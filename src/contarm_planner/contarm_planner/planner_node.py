@@ -169,6 +169,8 @@ class MeasurementListener:
                 self.executor.spin_once(timeout_sec=0.05)
             except (ShutdownException, ExternalShutdownException):
                 return   # the process's shutdown: nothing left to listen to
+            except Exception as error:  # noqa: BLE001 (one bad callback must not end the listening)
+                self.node.get_logger().error(f"ee_position callback failed: {error!r}")
 
     def close(self) -> None:
         """Stop the thread and wait for it before the executor and the node go: a node destroyed under a
@@ -278,8 +280,6 @@ class PlannerNode(Node):
         self.path_pub = self.create_publisher(Path, "planned_path", latched)
         self.marker_pub = self.create_publisher(MarkerArray, "obstacles", latched)
         self.event_pub = self.create_publisher(ArmEvent, "events", reliable)
-        self._measurements = MeasurementListener(self, self.resolve_topic_name("ee_position"), self._on_position,
-                                                 reliable)
         self.fk_client = self.create_client(ForwardKinematics, "forward_kinematics", callback_group=group)
         self.ik_client = self.create_client(InverseKinematics, "inverse_kinematics", callback_group=group)
         self.create_service(PlanPath, "plan_path", self._plan_path, callback_group=group)
@@ -293,6 +293,11 @@ class PlannerNode(Node):
         self._send_times: list[float] | None = None   # [s] monotonic send time of each command of a goal
         self._replans = ThreadPoolExecutor(1, thread_name_prefix="replan")   # load re-plans beside the loop
         self._schedule_slips = 0
+        # last: its thread spins at once, and an ee_position already on the wire is handled before this
+        # constructor returns (created before the state above, the first callback raised AttributeError, the
+        # listener's thread died with it and the planner heard no measurement again; seen in a CI run)
+        self._measurements = MeasurementListener(self, self.resolve_topic_name("ee_position"), self._on_position,
+                                                 reliable)
         self.add_on_set_parameters_callback(self._on_parameters)
         # feedback per point: a history deep enough that a slow client misses none of a path's points
         self.action = ActionServer(self, TrackPath, "track_path", execute_callback=self._execute,
