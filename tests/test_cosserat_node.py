@@ -249,21 +249,43 @@ def test_a_stale_command_is_dropped_on_the_clock_with_an_event(sim, probe):
     settle_on(probe, topics["ee"], expected_tip([1.5, 0.05, 0.3, 0.05, 0.8, 0.05]), "the fresh command")
 
 
-def answered_at_rest(probe, commands, answers: list, config) -> int:
-    """Lockstep: rest commands (pretension) until one is answered; returns how many were (each one more
-    sample at rest). Our writer can match the node's reader before that reader has matched it, and a
-    command sent then is lost (seen once in a full run: no answer to the first command in 20 s)."""
+REST_STAMP_NS = 1   # the stamp (0 s, 1 ns) of the rest commands: lockstep answers with the command's stamp
+
+
+def answered_at_rest(probe, commands, answers: list, config) -> None:
+    """Lockstep: rest commands (pretension, stamped REST_STAMP_NS) until one is answered. Our writer can
+    match the node's reader before that reader has matched it, and a command sent then is lost (seen once:
+    no answer to the first command in 20 s); one only slow is answered later, maybe after the pull began
+    (seen in CI). Count the samples at rest by stamp when the run is over (`rest_samples`)."""
     for _ in range(20):
-        commands.publish(TendonCommand(mode=TendonCommand.MODE_TENSION, names=config.tendon_names,
-                                       values=[config.actuation.pretension] * config.n_tendons))
+        rest = TendonCommand(mode=TendonCommand.MODE_TENSION, names=config.tendon_names,
+                             values=[config.actuation.pretension] * config.n_tendons)
+        rest.header.stamp.nanosec = REST_STAMP_NS
+        commands.publish(rest)
         deadline = time.monotonic() + 1.0
         while not answers and time.monotonic() < deadline:
             probe.spin_for(0.02)
         if answers:
-            break
-    probe.spin_for(0.5)   # a resent rest command's answer, if the one before was only slow
-    assert answers, "no answer to a rest command in 20 s"
-    return len(answers)
+            return
+    raise AssertionError("no answer to a rest command in 20 s")
+
+
+def is_rest_answer(msg) -> bool:
+    return msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == REST_STAMP_NS
+
+
+def pull_answers(probe, commands, answers: list, config, tensions, first: int, count: int) -> np.ndarray:
+    """Lockstep: commands first..first+count-1 (stamped k + 1 s), each awaited by its stamp; the tips
+    answered to them, in order (the node answers in the order it accepted)."""
+    for k in range(first, first + count):
+        msg = TendonCommand(mode=TendonCommand.MODE_TENSION, names=config.tendon_names, values=tensions)
+        msg.header.stamp.sec = k + 1
+        commands.publish(msg)
+        probe.spin_until(lambda: any(m.header.stamp.sec == k + 1 for m in answers), 20,
+                         f"the answer to command {k}")
+    pulled = [m for m in answers if first + 1 <= m.header.stamp.sec <= first + count]
+    assert [m.header.stamp.sec for m in pulled] == list(range(first + 1, first + count + 1))
+    return np.array([xyz(m) for m in pulled])
 
 
 def test_dynamics_in_lockstep_answers_each_command_with_the_dynamic_rods_next_sample(processes, probe):
@@ -281,15 +303,11 @@ def test_dynamics_in_lockstep_answers_each_command_with_the_dynamic_rods_next_sa
     probe.wait_for_subscribers(commands)
     probe.wait_for_matched_publishers("ee_position")   # an answer sent before the match would be lost
     rest = np.full(3, config.actuation.pretension)
-    at_rest = answered_at_rest(probe, commands, ee, config)
+    answered_at_rest(probe, commands, ee, config)
     tensions = [1.5, 0.05, 0.05]
     samples = 20
-    for k in range(samples):
-        msg = TendonCommand(mode=TendonCommand.MODE_TENSION, names=config.tendon_names, values=tensions)
-        msg.header.stamp.sec = k + 1
-        commands.publish(msg)
-        probe.spin_until(lambda: len(ee) == at_rest + k + 1, 20, f"the answer to command {k}")
-    got = np.array([xyz(m) for m in ee[at_rest:]])
+    got = pull_answers(probe, commands, ee, config, tensions, 0, samples)
+    at_rest = sum(is_rest_answer(m) for m in ee)   # each one more sample at rest before the pull
     rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=0.005))   # the node's default step
     rod.rest(Loads(rest))
     for _ in range(at_rest * 6):   # the samples at rest the node made before the pull
@@ -325,15 +343,10 @@ def test_dynamics_with_an_obstacle_the_tip_stops_on_it_and_swings_on_once_it_is_
     commands = probe.node.create_publisher(TendonCommand, "tendon_command", reliable(100))
     probe.wait_for_subscribers(commands)
     probe.wait_for_matched_publishers("ee_position")   # an answer sent before the match would be lost
-    at_rest = answered_at_rest(probe, commands, ee, config)
+    answered_at_rest(probe, commands, ee, config)
 
     def answers(first, count):
-        for k in range(first, first + count):
-            msg = TendonCommand(mode=TendonCommand.MODE_TENSION, names=config.tendon_names, values=tensions)
-            msg.header.stamp.sec = k + 1
-            commands.publish(msg)
-            probe.spin_until(lambda: len(ee) == at_rest + k + 1, 20, f"the answer to command {k}")
-        return np.array([xyz(m) for m in ee[at_rest + first:]])
+        return pull_answers(probe, commands, ee, config, tensions, first, count)
 
     held = answers(0, 40)                  # 1.2 s
     distance = np.linalg.norm(held - centre, axis=1)
