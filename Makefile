@@ -23,7 +23,7 @@ report: setup
 	@$(RUN) contarm report --steps $(or $(STEPS),all) $(REPORT_ARGS)
 
 test: setup
-	@$(RUN) python -m pytest $(PYTEST_ARGS)
+	@$(RUN) scripts/run_tests.sh $(PYTEST_ARGS)
 
 test-unit: setup
 	@$(RUN) python -m pytest -m "not topic" $(PYTEST_ARGS)

@@ -45,12 +45,15 @@ def test_start_reads_positions_and_sets_them_as_goals(bus):
 
 def test_start_sets_the_return_delay_once_and_replies_come_sooner(bus):
     """Return Delay Time (address 5, 2 us per unit, factory 250 = 500 us, e-Manual): written where it
-    differs, left where it is already right; a read's round trip shortens by about the 500 us saved."""
+    differs, left where it is already right; a read's round trip shortens by about the 500 us saved
+    (the median of 30: a stall of the machine in one of them says nothing about the servo)."""
     def round_trip(link):
-        started = time.perf_counter()
-        for _ in range(20):
+        times = []
+        for _ in range(30):
+            started = time.perf_counter()
             link.transact(p.read(1, ct.PRESENT_POSITION, 2))
-        return (time.perf_counter() - started) / 20
+            times.append(time.perf_counter() - started)
+        return float(np.median(times))
 
     driver = driver_for(bus)
     assert all(servo.table[ct.RETURN_DELAY_TIME] == 250 for servo in bus.emulator.servos.values())
