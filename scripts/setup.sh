@@ -74,4 +74,13 @@ find "$ROOT/install/bin" -xtype l -delete   # links to what a rebuild removed
 for exe in "$ROOT"/install/*/lib/*/*_node "$ROOT/install/contarm_bringup/lib/contarm_bringup/contarm"; do
   if [ -x "$exe" ]; then ln -sfn "$exe" "$ROOT/install/bin/$(basename "$exe")"; fi
 done
+# The upstream `ros2` tools and launch (not on PyPI; ../shared/ros2-tools or $CONTARM_ROS2_TOOLS) for the
+# launch-file tests, into build/ros2-tools: once here (about 15 s), not in every test session
+tools="${CONTARM_ROS2_TOOLS:-$ROOT/../shared/ros2-tools}"
+if [ -f "$tools/install.sh" ]; then
+  tools_log="$("$ROOT/scripts/with_env.sh" bash "$tools/install.sh" "$ROOT/build/ros2-tools" 2>&1)" \
+    || die "installing the ros2 tools from $tools failed: $(tail -n 3 <<< "$tools_log")"
+  grep -q "up to date" <<< "$tools_log" \
+    || echo "contarm setup: the upstream ros2 tools (launch tests) installed in build/ros2-tools"
+fi
 echo "contarm setup: ready (source env.sh for a ROS 2 shell)"

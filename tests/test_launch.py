@@ -34,14 +34,15 @@ def ros2_env(tmp_path_factory) -> dict[str, str]:
     if not (TOOLS / "install.sh").is_file():
         pytest.skip(f"no `ros2 launch`: neither a ROS 2 install nor {TOOLS} (the upstream tools built from source; "
                     "CONTARM_ROS2_TOOLS names another place)")
-    prefix = tmp_path_factory.mktemp("ros2_tools")
+    # where `make setup` installed them (install.sh does nothing if they are up to date there)
+    prefix = ROOT / "build" / "ros2-tools"
     done = subprocess.run(["bash", str(TOOLS / "install.sh"), str(prefix)], capture_output=True, text=True,
                           timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr
     printed = subprocess.run(["bash", "-c", f"source {prefix}/setup.bash >/dev/null && env -0"],
                              capture_output=True, timeout=60, check=True).stdout
     env = dict(line.split("=", 1) for line in printed.decode().split("\0") if "=" in line)
-    env["ROS_LOG_DIR"] = os.environ.get("ROS_LOG_DIR", str(prefix / "log"))
+    env["ROS_LOG_DIR"] = os.environ.get("ROS_LOG_DIR", str(tmp_path_factory.mktemp("ros2_log")))
     return env
 
 

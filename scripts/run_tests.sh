@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# `make test`: every test, in two phases (extra arguments go to both pytest runs):
+#   1. the unit tests (no node processes, `-m "not topic"`) on CONTARM_TEST_WORKERS processes
+#      (pytest-xdist; default: one per CPU, at most 4), each with one math thread;
+#   2. the topic-level tests (`-m topic`), one at a time: their nodes run in clock pace, and a test
+#      beside them would take the CPU their deadlines are judged on.
+# A phase that selects no test (pytest's exit code 5, e.g. a path with unit tests only) is not a failure
+# unless neither selects one.
+set -uo pipefail
+
+cpus="$(nproc 2>/dev/null || echo 1)"
+workers="${CONTARM_TEST_WORKERS:-$(( cpus < 4 ? cpus : 4 ))}"
+[[ "$workers" =~ ^[0-9]+$ ]] || { echo "run_tests: CONTARM_TEST_WORKERS must be a whole number, not '$workers'" >&2; exit 2; }
+
+started=$SECONDS
+if (( workers > 1 )); then
+  echo "== unit tests on $workers workers =="
+  # one BLAS/torch thread per worker: $workers workers with a thread per core each would oversubscribe
+  OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
+    python -m pytest -m "not topic" -n "$workers" "$@"
+else
+  echo "== unit tests =="
+  python -m pytest -m "not topic" -p no:xdist "$@"
+fi
+unit=$?
+echo "== topic-level tests, one at a time =="
+python -m pytest -m topic -p no:xdist "$@"
+topic=$?
+echo "run_tests: unit tests exit $unit, topic-level tests exit $topic, $(( SECONDS - started )) s in all"
+
+ok() { [[ "$1" == 0 || "$1" == 5 ]]; }
+if ok "$unit" && ok "$topic"; then
+  [[ "$unit" == 5 && "$topic" == 5 ]] && exit 5
+  exit 0
+fi
+ok "$unit" && exit "$topic"
+exit "$unit"
