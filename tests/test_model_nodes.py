@@ -1,6 +1,8 @@
 """narx_node and excitation_node at the topic level, with small models trained in the test."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from contarm_common.arm import load_config
@@ -177,3 +179,22 @@ def test_excitation_node_sends_the_datagen_excitation_and_stops(processes, probe
     assert np.allclose(values[60], config.actuation.pretension)
     assert values.min() >= config.actuation.tension_min and values.max() <= config.actuation.tension_max
     assert list(received[0].names) == config.tendon_names
+
+
+def test_excitation_node_with_a_period_sends_the_same_samples_sooner(processes, probe):
+    """period < dt (for a lockstep simulator): the commands of the dt = 0.03 s excitation, sent every 5 ms."""
+    arrivals = []
+    received = probe.collector(TendonCommand, "tendon_command", reliable(1000))
+    probe.node.create_subscription(TendonCommand, "tendon_command", lambda m: arrivals.append(time.monotonic()),
+                                   reliable(1000))
+    node = processes.start_node("contarm_model", "excitation_node", label="excitation",
+                                params={"config": "roboarm", "samples": 80, "dt": 0.03, "period": 0.005,
+                                        "seed": 3, "min_subscribers": 2})
+    probe.spin_until(lambda: not node.running, 30, "the excitation node to finish")
+    assert node.returncode == 0 and "sent every 0.005 s" in node.log()
+    probe.spin_until(lambda: len(received) == 81, 10, "80 commands and the final pre-tension")
+    expected = Excitation().tensions(MomentDistributor(load_config("roboarm")), np.arange(80) * 0.03, seed=3)
+    assert np.allclose(np.array([m.values for m in received])[:80], expected)
+    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in received[:80]])
+    assert np.median(np.diff(stamps)) == pytest.approx(0.005, abs=0.002)     # the wall clock's, 5 ms apart
+    assert arrivals[79] - arrivals[0] < 79 * 0.03 / 2                          # sooner than in real time

@@ -60,6 +60,11 @@ from contarm_bringup.recipes import TrainingRecipe
 
 STEPS = ("data", "models", "disturbance", "scalability", "tracking", "load", "vision", "hardware", "twin", "clock")
 SEED = 1
+SAMPLE_TIME = 0.03   # [s] the paper's protocol
+# [s] wall-clock time between the excitation's commands into a lockstep simulator, which answers each
+# with the next sample whatever the wall clock (the samples stay SAMPLE_TIME apart): the quasi-static
+# rod solves in about 1 ms, the dynamic twin's 6 sub-steps take about 7 ms (datagen --dynamics: 152/s)
+LOCKSTEP_PERIOD = {"quasi-static": 0.01, "dynamic": 0.015}
 # the paper's numbers (paper-notes.md), [x, y, z] unless said
 PAPER_TABLES = {
     "fk_max_pct_L": [0.67, 0.30, 0.88],
@@ -291,9 +296,10 @@ class Report:
         return json.loads(self.run("contarm_model", "evaluate", *args, capture=True))
 
     def record_excitation(self, group: ProcessGroup, bag: Path, n: int, topics: list, where: str,
-                          config_path: Path | None = None) -> None:
+                          config_path: Path | None = None, period: float = SAMPLE_TIME) -> None:
         """recorder_node on `topics`, then excitation_node's n samples (the paper's protocol, seed SEED) into
-        the arm already running in `group`; returns once the bag is closed."""
+        the arm already running in `group`, one every `period` s of wall clock (below SAMPLE_TIME only for
+        a lockstep simulator); returns once the bag is closed."""
         recorder = group.start([find_executable("contarm_bringup", "recorder_node"),
                                 *ros_args({"output": str(bag), "topics": topics, "discovery_period": 0.2})],
                                "recorder")
@@ -307,11 +313,12 @@ class Report:
         # min_subscribers: the arm and the recorder matched before the first command, so none is lost
         excitation = group.start([find_executable("contarm_model", "excitation_node"),
                                   *ros_args({"config": str(config_path or self.config_path), "samples": n,
-                                             "seed": SEED,
+                                             "seed": SEED, "dt": SAMPLE_TIME, "period": period,
                                              "start_delay": 2.0, "min_subscribers": 2})], "excitation")
-        say(f"{self.current}: {n} samples at 0.03 s {where} (about {n * 0.03 + 3:.0f} s)")
+        pace = "" if period == SAMPLE_TIME else f", sent every {period:g} s (lockstep)"
+        say(f"{self.current}: {n} samples at {SAMPLE_TIME:g} s{pace} {where} (about {n * period + 3:.0f} s)")
         t0 = time.monotonic()
-        deadline, shown = t0 + n * 0.03 * 3 + 60, t0
+        deadline, shown = t0 + n * period * 3 + 60, t0
         while excitation.running:
             if time.monotonic() > deadline:
                 raise StepFailed("excitation_node did not finish")
@@ -319,7 +326,7 @@ class Report:
             if not self.quiet and time.monotonic() - shown >= 2.0:
                 shown = time.monotonic()
                 elapsed = shown - t0
-                print(f"\r  {self.current}: {min(n, int(max(0.0, elapsed - 2.0) / 0.03))} / {n} samples sent "
+                print(f"\r  {self.current}: {min(n, int(max(0.0, elapsed - 2.0) / period))} / {n} samples sent "
                       f"({elapsed:.0f} s)", end="", flush=True)
         if not self.quiet:
             print()
@@ -331,14 +338,17 @@ class Report:
 
     def record_from_simulator(self, graph: str, simulator: dict, bag: Path, n: int, topics: list, where: str,
                               config_path: Path | None = None) -> None:
-        """cosserat_node with the `simulator` parameters, and record_excitation's n samples into it."""
+        """cosserat_node with the `simulator` parameters (lockstep), and record_excitation's n samples into
+        it, faster than real time (LOCKSTEP_PERIOD)."""
+        assert simulator.get("lockstep"), "faster than real time needs a lockstep simulator"
+        period = LOCKSTEP_PERIOD["dynamic" if simulator.get("dynamics") else "quasi-static"]
         group = ProcessGroup(self.logs_dir / graph)
         try:
             # quasi-static unless the step asks for the twin (the paper's protocol is on the static rod)
             sim = group.start([find_executable("contarm_sim", "cosserat_node"),
                                *ros_args({"dynamics": False, **simulator})], "cosserat")
             sim.wait_for_log("simulating", 60)
-            self.record_excitation(group, bag, n, topics, where, config_path=config_path)
+            self.record_excitation(group, bag, n, topics, where, config_path=config_path, period=period)
         finally:
             self.record_graph(group)
             group.stop_all()
@@ -348,13 +358,14 @@ class Report:
         bag = self.out / "data_bag"
         n = self.profile.samples
         cfg = str(self.config_path)
-        self.record_from_simulator("data_graph", {"config": cfg, "lockstep": True, "rate": 1.0 / 0.03}, bag, n,
+        self.record_from_simulator("data_graph", {"config": cfg, "lockstep": True, "rate": 1.0 / SAMPLE_TIME}, bag, n,
                                    ["/tendon_command", "/ee_position", "/actuator_state"], "through the graph")
         from contarm_model.data import save_npz
         from contarm_model.datasets import load_dataset
 
-        # lockstep answers carry their command's stamp: paired by stamp, y(k) the state before u(k) acts
-        data = load_dataset(str(bag), arm_length=self.L, lockstep=True)
+        # lockstep answers carry their command's stamp: paired by stamp, y(k) the state before u(k) acts;
+        # the stamps are LOCKSTEP_PERIOD apart, the samples SAMPLE_TIME
+        data = load_dataset(str(bag), arm_length=self.L, lockstep=True, dt=SAMPLE_TIME)
         dataset = save_npz(data, self.out / "data_from_bag.npz")
         # the same protocol through `datagen` (no graph): the bag must hold the same arm
         reference = self.out / "datagen_reference.npz"
@@ -759,7 +770,7 @@ class Report:
         from contarm_model.data import save_npz
         from contarm_model.datasets import load_dataset
 
-        data = load_dataset(str(bag), arm_length=self.L, lockstep=True)
+        data = load_dataset(str(bag), arm_length=self.L, lockstep=True, dt=SAMPLE_TIME)
         dataset = save_npz(data, self.out / "twin_data.npz")
         # the planner's models (the demo's recipe: no output feedback, so its IK inverts a static map) and
         # the identification figure's model with output feedback, trained on its free run

@@ -14,7 +14,10 @@ linearly, a longer one is an error naming where it is.
 lockstep:=true), which stamps its answer to each command with that command's own
 stamp although it is the state the command produced, one sample later: commands
 and answers are paired by stamp and y(k) = the answer to u(k-1), the state before
-u(k) acts, as in `datagen` files and on a real arm.
+u(k) acts, as in `datagen` files and on a real arm. Its sample time is the
+stamps' median spacing unless `dt` is given: a lockstep simulator can be fed
+faster than real time (excitation_node `period` below `dt`), and then the stamps
+are the wall clock's, `period` apart, while the samples are `dt` apart.
 """
 from __future__ import annotations
 
@@ -134,7 +137,7 @@ def dataset_from_bag(path: str | Path, input_topic: str | None = None, output_to
         "source": f"bag {path} ({chosen}, {output_topic})",
     }
     if lockstep:
-        return _paired_by_stamp(path, t_in, u_in, t_out, y_out, meta)
+        return _paired_by_stamp(path, t_in, u_in, t_out, y_out, meta, dt)
     step_ns = int(round(dt * 1e9)) if dt else int(np.median(np.diff(t_out)))
     if step_ns <= 0:
         raise DataError(f"{path}: cannot infer the sample time from {output_topic}")
@@ -168,8 +171,9 @@ def dataset_from_bag(path: str | Path, input_topic: str | None = None, output_to
     return Dataset((grid - grid[0]) / 1e9, u, y, meta)
 
 
-def _paired_by_stamp(path, t_in, u_in, t_out, y_out, meta) -> Dataset:
-    """A lockstep bag: the answer to command k carries its stamp; sample k is (u(k), answer to u(k-1))."""
+def _paired_by_stamp(path, t_in, u_in, t_out, y_out, meta, dt: float | None = None) -> Dataset:
+    """A lockstep bag: the answer to command k carries its stamp; sample k is (u(k), answer to u(k-1));
+    `dt` the sample time [s] (None: the median spacing of the stamps)."""
     answered = np.isin(t_in, t_out)
     if not answered.any():
         raise DataError(f"{path}: no ee_position carries a command's stamp: not a lockstep simulator's bag")
@@ -181,8 +185,11 @@ def _paired_by_stamp(path, t_in, u_in, t_out, y_out, meta) -> Dataset:
         raise DataError(f"{path}: too few answered commands ({last - first + 1})")
     answers = y_out[np.searchsorted(t_out, t_in[first:last + 1])]
     t, u, y = t_in[first + 1:last + 1], u_in[first + 1:last + 1], answers[:-1]
-    dt = float(np.median(np.diff(t))) / 1e9
-    meta.update(dt=dt, interpolated_outputs=0, lockstep=True)
+    if dt is None:
+        dt = float(np.median(np.diff(t))) / 1e9
+    elif not (np.isfinite(dt) and dt > 0):
+        raise DataError(f"{path}: the sample time must be > 0 s, got {dt}")
+    meta.update(dt=float(dt), interpolated_outputs=0, lockstep=True)
     return Dataset(np.arange(len(t)) * dt, u, y, meta)  # one sample per command: on the sample clock
 
 

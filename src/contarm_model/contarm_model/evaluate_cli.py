@@ -42,6 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arm-length", type=float, help="arm length L [m] for a bag")
     p.add_argument("--lockstep", action="store_true",
                    help="the bag is a lockstep simulator's: pair each answer with its command by stamp")
+    p.add_argument("--dt", type=float, help="a bag's sample time [s] (default: its stamps' median spacing; give "
+                   "it for a lockstep bag recorded faster than real time, excitation_node period < dt)")
     return p
 
 
@@ -55,7 +57,7 @@ def main(argv=None) -> int:
 
             length = load_config(args.config).length
         data = load_dataset(args.data, arm_length=length or meta["arm_length"],
-                            lockstep=args.lockstep) if Path(args.data).is_dir() \
+                            lockstep=args.lockstep, dt=args.dt) if Path(args.data).is_dir() \
             else load_dataset(args.data)
         check_compatible(meta, n_inputs=data.n_inputs if meta["direction"] == "forward" else data.n_outputs,
                          n_outputs=data.n_outputs if meta["direction"] == "forward" else data.n_inputs,

@@ -3,7 +3,8 @@
     ros2 run contarm_model excitation_node --ros-args -p config:=roboarm -p samples:=6000 -p seed:=1
     excitation_node --ros-args -p dt:=0.03 -p samples:=0        # until shut down
 
-Publishes contarm_interfaces/TendonCommand (tension mode) every `dt` seconds:
+Publishes contarm_interfaces/TendonCommand (tension mode) every `dt` seconds
+(every `period` seconds where that is set: a lockstep simulator faster than real time):
 per section a sum-of-sines bending moment spread over the section's tendons
 with the least total tension (contarm_sim's Excitation, the same as datagen),
 always within the config's tension limits. After `samples` commands it sends
@@ -34,6 +35,9 @@ class ExcitationNode(Node):
         p = declare_validated(self, {
             "config": ("roboarm", "arm configuration: a YAML path or a shipped name", None),
             "dt": (0.03, "sample time [s]", (0.001, 10.0)),
+            "period": (0.0, "wall-clock time between commands [s] (0: dt). Only for a lockstep simulator, which "
+                       "takes one sample per command: a shorter period sends the same commands sooner; the bag's "
+                       "stamps are then `period` apart: read it with its dt (train --dt)", (0.0, 10.0)),
             "samples": (6000, "commands to send (0: until shut down)", (0, 10 ** 9)),
             "seed": (0, "seed of the excitation", (0, 2 ** 31 - 1)),
             "sines": (Excitation.n_sines, "sines per moment component", (1, 100)),
@@ -54,6 +58,7 @@ class ExcitationNode(Node):
             raise ParameterError(f"parameter 'config': {error}") from None
         self.excitation = Excitation(p["sines"], p["f_min"], p["f_max"], p["amplitude"])
         self.dt, self.samples, self.seed = p["dt"], p["samples"], p["seed"]
+        self.period = p["period"] or self.dt   # [s] between commands on the wall clock
         self.k = 0
         self.finished = False
         # the same commands as `datagen` with this seed and sample count; unlimited runs repeat a long one
@@ -63,9 +68,10 @@ class ExcitationNode(Node):
                                          QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.delay_left = p["start_delay"]
         self.min_subscribers = p["min_subscribers"]
-        self.timer = self.create_timer(self.dt, self._tick)
+        self.timer = self.create_timer(self.period, self._tick)
+        pace = "" if self.period == self.dt else f", sent every {self.period:g} s (lockstep)"
         self.get_logger().info(f"excitation of {self.config.name}: {self.samples or 'unlimited'} samples every "
-                               f"{self.dt:g} s, seed {self.seed}")
+                               f"{self.dt:g} s{pace}, seed {self.seed}")
 
     def tensions_at(self, k: int) -> np.ndarray:
         return self.sequence[k % len(self.sequence)]
@@ -82,7 +88,7 @@ class ExcitationNode(Node):
         if self.k == 0 and self.pub.get_subscription_count() < self.min_subscribers:
             return  # reliable but volatile: a command sent before a subscriber matched would be lost to it
         if self.delay_left > 0:
-            self.delay_left -= self.dt
+            self.delay_left -= self.period
             return
         if self.samples and self.k >= self.samples:
             self.finish()

@@ -110,6 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arm-length", type=float, help="arm length L [m] for a bag")
     p.add_argument("--lockstep", action="store_true",
                    help="the bag is a lockstep simulator's: pair each answer with its command by stamp")
+    p.add_argument("--dt", type=float, help="a bag's sample time [s] (default: its stamps' median spacing; give "
+                   "it for a lockstep bag recorded faster than real time, excitation_node period < dt)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default: one core)")
     p.add_argument("--quiet", action="store_true")
     return p
@@ -158,7 +160,7 @@ def main(argv=None) -> int:
         if out.exists() and any(out.iterdir()):
             raise ValueError(f"--out {out} exists and is not empty; refusing to overwrite a model")
         data = load_dataset(args.data, arm_length=arm_length_option(args),
-                            lockstep=args.lockstep) if Path(args.data).is_dir() \
+                            lockstep=args.lockstep, dt=args.dt) if Path(args.data).is_dir() \
             else load_dataset(args.data)
         if args.input_disturbance:
             data = with_input_disturbance(data, args.input_disturbance, args.disturbance_seed)

@@ -95,6 +95,13 @@ def test_lockstep_bag_pairs_each_answer_with_the_next_command(tmp_path):
     assert data.dt == pytest.approx(0.03, abs=1e-3)
     saved = load_npz(save_npz(data, tmp_path / "lockstep.npz"))
     assert np.array_equal(saved.u, data.u) and np.array_equal(saved.y, data.y) and saved.meta["lockstep"]
+    # fed faster than real time (excitation_node period < dt): the stamps are the wall clock's, the sample
+    # time is the one given
+    given = dataset_from_bag(tmp_path / "lockstep", arm_length=0.3, lockstep=True, dt=0.1)
+    assert given.dt == 0.1 and np.allclose(given.t, np.arange(29) * 0.1)
+    assert np.array_equal(given.u, data.u) and np.array_equal(given.y, data.y)
+    with pytest.raises(DataError, match="sample time must be > 0"):
+        dataset_from_bag(tmp_path / "lockstep", arm_length=0.3, lockstep=True, dt=-0.03)
     _write_bag(tmp_path / "missing", commands, answers[:10] + answers[11:])
     with pytest.raises(DataError, match="command 10 of 30 has no answer"):
         dataset_from_bag(tmp_path / "missing", arm_length=0.3, lockstep=True)
