@@ -3,7 +3,7 @@
 <package format="3">
   <name>contarm_common</name>
   <version>0.1.0</version>
-  <description>What every contarm package shares, in plain Python: the arm description (config parsing and validation, tendon names, the shipped arm files), the AX-12 servo model and constants, the one TendonCommand check, command ages, the CLI parser, DDS domain claims, rosbag2 writing (recording.py); and in contarm_common.ros the few rclpy helpers (parameter declaration with descriptors, node main).</description>
+  <description>What every contarm package shares, in plain Python: the arm description (config parsing and validation, tendon names, the shipped arm files), the AX-12 servo model and constants, the one TendonCommand check, command ages, the CLI parser, DDS domain claims, rosbag2 writing (recording.py); and in contarm_common.ros the few rclpy helpers (parameter declaration with descriptors, node main, an action client safe beside a spinning thread).</description>
   <maintainer email="maintainers@contarm.dev">contarm maintainers</maintainer>
   <license>Apache-2.0</license>
 

@@ -152,7 +152,7 @@ class Commander:
         import rclpy
         from nav_msgs.msg import Path as PathMsg
         from rcl_interfaces.srv import SetParameters
-        from rclpy.action import ActionClient
+        from contarm_common.ros.action_client import ThreadSafeActionClient
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -165,7 +165,10 @@ class Commander:
             rclpy.init()
         self.node = rclpy.create_node(node_name, namespace=namespace or None)
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        self._track_client = ActionClient(self.node, TrackPath, "track_path", feedback_sub_qos_profile=deep)
+        # called from this thread, spun in self._spin's: rclpy's ActionClient would drop a response taken
+        # before its request was on record (contarm_common.ros.action_client)
+        self._track_client = ThreadSafeActionClient(self.node, TrackPath, "track_path",
+                                                    feedback_sub_qos_profile=deep)
         self._plan_client = self.node.create_client(PlanPath, "plan_path")
         self._arm_parameters = self.node.create_client(SetParameters, "cosserat/set_parameters")
         self._planner_parameters = self.node.create_client(SetParameters, "planner/set_parameters")
