@@ -36,7 +36,7 @@ class PausedHandle:
 
 
 def answered_after_a_pause(client_type, name: str) -> tuple[bool, bool]:
-    """(the handshake goal answered, the goal sent with the pause answered within 3 s)."""
+    """(the handshake goal answered, the goal sent with the pause answered within 1.5 s)."""
     server_node = rclpy.create_node(f"{name}_server")
     client_node = rclpy.create_node(f"{name}_client")
     ActionServer(server_node, TrackPath, f"{name}_track_path", execute_callback=lambda handle: TrackPath.Result(),
@@ -64,7 +64,7 @@ def answered_after_a_pause(client_type, name: str) -> tuple[bool, bool]:
                 break
         handle.pause = PAUSE
         future = client.send_goal_async(TrackPath.Goal())
-        deadline = time.monotonic() + 3.0
+        deadline = time.monotonic() + 1.5   # answered in milliseconds when it is not dropped
         while not future.done() and time.monotonic() < deadline:
             time.sleep(0.01)
         return handshake, future.done() and future.result().accepted is False
