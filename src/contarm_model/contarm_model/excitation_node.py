@@ -37,7 +37,8 @@ class ExcitationNode(Node):
             "dt": (0.03, "sample time [s]", (0.001, 10.0)),
             "period": (0.0, "wall-clock time between commands [s] (0: dt). Only for a lockstep simulator, which "
                        "takes one sample per command: a shorter period sends the same commands sooner; the bag's "
-                       "stamps are then `period` apart: read it with its dt (train --dt)", (0.0, 10.0)),
+                       "stamps are then `period` apart: read it with its dt (train --dt)",
+                       lambda v: v == 0 or 0.001 <= v <= 10.0 or "must be 0 (dt) or 0.001-10 s"),
             "samples": (6000, "commands to send (0: until shut down)", (0, 10 ** 9)),
             "seed": (0, "seed of the excitation", (0, 2 ** 31 - 1)),
             "sines": (Excitation.n_sines, "sines per moment component", (1, 100)),
