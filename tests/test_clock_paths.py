@@ -197,8 +197,9 @@ def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_doe
     their instants, then 100 ms): over five learning runs, with either latency (the learning matches
     samples by stamp, so a later camera only makes them later), the largest error is at least halved in
     the better of the last two runs, no axis ends worse than open loop, and the true tip's error stays
-    under twice the open loop's (no divergence); the commands stream without a gap above 1.5 samples. The learning presumes an arm that repeats: a goal whose schedule slipped or
-    whose runs the planner found not repeated is run once more (printed), and that one is judged."""
+    under twice the open loop's (no divergence); the commands stream without a gap above 1.5 samples.
+    The learning presumes an arm that repeats: a goal whose schedule slipped or whose runs the planner
+    found not repeated is run once more (printed), and that one is judged."""
     from contarm_vision.rig import default_rig
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
