@@ -10,7 +10,10 @@ set -uo pipefail
 
 cpus="$(nproc 2>/dev/null || echo 1)"
 workers="${CONTARM_TEST_WORKERS:-$(( cpus < 4 ? cpus : 4 ))}"
-[[ "$workers" =~ ^[0-9]+$ ]] || { echo "run_tests: CONTARM_TEST_WORKERS must be a whole number, not '$workers'" >&2; exit 2; }
+if ! [[ "$workers" =~ ^[0-9]+$ ]]; then
+  echo "run_tests: CONTARM_TEST_WORKERS must be a whole number, not '$workers'" >&2
+  exit 2
+fi
 
 started=$SECONDS
 if (( workers > 1 )); then
