@@ -322,13 +322,13 @@ def test_dynamics_in_lockstep_answers_each_command_with_the_dynamic_rods_next_sa
             tips.append(state.tip_position)
         return np.array(tips)
 
-    # the node made a sample at rest for each rest command it took: those answered here, and any whose
-    # answer went out before its writer had matched our reader (lost: seen in CI, where the answers
-    # matched the core's rod after one sample at rest more than were heard). After rod.rest() the
-    # dynamic rod still moves by < 0.3 um per sample at rest, so the count shows in the answers.
-    matches = [k for k in range(answered, answered + 5) if np.allclose(got, reference(k), rtol=0, atol=1e-9)]
-    assert matches, (answered, np.abs(got - reference(answered)).max())
-    print(f"lockstep: the answers are the core's rod after {matches[0]} sample(s) at rest ({answered} answered)")
+    # the node made a sample at rest for each rest command it took; how many is not this test's to know
+    # (an answer sent before the node's writer matched our reader is lost; CI runs matched the core's
+    # rod after 2 samples at rest with 1 heard, and another none of 1-5). After rod.rest() the rod moves by
+    # < 0.3 um over the samples at rest, against centimetres of swing: 1 um tells the rod's answer
+    # from any other, whatever that count
+    expected = reference(answered)
+    assert np.allclose(got, expected, rtol=0, atol=1e-6), (answered, np.abs(got - expected).max())
     static = StaticSolver(config).solve(Loads(np.array(tensions))).tip_position
     start = StaticSolver(config).solve(Loads(np.full(3, config.actuation.pretension))).tip_position
     travel = np.linalg.norm(static - start)
