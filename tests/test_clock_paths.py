@@ -90,8 +90,10 @@ def track(probe, client, goal, timeout=180.0):
     result = sent.result().get_result_async()
     probe.spin_until(lambda: result.done(), timeout, "track_path result")
     probe.spin_for(0.3)
-    assert len(starts) == max(1, goal.learning_runs), f"{len(starts)} runs' first feedback heard"
-    return result.result().result, starts[-1]
+    answer = result.result()
+    assert len(starts) == max(1, goal.learning_runs), (f"{len(starts)} runs' first feedback heard; the goal's "
+                                                       f"status {answer.status}: {answer.result.message}")
+    return answer.result, starts[-1]
 
 
 RUN_REPEATED = re.compile(r"learning run (\d+)/\d+: .*the tip within ([\d.]+) mm of where the run before said "
@@ -136,25 +138,26 @@ def test_the_hardware_path_tracks_on_the_clock_and_learns_without_a_gap(processe
     n = 30
 
     def sample_spacing(errors, first_stamp) -> np.ndarray:
-        """[ms] between the samples heard during the run (stamps), sorted."""
+        """[ms] between consecutive samples heard during the run (by stamp)."""
         samples = np.array(sorted(p[0] for p in heard.positions))
         start = errors.times[0] + first_stamp
         return np.diff(samples[(samples >= start) & (samples < start + errors.times[-1] + DT)]) * 1000
 
     def judged(goal):
         """The goal's (result, first stamp, own errors, largest gap); once more if too many points went
-        unmeasured while the samples stopped for over 3 sample times (the graph stalled: on its first goal
-        the rod's first solves, 241 ms seen, or a loaded machine; the test is of the planner's
-        bookkeeping, not of the scheduler)."""
+        unmeasured. A point this test finds unmeasured is an interval of a sample time in which
+        roboarm_node published no sample at all (its 100 Hz cycle stalled: 241 ms on the graph's first
+        goal while the rod's first solves ran, seven stalls of 30-90 ms in one CI run), which is the
+        machine's scheduling; the test is of the planner's bookkeeping of such points."""
         for attempt in range(2):
             result, first_stamp = track(probe, client, goal)
             assert result.success, result.message
             errors, largest = heard.judge(result, first_stamp)
             spacing = sample_spacing(errors, first_stamp)
-            if errors.points_unmeasured <= n // 5 or not np.any(spacing > 3 * DT * 1000):
+            if errors.points_unmeasured <= n // 5:
                 break
-            print(f"{errors.points_unmeasured} points unmeasured, the samples stopped for {spacing.max():.0f} ms: "
-                  "the goal once more")
+            print(f"{errors.points_unmeasured} points unmeasured, the samples stopped for "
+                  f"{np.round(np.sort(spacing)[::-1][:errors.points_unmeasured]).tolist()} ms: the goal once more")
         return result, first_stamp, errors, largest
 
     open_loop, first, own_open, gap_open = judged(circle_goal(workspace, n))
@@ -165,7 +168,7 @@ def test_the_hardware_path_tracks_on_the_clock_and_learns_without_a_gap(processe
         # a point without a sample is counted, here and by the planner alike (roboarm_node's cycle can
         # stall past a sample time on a loaded machine: it publishes about every 10 ms)
         spacing = sample_spacing(errors, first_stamps[result is learned])
-        assert errors.points_unmeasured <= n // 5, (errors.points_unmeasured, np.round(spacing).tolist())
+        assert errors.points_unmeasured <= n // 5, (errors.points_unmeasured, np.round(np.sort(spacing)[::-1]).tolist())
         # the planner waits 10 samples for the last points' samples, this test 3 s: on the graph's first
         # goal the rod's first solves (compiled on first use) answer the load cells seconds late
         assert result.points_unmeasured >= errors.points_unmeasured, (result.points_unmeasured,
@@ -332,6 +335,9 @@ def test_contact_on_the_clock_is_detected_the_push_stopped_and_the_arm_held(proc
     assert 0 <= detected - onset <= 10, (onset, detected)
     after = during[during[:, 0] >= contact_first + (detected + 1) * DT, 1:]
     motion = np.max(np.linalg.norm(after - after[0], axis=1))
-    assert motion < 0.001, motion                                    # held, not pushing on
+    # held, not pushing on (one local run of ~25 had the sphere 3 mm from the path's start: met at point 3,
+    # 6 mm of motion; the setup's figures are in the message)
+    assert motion < 0.001, (motion, onset, detected, centre.round(4).tolist(),
+                            path[n // 3:n // 3 + 2].round(4).tolist())
     print(f"contact on the clock: the tip on the sphere from point {onset}, detected at {detected}, "
           f"{1000 * motion:.2f} mm of motion over the 0.5 s hold")

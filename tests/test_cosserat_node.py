@@ -148,6 +148,22 @@ def test_a_command_acts_from_the_first_sample_at_or_after_its_stamp(sim, probe):
     assert np.all(steps > 0) and abs(float(np.median(steps)) - 0.02) < 0.002   # stamps are the sample instants
 
 
+def test_a_command_later_than_its_instant_acts_from_the_next_and_is_logged(sim, probe):
+    """A command stamped 50 ms ago (within max_command_age, 0.1 s) names a sample instant already simulated:
+    it acts from the next one, and the node says so (a sender whose stamps race the arm's ticks has its
+    path shifted by a sample, which a consumer judging by stamp would otherwise not see)."""
+    node, commands, topics = sim
+    home = expected_tip([CONFIG.actuation.pretension] * 6)
+    settle_on(probe, topics["ee"], home, "the home position")
+    pulled = [1.5, 0.05, 0.3, 0.05, 0.8, 0.05]
+    msg = TendonCommand(values=pulled)
+    msg.header.stamp = (probe.node.get_clock().now() - Duration(seconds=0.05)).to_msg()
+    commands.publish(msg)
+    settle_on(probe, topics["ee"], expected_tip(pulled), "the late command's shape")
+    node.wait_for_log(r"a tendon_command stamped [\d.]+ ms before the last sample instant simulated came after it: "
+                      r"it acts from the next instant, later than its stamp says \(1 so far\)")
+
+
 def test_tip_mass_changes_at_run_time(sim, probe):
     node, commands, topics = sim
     tensions = [0.05, 0.05, 0.05, 1.0, 0.05, 0.05]

@@ -3,6 +3,7 @@ and positions, the watchdog holds and homes, shutdown goes home with the torque 
 reported while it keeps publishing, and a missing servo stops it at start with one line."""
 from __future__ import annotations
 
+import itertools
 import time
 
 import numpy as np
@@ -99,10 +100,16 @@ def test_faults_are_reported_and_publishing_goes_on(processes, probe):
                          ).wait_for_log("driving")
     pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
     probe.wait_for_subscribers(pub)
-    for _ in range(20):
+    # commands go on until the node has published 50 states: with servo 2 silent each cycle waits out
+    # its timeouts, and a stream that stopped earlier would let the watchdog (1 s) take the arm home
+    # while the states are still counted (a CI run read servo 1 at 0.19 rad on its way back)
+    started = time.monotonic()
+    for sent in itertools.count():
+        if (sent >= 20 and len(states) > 50) or time.monotonic() - started > 10.0:
+            break
         pub.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[555.0] * 6))
         probe.spin_for(0.05)
-    probe.spin_until(lambda: len(states) > 50, 10.0, "publishing under faults")
+    assert len(states) > 50, f"{len(states)} actuator_state messages in 10 s under faults"
     link = [s for d in diagnostics for s in d.status if s.name == "roboarm: link"][-1]
     counts = {kv.key: float(kv.value) for kv in link.values}
     assert counts["bad_checksums"] > 0 and counts["retries"] > 0

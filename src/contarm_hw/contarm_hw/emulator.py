@@ -464,8 +464,16 @@ class PtyServer:
                 os.write(self.master, reply)
 
     def close(self) -> None:
+        """Stops the serving thread, then closes the pty once: a second close() does nothing (closing
+        the numbers again would close whatever descriptors the process opened with them since, e.g. the
+        next PtyServer's master, and its host would read EIO)."""
         self._stop.set()
-        self.thread.join(timeout=2.0)
-        for fd in (self.master, self._slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+        if self.thread.is_alive():
+            self.thread.join(timeout=2.0)
+        if self.thread.is_alive():   # its descriptors stay open: a reused number would be served by it
+            raise RuntimeError("the emulator's thread did not stop within 2 s; its pty is left open")
+        fds, self.master, self._slave = (self.master, self._slave), -1, -1
+        for fd in fds:
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)

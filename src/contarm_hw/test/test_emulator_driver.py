@@ -191,3 +191,20 @@ def test_reg_write_waits_for_action(bus):
     # a register that cannot be written is refused at REG_WRITE, nothing waits
     assert link.transact(p.instruction(2, p.REG_WRITE, bytes([ct.PRESENT_POSITION, 0, 0]))).code == p.ERROR_RANGE
     link.close()
+
+
+def test_closing_a_pty_server_twice_leaves_descriptors_opened_since_alone():
+    import os
+
+    server = PtyServer(BusEmulator(load_config("roboarm"), IDS, 100, Faults(), baud=1_000_000)).start()
+    numbers = (server.master, server._slave)
+    server.close()
+    reused = [os.open(os.devnull, os.O_RDONLY) for _ in range(4)]   # the lowest free numbers: the pty's
+    try:
+        assert set(numbers) <= set(reused)
+        server.close()
+        for fd in reused:
+            os.fstat(fd)   # still open: OSError (EBADF) if the second close closed the pty's old numbers
+    finally:
+        for fd in reused:
+            os.close(fd)

@@ -154,6 +154,7 @@ class CosseratNode(Node):
         self.schedule = CommandSchedule()
         self._last_instant: int | None = None    # [ns] the last sample instant simulated on the timer
         self.skipped_samples = 0
+        self.late_commands = 0   # arrived after the sample instant their stamp named had been simulated
         self.dt = 1.0 / p["rate"]
         self.gravity = p["gravity"]
         self.frame_id = p["frame_id"]
@@ -288,7 +289,17 @@ class CosseratNode(Node):
             tensions = command_tensions(msg, self.names, self.config, self.servo)
             if not self.lockstep:   # on the clock: from the first sample instant at or after its stamp
                 # judged by arrival the sender's clock is not ours: its stamps say nothing of when to act
-                self.schedule.add(stamp if self.age_gate.judged_by == "stamp" else 0.0, tensions)
+                by_stamp = self.age_gate.judged_by == "stamp"
+                self.schedule.add(stamp if by_stamp else 0.0, tensions)
+                if by_stamp and self._last_instant is not None and stamp * 1e9 <= self._last_instant:
+                    # the instant it was stamped for is simulated already: it acts from the next one, a
+                    # sample (or more) later than its stamp says (a sender whose stamps race our ticks)
+                    self.late_commands += 1
+                    self.get_logger().warning(
+                        f"a tendon_command stamped {(self._last_instant - stamp * 1e9) * 1e-6:.1f} ms before the "
+                        f"last sample instant simulated came after it: it acts from the next instant, later than "
+                        f"its stamp says ({self.late_commands} so far)",
+                        throttle_duration_sec=1.0)
                 return
         except CommandError as error:
             self._refuse("tendon_command", error)
