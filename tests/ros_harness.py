@@ -86,6 +86,21 @@ class GraphProbe:
         self.spin_until(lambda: publisher.get_subscription_count() >= count, timeout,
                         f"{count} subscriber(s) on {publisher.topic_name}")
 
+    def publish_until(self, publisher, message, condition: Callable[[], bool], timeout: float, what: str,
+                      every: float = 0.1) -> int:
+        """Publish `message` every `every` s until condition() holds (its answer seen); the number sent.
+        Our writer matching a node's reader (wait_for_subscribers) does not mean that reader has matched
+        our writer yet: until it has, a volatile reader drops what we send (seen in CI: a single message
+        lost, and 0.75 s of a 200 Hz stream). For a first message whose answer the test then judges."""
+        deadline, sent = time.monotonic() + timeout, 0
+        while not condition():
+            if time.monotonic() > deadline:
+                raise HarnessTimeout(f"timed out after {timeout} s ({sent} sent) waiting for {what}")
+            publisher.publish(message)
+            sent += 1
+            self.spin_for(every)
+        return sent
+
     def wait_for_publishers(self, topic: str, count: int = 1, timeout: float = 20.0) -> None:
         self.spin_until(lambda: self.node.count_publishers(topic) >= count, timeout,
                         f"{count} publisher(s) on {topic}")

@@ -230,13 +230,16 @@ def test_measured_tensions_drive_the_rod(processes, probe):
     order = [5, 4, 3, 2, 1, 0]  # by name, in any order
     msg = JointState(name=[names[i] for i in order], effort=[tensions[i] for i in order])
     msg.header.stamp = probe.node.get_clock().now().to_msg()
-    measured.publish(msg)
-    probe.spin_until(lambda: ee, 10, "the answer to the measured tensions")
+    # sent until answered (lockstep: one sample per message, each the same shape with no lag)
+    sent = probe.publish_until(measured, msg, lambda: ee, 10, "the answer to the measured tensions", every=0.5)
+    probe.spin_for(0.5)
+    assert 1 <= len(ee) <= sent
     assert np.linalg.norm(xyz(ee[-1]) - expected_tip(tensions)) < 1e-6
     assert (ee[-1].header.stamp.sec, ee[-1].header.stamp.nanosec) == (msg.header.stamp.sec, msg.header.stamp.nanosec)
+    answered = len(ee)
     measured.publish(JointState(name=names[:5], effort=[1.0] * 5))  # refused: a tendon missing
     probe.spin_for(0.5)
-    assert len(ee) == 1
+    assert len(ee) == answered
 
 
 def test_a_stale_command_is_dropped_on_the_clock_with_an_event(sim, probe):

@@ -188,11 +188,16 @@ def test_the_step_limit_holds_per_cycle_period_whatever_the_command_rate(process
                                      "timeout": 0.02}).wait_for_log("driving")
         pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
         probe.wait_for_subscribers(pub)
-        started = len(_goal_writes(server.emulator))
+        far = TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[850.0] + [500.0] * 5)
+        before = len(_goal_writes(server.emulator))
+        # the stream counts from the node's first write of it (a CI run lost its first 0.75 s while the
+        # node's reader had not matched ours yet)
+        probe.publish_until(pub, far, lambda: any(goal > 500 for _, goal in _goal_writes(server.emulator)[before:]),
+                            10.0, "the node's first goal write toward 850", every=0.005)
         for _ in range(160):   # 0.8 s at 200 Hz
-            pub.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[850.0] + [500.0] * 5))
+            pub.publish(far)
             probe.spin_for(0.005)
-        writes = _goal_writes(server.emulator)[started:]
+        writes = _goal_writes(server.emulator)[before:]
         assert len(writes) > 30
         worst = 0.0
         for i in range(len(writes)):
