@@ -107,10 +107,11 @@ def runs_not_repeated(planner_log: str) -> list[int]:
     return [int(k) for k, off, change in RUN_REPEATED.findall(last) if float(off) > float(change) + 0.5]
 
 
-def planner_graph(processes, probe, forward):
+def planner_graph(processes, probe, forward, **planner):
     processes.start_node("contarm_model", "narx_node", label="narx",
                          params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
-    processes.start_node("contarm_planner", "planner_node", label="planner", params=PLANNER).wait_for_log("planning for")
+    processes.start_node("contarm_planner", "planner_node", label="planner",
+                         params={**PLANNER, **planner}).wait_for_log("planning for")
     client = ActionClient(probe.node, TrackPath, "track_path", feedback_sub_qos_profile=reliable(1000))
     action_handshake(probe, client, REFUSED)
     return client
@@ -197,12 +198,12 @@ def test_the_hardware_path_tracks_on_the_clock_and_learns_without_a_gap(processe
 def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_does_not_diverge(
         processes, probe, small_forward_model, tmp_path):
     """The dynamic rod on its clock, ee_position from stereo_node on its rendered images (50 ms after
-    their instants, then 100 ms): over five learning runs, with either latency (the learning matches
-    samples by stamp, so a later camera only makes them later), the largest error is at least halved in
-    the better of the last two runs, no axis ends worse than open loop, and the true tip's error stays
-    under twice the open loop's (no divergence); the commands stream without a gap above 1.5 samples.
-    The learning presumes an arm that repeats: a goal whose schedule slipped or whose runs the planner
-    found not repeated is run once more (printed), and that one is judged."""
+    their instants, then 100 ms): over five learning runs, each from rest, with either latency (the
+    learning matches samples by stamp, so a later camera only makes them later: no divergence at 2x),
+    every axis above 0.5 % L open loop is at least halved in the last run, as the cameras see it and as
+    the true tip is, and no axis ends worse than open loop; the commands stream without a gap above 1.5
+    samples. The learning presumes an arm that repeats: a goal whose schedule slipped or whose runs the
+    planner found not repeated is run once more (printed), and that one is judged."""
     from contarm_vision.rig import default_rig
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
@@ -223,7 +224,10 @@ def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_doe
     processes.start_node("contarm_sim", "cosserat_node", label="sim", env=env,
                          params={"config": CONFIG, "rate": 1 / DT, "cameras": "default", "camera_latency": 0.05},
                          remaps={"ee_position": "ee_position_truth"}).wait_for_log("dynamics in")
-    client = planner_graph(processes, probe, forward)
+    # the dynamic rod rings for seconds after a run: each run starts from rest (the planner's defaults:
+    # the rest ends once the tip moved < 1 mm over a second, at most 20 s); after 1 s, as on the quasi-
+    # static hardware path, the runs did not repeat by 2.5-3.5 mm (the rod still swinging)
+    client = planner_graph(processes, probe, forward, learning_rest=20.0, learning_still=0.001)
     planner = next(p for p in processes.processes if p.label == "planner")
     heard = Heard(probe, "ee_position_truth")
     seen = probe.collector(PointStamped, "ee_position", reliable(5000))
@@ -255,18 +259,16 @@ def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_doe
         assert gap <= 1.5 * DT or learned.schedule_slips >= 1, (gap, learned.schedule_slips)
         moving = per_run[0] > 0.1
         assert np.any(moving), per_run
-        # lower, and no run-to-run growth. Runs of this graph often do not repeat (the planner finds a run's
-        # tip 2.5-3.5 mm from where the run before said, in 3 of 4 goals run alone here; a goal is run once
-        # more, above, but the next can be alike): where they repeat the learning takes every axis to a third
-        # of the open loop's and below (0.06 / 0.17 % L over 7 runs), where they do not, the axis with the
-        # smaller error (x, about 1 % L, the size of that scatter) stays where it was. So: the largest error
-        # at least halved in the better of the last two runs, no axis worse there than open loop, and the
-        # true tip in the last run under twice the open loop's on every axis (no divergence)
-        better = per_run[-2:].min(axis=0)
-        largest = int(np.argmax(per_run[0]))
-        assert better[largest] < per_run[0][largest] / 2, (latency, per_run)
-        assert np.all(better[moving] <= per_run[0][moving] + 0.1), (latency, per_run)
-        assert np.all(last[moving] < per_run[0][moving] * 2), (latency, per_run, last)
+        # each run from rest, so runs repeat (with a 1 s rest they often did not: the planner found a run's
+        # tip 2.5-3.5 mm from where the run before said, in 3 of 4 goals, the rod not yet still; from rest
+        # 10 of 10 goals repeated locally, x and y falling run by run to 0.12-0.22 and 0.13-0.32 of open
+        # loop). So: every axis above 0.5 % L open loop at least halved in the last run, seen by the cameras
+        # and by the true tip, and no axis worse than open loop
+        big = per_run[0] > 0.5
+        assert np.any(big), per_run
+        assert np.all(per_run[-1][big] <= per_run[0][big] / 2), (latency, per_run)
+        assert np.all(last[big] <= per_run[0][big] / 2), (latency, per_run, last)
+        assert np.all(per_run[-1][moving] <= per_run[0][moving] + 0.1), (latency, per_run)
         figures[latency] = (per_run.round(3).tolist(), last.round(3).tolist(), round(gap * 1000, 1))
     # the cameras saw the tip: stamps of stereo positions are the simulator's sample instants
     truth = {round(p[0], 6) for p in heard.positions}
