@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # `make test`: every test, in two phases (extra arguments go to both pytest runs):
 #   1. the unit tests (no node processes, `-m "not topic"`) on CONTARM_TEST_WORKERS processes
-#      (pytest-xdist; default: one per CPU, at most 4), each with one math thread;
-#   2. the topic-level tests (`-m topic`), one at a time: their nodes run in clock pace, and a test
-#      beside them would take the CPU their deadlines are judged on.
+#      (pytest-xdist; default: one per CPU, at most 4), each with one math thread, and beside them the
+#      topic-level tests marked `beside_units` (a pipeline whose outputs, not timings, are judged:
+#      `report --fast`, collected first so that it starts first);
+#   2. the other topic-level tests (`-m topic`), one at a time: their nodes run in clock pace, and a
+#      test beside them would take the CPU their deadlines are judged on.
 # A phase that selects no test (pytest's exit code 5, e.g. a path with unit tests only) is not a failure
 # unless neither selects one.
 set -uo pipefail
@@ -20,14 +22,14 @@ if (( workers > 1 )); then
   echo "== unit tests on $workers workers =="
   # one BLAS/torch thread per worker: $workers workers with a thread per core each would oversubscribe
   OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
-    python -m pytest -m "not topic" -n "$workers" "$@"
+    python -m pytest -m "not topic or beside_units" -n "$workers" "$@"
 else
   echo "== unit tests =="
-  python -m pytest -m "not topic" -p no:xdist "$@"
+  python -m pytest -m "not topic or beside_units" -p no:xdist "$@"
 fi
 unit=$?
 echo "== topic-level tests, one at a time =="
-python -m pytest -m topic -p no:xdist "$@"
+python -m pytest -m "topic and not beside_units" -p no:xdist "$@"
 topic=$?
 echo "run_tests: unit tests exit $unit, topic-level tests exit $topic, $(( SECONDS - started )) s in all"
 

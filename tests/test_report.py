@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from ros_harness import run_tool
 
-pytestmark = pytest.mark.topic
+# its nodes' numbers are not judged, only that every step ends and writes its outputs: it runs beside
+# the unit tests (scripts/run_tests.sh), not in the one-at-a-time phase of the clock-paced tests
+pytestmark = [pytest.mark.topic, pytest.mark.beside_units]
 
 TABLES = ("data", "fk", "ik", "disturbance", "scalability", "circle", "obstacle", "load", "contact", "vision",
           "hardware", "twin", "clock", "goals")
