@@ -46,6 +46,13 @@ def sim(processes, probe):
     commands = probe.node.create_publisher(TendonCommand, "tendon_command", reliable(10))
     probe.wait_for_subscribers(commands)
     probe.spin_until(lambda: len(topics["ee"]) > 0, 20, "the first ee_position")
+    # the node's reader has matched ours once it refuses a bad command with an event (until then what we
+    # send is dropped: tests that send one command and judge its answer need this)
+    probe.publish_until(commands, TendonCommand(values=[1.0]),
+                        lambda: any(e.kind == ArmEvent.KIND_COMMAND_REFUSED for e in topics["events"]), 20,
+                        "the node's refusal of a handshake command", every=0.2)
+    probe.spin_for(0.5)   # the refusals of any sent meanwhile come too
+    topics["events"].clear()
     return node, commands, topics
 
 

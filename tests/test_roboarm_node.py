@@ -56,8 +56,8 @@ def test_commands_watchdog_and_shutdown(processes, probe):
     pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
     probe.wait_for_subscribers(pub)
     goal = [560.0, 540.0, 520.0, 600.0, 530.0, 2000.0]  # the last outside 0..1023: refused
-    pub.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=goal))
-    probe.spin_until(lambda: any(e.kind == ArmEvent.KIND_COMMAND_REFUSED for e in events), 5.0, "refusal")
+    probe.publish_until(pub, TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=goal),
+                        lambda: any(e.kind == ArmEvent.KIND_COMMAND_REFUSED for e in events), 5.0, "refusal")
     goal[5] = 580.0
     want = (np.array(goal) - 500) * np.radians(300) / 1023
     for _ in range(10):  # keep commanding (the watchdog holds after 0.3 s of silence)
@@ -87,9 +87,9 @@ def test_tension_mode_closes_the_loop_on_the_load_cells(processes, probe):
     pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
     probe.wait_for_subscribers(pub)
     target = [1.0, 0.3, 0.05, 0.5, 0.05, 0.8]
-    pub.publish(TendonCommand(mode=TendonCommand.MODE_TENSION, values=target))
-    probe.spin_until(lambda: states and np.allclose(states[-1].effort, target, atol=0.02), 10.0,
-                     "tensions at their targets")
+    probe.publish_until(pub, TendonCommand(mode=TendonCommand.MODE_TENSION, values=target),
+                        lambda: states and np.allclose(states[-1].effort, target, atol=0.02), 10.0,
+                        "tensions at their targets")
 
 
 def test_faults_are_reported_and_publishing_goes_on(processes, probe):
@@ -273,8 +273,8 @@ def test_a_command_stamped_ahead_acts_from_the_first_cycle_at_or_after_its_stamp
                                      "watchdog_home": 10.0}).wait_for_log("driving")
         pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
         probe.wait_for_subscribers(pub)
-        pub.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[510.0] * 6))
-        probe.spin_until(lambda: server.emulator.servos[1].word(ct.GOAL_POSITION) == 510, 5.0, "the unstamped goal")
+        probe.publish_until(pub, TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[510.0] * 6),
+                            lambda: server.emulator.servos[1].word(ct.GOAL_POSITION) == 510, 5.0, "the unstamped goal")
         ahead = _stamped(probe, [530.0] * 6, -0.4)            # an age of -0.4 s: 0.4 s in the future
         due = time.monotonic() + 0.4                            # the same instant on the bus's clock
         pub.publish(ahead)

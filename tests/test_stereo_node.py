@@ -76,11 +76,17 @@ def test_vision_in_the_loop_with_the_simulator_cameras(processes, probe, tmp_pat
     processes.start_node("contarm_vision", "stereo_node", label="stereo", params={"calibration": str(calibration)},
                          remaps={"ee_position": "vision/ee_position"}).wait_for_log("tracking the LED")
     probe.spin_until(lambda: len(seen) >= 10, 20.0, "positions from the simulator's camera images")
-    by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m.point for m in truth}
-    matched = [(m.point, by_stamp[(m.header.stamp.sec, m.header.stamp.nanosec)]) for m in seen
-               if (m.header.stamp.sec, m.header.stamp.nanosec) in by_stamp]
-    assert len(matched) >= 5
-    for a, b in matched:
+
+    def matched():
+        """(seen, true) pairs of one sample instant: a stereo position stamped as a true sample."""
+        by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m.point for m in truth}
+        return [(m.point, by_stamp[(m.header.stamp.sec, m.header.stamp.nanosec)]) for m in seen
+                if (m.header.stamp.sec, m.header.stamp.nanosec) in by_stamp]
+
+    # each collector's reader matches its writer in its own time: a CI run had the first ten stereo
+    # positions before the first true sample came, and none matched at that moment
+    probe.spin_until(lambda: len(matched()) >= 5, 20.0, "five stereo positions stamped as true samples")
+    for a, b in matched():
         assert np.linalg.norm([a.x - b.x, a.y - b.y, a.z - b.z]) < 0.003
 
 
