@@ -224,9 +224,9 @@ def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_doe
     processes.start_node("contarm_sim", "cosserat_node", label="sim", env=env,
                          params={"config": CONFIG, "rate": 1 / DT, "cameras": "default", "camera_latency": 0.05},
                          remaps={"ee_position": "ee_position_truth"}).wait_for_log("dynamics in")
-    # the dynamic rod rings for seconds after a run: each run starts from rest (the planner's defaults:
-    # the rest ends once the tip moved < 1 mm over a second, at most 20 s); after 1 s, as on the quasi-
-    # static hardware path, the runs did not repeat by 2.5-3.5 mm (the rod still swinging)
+    # the dynamic rod rings on after a run: each run starts from rest (the planner's defaults: the rest
+    # ends once the tip moved < 1 mm over a second, at most 20 s); a fixed 1 s rest, enough for the quasi-
+    # static rod of the hardware path, left runs 2.5-3.5 mm apart (the rod not yet still)
     client = planner_graph(processes, probe, forward, learning_rest=20.0, learning_still=0.001)
     planner = next(p for p in processes.processes if p.label == "planner")
     heard = Heard(probe, "ee_position_truth")
@@ -283,8 +283,11 @@ def test_contact_on_the_clock_is_detected_the_push_stopped_and_the_arm_held(proc
     compensate_load (and the model-based load detector out of the way: the small model is millimetres
     off the dynamic rod) the planner sees the inputs move while the tip does not, stops the goal with a
     CONTACT_DETECTED event within a few samples of the tip meeting the sphere (as heard here: the first
-    true sample on its surface), and holds: the tip moves less than 1 mm over the next 0.5 s, and no
-    sample is ever inside the sphere."""
+    true sample on its surface), and stops pushing: after the detected point's command the only command
+    is the run's own from the detector's window back (5 points: what the tip stood still over), held;
+    over the next 0.5 s the tip moves at most as far as the path did over that window (the hold can
+    release it from the sphere: some runs backed off 1.5-2.1 mm, most stayed stuck, 0.00 mm), and
+    no sample is ever inside the sphere."""
     from contarm_bringup.clock_goals import sphere_on_path
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
@@ -302,11 +305,13 @@ def test_contact_on_the_clock_is_detected_the_push_stopped_and_the_arm_held(proc
     action_handshake(probe, client, REFUSED)
     heard = Heard(probe, "ee_position")
     events = probe.collector(ArmEvent, "events", reliable())
+    sent = probe.collector(TendonCommand, "tendon_command", reliable(5000))
     n = 40
     open_loop, first = track(probe, client, circle_goal(workspace, n))
     assert open_loop.success, open_loop.message
     went, _ = heard.judge(open_loop, first)
-    path = np.array([vector(p) for p in open_loop.planned]) + went.error   # where the tip went
+    planned_open = np.array([vector(p) for p in open_loop.planned])
+    path = np.where(np.isfinite(went.error), planned_open + went.error, planned_open)   # where the tip went
     centre, radius = sphere_on_path(path, n // 3)
     parameters = probe.node.create_client(SetParameters, "cosserat/set_parameters")
     probe.wait_for_service(parameters)
@@ -335,11 +340,19 @@ def test_contact_on_the_clock_is_detected_the_push_stopped_and_the_arm_held(proc
     onset = int((during[on[0], 0] - contact_first) // DT)            # the point in effect when it met it
     # the detector judges motion over its window (5 samples): detected within a window and a few of meeting it
     assert 0 <= detected - onset <= 10, (onset, detected)
+    # the push stopped: the run's commands up to the detected point, then only the one from the window back
+    window = 5                                                       # planner_node's contact_window
+    run = [m for m in sent if seconds(m.header.stamp) >= contact_first - 1e-6]
+    assert len(run) >= detected + 2, (len(run), detected)
+    hold = np.array(run[detected - window].values)
+    assert all(np.allclose(m.values, hold, atol=1e-9) for m in run[detected + 1:]), [
+        np.round(m.values, 4).tolist() for m in run[detected - window:]]
     after = during[during[:, 0] >= contact_first + (detected + 1) * DT, 1:]
     motion = np.max(np.linalg.norm(after - after[0], axis=1))
-    # held, not pushing on (one local run of ~25 had the sphere 3 mm from the path's start: met at point 3,
-    # 6 mm of motion; the setup's figures are in the message)
-    assert motion < 0.001, (motion, onset, detected, centre.round(4).tolist(),
-                            path[n // 3:n // 3 + 2].round(4).tolist())
+    planned = np.array([vector(p) for p in result.planned])
+    backed_off = np.linalg.norm(planned[detected] - planned[detected - window])   # [m] the window's travel
+    # held where the hold puts it, not pushed on or sent elsewhere (the setup's figures in the message)
+    assert motion <= backed_off, (motion, backed_off, onset, detected, centre.round(4).tolist(),
+                                  path[n // 3:n // 3 + 2].round(4).tolist())
     print(f"contact on the clock: the tip on the sphere from point {onset}, detected at {detected}, "
-          f"{1000 * motion:.2f} mm of motion over the 0.5 s hold")
+          f"{1000 * motion:.2f} mm of motion over the 0.5 s hold (the window's path {1000 * backed_off:.1f} mm)")

@@ -123,11 +123,16 @@ def judge(log, name: str, result, first: tuple[int, float], arm_length: float, m
 def sphere_on_path(points: np.ndarray, k: int) -> tuple[np.ndarray, float]:
     """A rigid sphere (centre [m], radius [m]) for the contact case: its centre on the path 1.2 radii
     past point k along the path, so the tip meets it near k; at least 20 mm and 2.5 point spacings in
-    radius, so the tip takes several samples to pass it (the contact detector's window is 5)."""
+    radius, so the tip takes several samples to pass it (the contact detector's window is 5). The
+    direction of travel at k is the chord from two points before it to two after: on a measured path
+    one sample can lag (a run's tip moved 0.7 mm from point 13 to 14 where the path steps 3 mm, and
+    the one-step tangent put the sphere beside the path's start)."""
     points = np.asarray(points, float)
-    radius = max(0.02, 2.5 * float(np.linalg.norm(points[1] - points[0])))
-    tangent = (points[k + 1] - points[k]) / np.linalg.norm(points[k + 1] - points[k])
-    return points[k] + 1.2 * radius * tangent, radius
+    if not 0 <= k < len(points) - 1:
+        raise ValueError(f"point {k} has no point after it on a path of {len(points)}")
+    radius = max(0.02, 2.5 * float(np.nanmedian(np.linalg.norm(np.diff(points, axis=0), axis=1))))
+    chord = points[min(k + 2, len(points) - 1)] - points[max(k - 2, 0)]
+    return points[k] + 1.2 * radius * chord / np.linalg.norm(chord), radius
 
 
 class ClockRuns:

@@ -92,3 +92,25 @@ def test_the_goals_are_the_issue_s_floors_and_the_table_says_which_are_met(tmp_p
     assert all((tmp_path / name).stat().st_size > 10_000 for name in ("clock_twin.png", "clock_hardware.png"))
     saved = json.loads((tmp_path / "clock.json").read_text())
     assert saved["verdicts"]["twin"]["load"]["met"] is True and "times" not in saved["runs"]["twin"]["circle_learned"]
+
+
+def test_the_contact_sphere_sits_on_the_path_past_its_point_even_where_one_sample_lags():
+    """On a circle of radius R the sphere's centre is 1.2 radii along the tangent at point k (a chord
+    from k-2 to k+2 of a circle is parallel to the tangent at k); a measured path whose sample k+1
+    lags (0.7 mm behind point k where the path steps 3 mm: seen in a clock-pace run) leaves it there,
+    where a one-step tangent turned it back along the path, next to the path's start."""
+    R, n, k = 0.02, 40, 13
+    angles = 2 * np.pi * np.arange(n) / n
+    points = np.column_stack([R * np.cos(angles), R * np.sin(angles), np.full(n, 0.294)])
+    centre, radius = clock_goals.sphere_on_path(points, k)
+    step = 2 * R * np.sin(np.pi / n)                      # chord of one step
+    assert radius == pytest.approx(max(0.02, 2.5 * step))
+    tangent = np.array([-np.sin(angles[k]), np.cos(angles[k]), 0.0])
+    np.testing.assert_allclose(centre, points[k] + 1.2 * radius * tangent, atol=1e-12)
+    lagging = points.copy()
+    lagging[k + 1] = points[k] - 0.0007 * tangent
+    moved, _ = clock_goals.sphere_on_path(lagging, k)
+    np.testing.assert_allclose(moved, centre, atol=1e-12)
+    assert np.linalg.norm(points[0] - moved) > radius + 0.005   # the path's start stays clear of it
+    with pytest.raises(ValueError):
+        clock_goals.sphere_on_path(points, n - 1)

@@ -28,7 +28,8 @@ lockstep) a tendon_command older than `max_command_age` on arrival is dropped
 with a COMMAND_STALE event, as roboarm_node does (contarm_common/command_age.py),
 and only the newest queued command is kept. Stamps (DESIGN.md): on its clock a
 command acts from the first sample instant at or after its stamp (zero: the next
-one; contarm_common.command_age.CommandSchedule), and every sample's messages are
+one; contarm_common.command_age.CommandSchedule; one that arrives after that instant
+was simulated acts from the next, logged and counted), and every sample's messages are
 stamped with that sample's instant, taken before the solve, so `ee_position`
 stamped t shows the latest command stamped at or before t that had arrived by t. By default
 (`dynamics:=true`) the rod is the dynamic one (contarm_sim/dynamics.py: inertia, Kelvin-Voigt
