@@ -102,7 +102,8 @@ def test_faults_are_reported_and_publishing_goes_on(processes, probe):
     probe.wait_for_subscribers(pub)
     # commands go on until the node has published 50 states: with servo 2 silent each cycle waits out
     # its timeouts, and a stream that stopped earlier would let the watchdog (1 s) take the arm home
-    # while the states are still counted (a CI run read servo 1 at 0.19 rad on its way back)
+    # while the states are still counted (what a clean-clone run's 0.19 rad for servo 1 looks like: 555
+    # ticks is 0.28 rad; locally the hold came 1.4 s after the start, with 51 states at the check)
     started = time.monotonic()
     for sent in itertools.count():
         if (sent >= 20 and len(states) > 50) or time.monotonic() - started > 10.0:
