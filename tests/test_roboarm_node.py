@@ -3,7 +3,6 @@ and positions, the watchdog holds and homes, shutdown goes home with the torque 
 reported while it keeps publishing, and a missing servo stops it at start with one line."""
 from __future__ import annotations
 
-import itertools
 import time
 
 import numpy as np
@@ -104,13 +103,10 @@ def test_faults_are_reported_and_publishing_goes_on(processes, probe):
     # its timeouts, and a stream that stopped earlier would let the watchdog (1 s) take the arm home
     # while the states are still counted (what a clean-clone run's 0.19 rad for servo 1 looks like: 555
     # ticks is 0.28 rad; locally the hold came 1.4 s after the start, with 51 states at the check)
-    started = time.monotonic()
-    for sent in itertools.count():
-        if (sent >= 20 and len(states) > 50) or time.monotonic() - started > 10.0:
-            break
-        pub.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[555.0] * 6))
-        probe.spin_for(0.05)
-    assert len(states) > 50, f"{len(states)} actuator_state messages in 10 s under faults"
+    started = time.monotonic()   # at least 1 s of commands (20 at 50 ms), as before
+    probe.publish_until(pub, TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[555.0] * 6),
+                        lambda: len(states) > 50 and time.monotonic() - started >= 1.0, 10.0,
+                        "50 actuator_state messages under faults", every=0.05)
     link = [s for d in diagnostics for s in d.status if s.name == "roboarm: link"][-1]
     counts = {kv.key: float(kv.value) for kv in link.values}
     assert counts["bad_checksums"] > 0 and counts["retries"] > 0
