@@ -13,6 +13,7 @@ from nav_msgs.msg import Path
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.duration import Duration
+from rclpy.time import Time
 from ros_harness import reliable
 from sensor_msgs.msg import JointState
 
@@ -445,3 +446,64 @@ def test_dynamics_follows_measured_tensions_and_its_cameras_see_the_moving_tip(p
             row, col = np.unravel_index(np.argmax(frame), frame.shape)
             projected = camera.project(tips[m.header.stamp.sec][None])[0]
             assert np.hypot(col - projected[0], row - projected[1]) < 3.0, (side, m.header.stamp.sec)
+
+
+def test_the_dynamic_rod_keeps_wall_time_through_a_stall_of_its_node(processes, probe):
+    """A physical arm does not wait while its node is held up: the dynamic rod on its clock, pulled from
+    a stamped instant, its process stopped (SIGSTOP) for 0.6 s = 20 samples mid-swing. After it resumes,
+    every ee_position stamped t is the core's DynamicRod after the pull's (t - t_pull) / dt + 1 samples,
+    to 10 um against centimetres of swing: the rod moved through the stall (it used to step once for
+    the whole stall and so ran 19 samples behind wall time ever after); the samples of the stall are not
+    published except the last 5 (a sensor's lost measurements, logged)."""
+    import signal
+
+    from contarm_sim.dynamics import DynamicRod, DynamicsSettings
+
+    config = load_config("roboarm_1section")
+    dt = 0.03
+    node = processes.start_node("contarm_sim", "cosserat_node", label="cosserat",
+                                params={"config": "roboarm_1section", "dynamics": True, "time_constant": 0.0,
+                                        "rate": 1 / dt})
+    node.wait_for_log("dynamics in 6 sub-steps of 5.00 ms")
+    ee = probe.collector(PointStamped, "ee_position", reliable(1000))
+    commands = probe.node.create_publisher(TendonCommand, "tendon_command", reliable(10))
+    probe.wait_for_subscribers(commands)
+    probe.spin_until(lambda: len(ee) > 0, 20, "the first ee_position")
+
+    def stamp_ns(m):
+        return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+
+    tensions = [1.5, 0.05, 0.05]
+    pull = TendonCommand(values=tensions)
+    pull_ns = (probe.node.get_clock().now() + Duration(seconds=0.3)).nanoseconds
+    pull.header.stamp = Time(nanoseconds=pull_ns).to_msg()
+    # the same stamped command until the node's reader has it (sent again, it changes nothing)
+    probe.publish_until(commands, pull, lambda: any(stamp_ns(m) >= pull_ns + 60_000_000 for m in ee), 10,
+                        "samples stamped 60 ms after the pull's instant")
+    node.send_signal(signal.SIGSTOP)
+    try:
+        time.sleep(0.6)
+    finally:
+        node.send_signal(signal.SIGCONT)
+    probe.spin_until(lambda: any(stamp_ns(m) >= pull_ns + 1_500_000_000 for m in ee), 10,
+                     "samples stamped 1.5 s after the pull's instant")
+    after = [m for m in ee if stamp_ns(m) >= pull_ns]
+    first_ns = stamp_ns(after[0])                      # the first sample instant at or after the stamp
+    assert first_ns - pull_ns < dt * 1e9
+    steps = np.round(np.diff([stamp_ns(m) for m in after]) / (dt * 1e9)).astype(int)
+    assert steps.max() >= 10, steps                    # the stall: samples not published
+    rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=dt / 6))
+    rod.rest(Loads(np.full(3, config.actuation.pretension)))
+    samples = round((stamp_ns(after[-1]) - first_ns) / (dt * 1e9)) + 1
+    expected = []
+    for _ in range(samples):
+        for _ in range(6):
+            state = rod.step(Loads(np.array(tensions)))
+        expected.append(state.tip_position.copy())
+    index = [round((stamp_ns(m) - first_ns) / (dt * 1e9)) for m in after]
+    got = np.array([xyz(m) for m in after])
+    error = np.linalg.norm(got - np.array(expected)[index], axis=1)
+    assert error.max() < 1e-5, (error.max(), steps)
+    swing = np.ptp(np.array(expected), axis=0).max()
+    assert swing > 0.01                                # centimetres of swing: 10 um tells the instant
+    node.wait_for_log(r"\d+ sample\(s\) simulated but not published: the timer's callback came that late")

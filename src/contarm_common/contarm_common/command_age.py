@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
 JUDGEMENTS = ("stamp", "arrival")
 
@@ -95,22 +96,34 @@ class CommandSchedule:
         return max(ready, key=lambda entry: (entry[0], entry[1]))[2]
 
 
-def sample_instants(previous_ns: int | None, nominal_ns: int, period_ns: int, max_catch_up: int = 5) -> tuple[list[int], int]:
-    """The sample instants [ns] a timer-driven arm simulates on one timer callback, and how many it skips.
+class SampleInstants(NamedTuple):
+    """What a timer-driven arm does on one timer callback (sample_instants)."""
+    simulated: list[int]   # [ns] the schedule's instants to advance the arm through, in order
+    unpublished: int       # how many of the first of them are advanced through without being published
+    lost: int              # instants of the schedule neither simulated nor published (a clock step)
+
+
+def sample_instants(previous_ns: int | None, nominal_ns: int, period_ns: int, max_published: int = 5,
+                    max_simulated: int = 100) -> SampleInstants:
+    """The sample instants [ns] a timer-driven arm advances through on one timer callback.
 
     `nominal_ns`: the latest instant of the timer's own schedule at or before the callback (rcl keeps a
     timer's phase and, after a late callback, skips the periods it missed); `previous_ns`: the last
     instant simulated (None: none yet). The instants are those of the schedule after `previous_ns` up to
     `nominal_ns`, each its own sample (a late callback on a loaded machine changes neither which command
-    a sample reflects nor its stamp); more than `max_catch_up` behind, or a schedule that went back (a
-    clock step), only the latest, the rest skipped (counted)."""
-    if period_ns <= 0 or max_catch_up < 1:
-        raise ValueError("period_ns must be > 0 and max_catch_up >= 1")
+    a sample reflects nor its stamp). A physical arm does not stop while its node is held up: more than
+    `max_published` behind, all are simulated but only the last `max_published` published (the others'
+    measurements lost, as a sensor's over an outage; publishing them would flood consumers with stale
+    samples); more than `max_simulated` behind, or off the schedule (a clock step, the schedule went
+    back), the arm cannot have been followed: only the latest, the rest lost (counted)."""
+    if period_ns <= 0 or max_published < 1 or max_simulated < max_published:
+        raise ValueError("period_ns must be > 0 and 1 <= max_published <= max_simulated")
     if previous_ns is None:
-        return [int(nominal_ns)], 0
+        return SampleInstants([int(nominal_ns)], 0, 0)
     behind = round((nominal_ns - previous_ns) / period_ns)
     if behind <= 0:
-        return [], 0                # no new instant on the schedule (a callback early, or twice for one)
-    if behind > max_catch_up or abs(nominal_ns - previous_ns - behind * period_ns) > period_ns // 4:
-        return [int(nominal_ns)], max(0, behind - 1)
-    return [int(previous_ns + i * period_ns) for i in range(1, behind + 1)], 0
+        return SampleInstants([], 0, 0)   # no new instant on the schedule (a callback early, or twice for one)
+    if behind > max_simulated or abs(nominal_ns - previous_ns - behind * period_ns) > period_ns // 4:
+        return SampleInstants([int(nominal_ns)], 0, max(0, behind - 1))
+    return SampleInstants([int(previous_ns + i * period_ns) for i in range(1, behind + 1)],
+                          max(0, behind - max_published), 0)

@@ -39,13 +39,20 @@ def test_sample_instants_follow_the_timers_schedule_and_catch_up_what_a_late_cal
     from contarm_common.command_age import sample_instants
 
     period = 30_000_000
-    assert sample_instants(None, 5 * period, period) == ([5 * period], 0)            # the first: as it is
-    assert sample_instants(5 * period, 6 * period, period) == ([6 * period], 0)      # on time, or late within
+    assert sample_instants(None, 5 * period, period) == ([5 * period], 0, 0)          # the first: as it is
+    assert sample_instants(5 * period, 6 * period, period) == ([6 * period], 0, 0)    # on time, or late within
     # a callback late by more than a period: rcl skipped it; both instants simulated, each its own sample
-    assert sample_instants(6 * period, 8 * period, period) == ([7 * period, 8 * period], 0)
-    assert sample_instants(8 * period, 8 * period, period) == ([], 0)                # nothing new on the schedule
-    # far behind (more than max_catch_up), or a clock step off the schedule: only the latest, the rest counted
-    assert sample_instants(8 * period, 20 * period, period, max_catch_up=5) == ([20 * period], 11)
-    assert sample_instants(20 * period, 21 * period + period // 2, period) == ([21 * period + period // 2], 1)
+    assert sample_instants(6 * period, 8 * period, period) == ([7 * period, 8 * period], 0, 0)
+    assert sample_instants(8 * period, 8 * period, period) == ([], 0, 0)              # nothing new on the schedule
+    # far behind: the arm moved on all the while, so every instant is simulated; only the last
+    # max_published are published
+    far = sample_instants(8 * period, 20 * period, period, max_published=5)
+    assert far.simulated == [k * period for k in range(9, 21)] and far.unpublished == 7 and far.lost == 0
+    # beyond max_simulated, or a clock step off the schedule: only the latest, the rest counted as lost
+    assert sample_instants(8 * period, 20 * period, period, max_published=2, max_simulated=10) == (
+        [20 * period], 0, 11)
+    assert sample_instants(20 * period, 21 * period + period // 2, period) == ([21 * period + period // 2], 0, 1)
     with pytest.raises(ValueError):
         sample_instants(None, 0, 0)
+    with pytest.raises(ValueError):
+        sample_instants(None, 0, period, max_published=5, max_simulated=4)

@@ -65,6 +65,7 @@ from contarm_sim.contact import SphereObstacle, StickingContact
 from contarm_sim.dynamics import DEFAULT_STEP, DynamicRod, DynamicsSettings
 from contarm_sim.solver import ConvergenceError, Loads, StaticSolver, quaternion_from_matrix
 
+MAX_SIMULATED = 100   # [samples] the most a late timer callback catches up (sample_instants)
 STATIC_STEP = 0.015   # [m] the quasi-static rod's step by default (its tip within 5e-9 m of 3.75 mm steps)
 
 
@@ -154,7 +155,8 @@ class CosseratNode(Node):
         self.commanded = np.full(len(self.names), pre)
         self.schedule = CommandSchedule()
         self._last_instant: int | None = None    # [ns] the last sample instant simulated on the timer
-        self.skipped_samples = 0
+        self.unpublished_samples = 0   # simulated on the clock but not published: the node fell behind
+        self.lost_samples = 0          # on the clock's schedule but not simulated (a clock step)
         self.late_commands = 0   # arrived after the sample instant their stamp named had been simulated
         self.dt = 1.0 / p["rate"]
         self.gravity = p["gravity"]
@@ -347,23 +349,34 @@ class CosseratNode(Node):
         now = self.get_clock().now().nanoseconds
         until = self.timer.time_until_next_call()
         nominal = now + until - self.timer.timer_period_ns if until is not None else now
-        instants, skipped = sample_instants(self._last_instant, min(nominal, now), self.timer.timer_period_ns)
-        if skipped:
-            self.skipped_samples += skipped
-            self.get_logger().warning(f"{skipped} sample(s) skipped: the timer's callback came that late "
-                                      f"({self.skipped_samples} so far)")
-        for instant in instants:
+        instants = sample_instants(self._last_instant, min(nominal, now), self.timer.timer_period_ns,
+                                   max_simulated=MAX_SIMULATED)
+        if instants.unpublished:
+            self.unpublished_samples += instants.unpublished
+            self.get_logger().warning(
+                f"{instants.unpublished} sample(s) simulated but not published: the timer's callback came that "
+                f"late (the rod moved on meanwhile; its measurements of that time are lost; "
+                f"{self.unpublished_samples} so far)")
+        if instants.lost:
+            self.lost_samples += instants.lost
+            self.get_logger().warning(f"{instants.lost} sample instant(s) lost: the clock stepped or the callback "
+                                      f"came over {MAX_SIMULATED} samples late (the rod did not move over them; "
+                                      f"{self.lost_samples} so far)")
+        for k, instant in enumerate(instants.simulated):
             due = self.schedule.due(instant * 1e-9)
             if due is not None:
                 self.commanded = due
-            self._tick(Time(nanoseconds=instant, clock_type=self.get_clock().clock_type).to_msg())
+            stamp = Time(nanoseconds=instant, clock_type=self.get_clock().clock_type).to_msg()
+            self._tick(stamp, publish=k >= instants.unpublished)
             self._last_instant = instant
 
-    def _tick(self, stamp=None) -> None:
+    def _tick(self, stamp=None, publish: bool = True) -> None:
         previous = self.lag.state.copy()
         try:
             if self.rod is None:
-                self.solution = self._solve(self._loads(self.lag.step(self.commanded, self.dt)))
+                tensions = self.lag.step(self.commanded, self.dt)
+                if publish or self.contact is not None:   # the quasi-static shape has no past but the contact's
+                    self.solution = self._solve(self._loads(tensions))
             else:   # the lag and the rod advance together, sub-step by sub-step
                 for _ in range(self.substeps):
                     self.solution = self.rod.step(self._loads(self.lag.step(self.commanded, self.dt / self.substeps)))
@@ -371,7 +384,8 @@ class CosseratNode(Node):
             self.lag.state = previous  # keep the last good state
             self.get_logger().error(f"solver failed, keeping the last shape: {error}")
             self._event(ArmEvent.KIND_INFO, ArmEvent.SEVERITY_ERROR, f"solver failed: {error}")
-        self._publish(stamp)
+        if publish:
+            self._publish(stamp)
 
     def _publish(self, stamp=None) -> None:
         stamp = stamp or self.get_clock().now().to_msg()

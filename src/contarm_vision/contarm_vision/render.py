@@ -18,10 +18,17 @@ def render_leds(camera: Camera, points: np.ndarray, led_radius: float = 0.0025, 
     """mono8 frame of LEDs at (N, 3) points [m] in contarm_base."""
     width, height = camera.size
     rng = rng or np.random.default_rng(0)
-    image = np.full((height, width), background, float)
+    # the dark frame: background + read noise, rounded and clipped to mono8 in one pass (cv2.randn into a
+    # uint8 array saturates, i.e. rounds to nearest and clips), its seed drawn from `rng` so a frame is
+    # still a function of it; five times faster than numpy's normals over 640 x 480 floats, which alone
+    # took 9 ms a frame and kept cosserat_node from rendering two cameras at 30 fps
+    image = np.empty((height, width), np.uint8)
+    cv2.setRNGSeed(int(rng.integers(2 ** 31 - 1)))
+    cv2.randn(image, background, noise_std)
     points = np.asarray(points, float).reshape(-1, 3)
     uv = camera.project(points)
     depth = camera.depth(points)
+    blobs = []   # (window x0, x1, y0, y1 [px], centre u, v [px], sigma [px]) of each LED in view
     for (u, v), z in zip(uv, depth):
         if z <= 0:
             continue
@@ -33,11 +40,23 @@ def render_leds(camera: Camera, points: np.ndarray, led_radius: float = 0.0025, 
         y0, y1 = max(0, v0 - half), min(height, v0 + half + 1)
         if x0 >= x1 or y0 >= y1:
             continue
-        dx = np.arange(x0, x1)[None, :] - u  # only the blob's window, not the whole frame
-        dy = np.arange(y0, y1)[:, None] - v
-        image[y0:y1, x0:x1] += (peak - background) * np.exp(-(dx ** 2 + dy ** 2) / (2 * sigma ** 2))
-    image += rng.normal(0.0, noise_std, image.shape)
-    return np.clip(np.round(image), 0, 255).astype(np.uint8)
+        blobs.append((x0, x1, y0, y1, u, v, sigma))
+    if blobs:
+        # where an LED shines the frame is drawn again in floats (background + every blob + its own noise),
+        # so the light is rounded once with its noise, as in a sensor, not added to an already rounded frame
+        bx0, by0 = min(b[0] for b in blobs), min(b[2] for b in blobs)   # the box around every window
+        bx1, by1 = max(b[1] for b in blobs), max(b[3] for b in blobs)
+        light = np.zeros((by1 - by0, bx1 - bx0), float)
+        drawn = np.zeros(light.shape, bool)
+        for x0, x1, y0, y1, u, v, sigma in blobs:
+            dx = np.arange(x0, x1)[None, :] - u   # only the blob's window, not the whole frame
+            dy = np.arange(y0, y1)[:, None] - v
+            window = np.s_[y0 - by0:y1 - by0, x0 - bx0:x1 - bx0]
+            light[window] += (peak - background) * np.exp(-(dx ** 2 + dy ** 2) / (2 * sigma ** 2))
+            drawn[window] = True
+        lit = background + light[drawn] + rng.normal(0.0, noise_std, int(drawn.sum()))
+        image[by0:by1, bx0:bx1][drawn] = np.clip(np.round(lit), 0, 255).astype(np.uint8)
+    return image
 
 
 # The default calibration board: 10 x 7 squares of 25 mm (9 x 6 inner corners). Squares across + down

@@ -27,6 +27,33 @@ def test_centroid_is_subpixel_on_rendered_blobs():
     assert np.sqrt(np.mean(np.square(errors))) < 0.05 and max(errors) < 0.15  # [px]
 
 
+def test_rendered_frames_have_the_stated_noise_and_light_and_are_reproducible():
+    """The frame's statistics from their closed forms, not from the renderer: the dark frame is the
+    background plus Gaussian read noise, rounded (variance sigma^2 + 1/12, the quantisation's); an LED's
+    light falls off as the Gaussian of the blur and its disc, its peak at the projected point; one seed,
+    one frame."""
+    p = np.array([[0.02, -0.01, 0.57]])
+    frame = render_leds(RIG.left, p, background=40.0, noise_std=3.0, rng=np.random.default_rng(7))
+    assert frame.dtype == np.uint8 and frame.shape == (RIG.left.size[1], RIG.left.size[0])
+    u, v = RIG.left.project(p)[0]
+    rows, cols = np.mgrid[0:frame.shape[0], 0:frame.shape[1]]
+    dark = np.hypot(cols - u, rows - v) > 40
+    assert abs(frame[dark].mean() - 40.0) < 0.05
+    assert abs(frame[dark].std() - np.sqrt(9.0 + 1 / 12)) < 0.05
+    # the light: peak - background at the centre, e^-1/2 of it at one sigma (sigma = hypot(blur, r / 2))
+    radius = RIG.left.K[0, 0] * 0.0025 / RIG.left.depth(p)[0]
+    sigma = np.hypot(1.2, 0.5 * radius)
+    near = np.abs(np.hypot(cols - u, rows - v) - sigma) < 0.5
+    centre = np.hypot(cols - u, rows - v) < 0.5
+    clean = render_leds(RIG.left, p, background=40.0, noise_std=0.0)
+    assert np.all(np.abs(clean[centre].astype(float) - 40.0 - 190.0 * np.exp(-np.hypot(
+        cols[centre] - u, rows[centre] - v) ** 2 / (2 * sigma ** 2))) <= 0.5)
+    assert abs(clean[near].mean() - 40.0 - 190.0 * np.exp(-0.5)) < 6.0
+    again = render_leds(RIG.left, p, background=40.0, noise_std=3.0, rng=np.random.default_rng(7))
+    other = render_leds(RIG.left, p, background=40.0, noise_std=3.0, rng=np.random.default_rng(8))
+    assert np.array_equal(frame, again) and not np.array_equal(frame, other)
+
+
 def test_no_led_and_two_leds_are_reported_not_guessed():
     dark = render_leds(RIG.left, np.zeros((0, 3)))
     with pytest.raises(DetectionError, match="no LED"):
