@@ -4,8 +4,11 @@
 #      (pytest-xdist; default: one per CPU, at most 4), each with one math thread, and beside them the
 #      topic-level tests marked `beside_units` (a pipeline whose outputs, not timings, are judged:
 #      `report --fast`, collected first so that it starts first);
-#   2. the other topic-level tests (`-m topic`), one at a time: their nodes run in clock pace, and a
-#      test beside them would take the CPU their deadlines are judged on.
+#   2. the other topic-level tests, one at a time: their nodes run in clock pace, and a test beside
+#      them at the same priority would take the CPU their deadlines are judged on; beside them, at the
+#      lowest CPU priority (nice 19), the topic-level tests marked `untimed` (lockstep graphs, services,
+#      files: nothing judged on time), on the CPU the clock-paced tests leave idle (about half of the
+#      two cores here); their output follows the phase's.
 # A phase that selects no test (pytest's exit code 5, e.g. a path with unit tests only) is not a failure
 # unless neither selects one.
 set -uo pipefail
@@ -28,15 +31,25 @@ else
   python -m pytest -m "not topic or beside_units" -p no:xdist "$@"
 fi
 unit=$?
-echo "== topic-level tests, one at a time =="
-python -m pytest -m "topic and not beside_units" -p no:xdist "$@"
+echo "== topic-level tests, one at a time (and the untimed ones beside them, at nice 19) =="
+untimed_log="$(mktemp "${TMPDIR:-/tmp}/contarm-untimed.XXXXXX")"
+nice -n 19 python -m pytest -m "topic and untimed and not beside_units" -p no:xdist "$@" > "$untimed_log" 2>&1 &
+untimed_pid=$!
+python -m pytest -m "topic and not untimed and not beside_units" -p no:xdist "$@"
 topic=$?
-echo "run_tests: unit tests exit $unit, topic-level tests exit $topic, $(( SECONDS - started )) s in all"
+wait "$untimed_pid"
+untimed=$?
+echo "== the untimed topic-level tests (run beside the phase above) =="
+cat "$untimed_log"
+rm -f "$untimed_log"
+echo "run_tests: unit tests exit $unit, topic-level tests exit $topic, untimed topic-level tests exit $untimed," \
+     "$(( SECONDS - started )) s in all"
 
 ok() { [[ "$1" == 0 || "$1" == 5 ]]; }
-if ok "$unit" && ok "$topic"; then
-  [[ "$unit" == 5 && "$topic" == 5 ]] && exit 5
+if ok "$unit" && ok "$topic" && ok "$untimed"; then
+  [[ "$unit" == 5 && "$topic" == 5 && "$untimed" == 5 ]] && exit 5
   exit 0
 fi
-ok "$unit" && exit "$topic"
-exit "$unit"
+for code in "$unit" "$topic" "$untimed"; do
+  ok "$code" || exit "$code"
+done

@@ -10,7 +10,7 @@ from contarm_common.arm import load_config
 from contarm_planner.cases import ring_height
 from contarm_sim.solver import Loads, StaticSolver
 
-pytestmark = pytest.mark.topic
+pytestmark = [pytest.mark.topic, pytest.mark.untimed]
 ARM = "roboarm_1section"
 
 

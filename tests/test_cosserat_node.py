@@ -190,6 +190,7 @@ def test_tip_mass_changes_at_run_time(sim, probe):
     assert not refused.successful
 
 
+@pytest.mark.untimed
 def test_bad_config_stops_with_one_line(processes, tmp_path):
     node = processes.start_node("contarm_sim", "cosserat_node", params={"config": str(tmp_path / "none.yaml")})
     assert node.wait() == 2
@@ -315,6 +316,7 @@ def pull_answers(probe, commands, answers: list, config, tensions, first: int, c
     return np.array([xyz(m) for m in pulled])
 
 
+@pytest.mark.untimed
 def test_dynamics_in_lockstep_answers_each_command_with_the_dynamic_rods_next_sample(processes, probe):
     """dynamics:=true: a tendon pulled at once makes the tip move over several samples and overshoot
     the static shape (it rings), each answer the core's DynamicRod after that many sub-steps."""
@@ -363,6 +365,7 @@ def test_dynamics_in_lockstep_answers_each_command_with_the_dynamic_rods_next_sa
     assert max(np.dot(p - start, static - start) / travel for p in got) > 1.05 * travel   # and overshoots
 
 
+@pytest.mark.untimed
 def test_dynamics_with_an_obstacle_the_tip_stops_on_it_and_swings_on_once_it_is_removed(processes, probe):
     """dynamics (the default) with `obstacle` on the swing of a pulled tendon (lockstep): no answer shows the
     tip inside the sphere, it comes to rest on its surface far from the free static shape, and with

@@ -66,6 +66,7 @@ def every_node_exited_cleanly(log: str, executables) -> None:
     assert "Failed to publish log message to rosout" not in log, log[-4000:]
 
 
+@pytest.mark.untimed
 def test_launch_files_show_their_arguments(ros2_env):
     for name in ("sim", "hardware", "vision", "record"):
         shown = subprocess.run(["ros2", "launch", "contarm_bringup", f"{name}.launch.py", "--show-args"],

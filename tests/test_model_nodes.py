@@ -49,6 +49,7 @@ def commands(rows):
     return [TendonCommand(mode=TendonCommand.MODE_TENSION, values=[float(v) for v in r]) for r in rows]
 
 
+@pytest.mark.untimed
 def test_forward_kinematics_single_and_sequence(narx, probe, models):
     node, fk, _ = narx
     forward, _, data_path = models
@@ -75,6 +76,7 @@ def test_forward_kinematics_single_and_sequence(narx, probe, models):
                        helper.steady_state(np.array([1.0, 0.05, 0.05]))[0], atol=1e-12)
 
 
+@pytest.mark.untimed
 def test_inverse_kinematics_matches_targets(narx, probe, models):
     node, fk, ik = narx
     _, _, data_path = models
@@ -93,6 +95,7 @@ def test_inverse_kinematics_matches_targets(narx, probe, models):
     assert np.allclose(np.linalg.norm(reached - data.y[300:306], axis=1), response.predicted_errors, atol=1e-9)
 
 
+@pytest.mark.untimed
 def test_inverse_kinematics_with_a_moment_space_inverse(processes, probe, models, tmp_path):
     """An inverse trained with --output-space moments, served by narx_node: its own answers
     (refine false) are least-tension distributions, the refined ones reach the targets."""
@@ -127,6 +130,7 @@ BAD_REQUESTS = [
 ]
 
 
+@pytest.mark.untimed
 def test_bad_requests_are_refused_and_the_node_keeps_serving(narx, probe):
     """Each bad request in turn on one node: refused with its reason, a good one answered after it."""
     node, fk, ik = narx
@@ -158,12 +162,14 @@ def test_estimate_follows_the_command_stream(narx, probe, models):
     assert np.allclose(got[:-1], sequence[1:], atol=1e-12)
 
 
+@pytest.mark.untimed
 def test_bad_model_path_stops_the_node_with_one_line(processes, tmp_path):
     node = processes.start_node("contarm_model", "narx_node", params={"forward_model": str(tmp_path)})
     assert node.wait() == 2
     assert "not a model directory" in node.log() and "Traceback" not in node.log()
 
 
+@pytest.mark.untimed
 def test_excitation_node_sends_the_datagen_excitation_and_stops(processes, probe):
     received = probe.collector(TendonCommand, "tendon_command", reliable(1000))
     node = processes.start_node("contarm_model", "excitation_node", label="excitation",

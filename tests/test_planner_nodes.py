@@ -90,6 +90,7 @@ def run_goal(probe, track, goal, timeout=120.0, on_feedback=None, cancel_after=N
     return done, feedback
 
 
+@pytest.mark.untimed
 def test_plan_path_circle_and_obstacle_line(graph, probe):
     plan, _, workspace = graph
     response = probe.call(plan, PlanPath.Request(spec=circle_spec(workspace)), timeout=120.0)
@@ -127,6 +128,7 @@ BAD_PLAN_REQUESTS = [
 ]
 
 
+@pytest.mark.untimed
 def test_bad_plans_unreachable_paths_and_bad_goals_are_refused(graph, probe):
     """On one planner: each bad plan_path request refused with its reason named, reachability checked
     whatever the flag and named in the user's terms, each bad track_path goal refused."""
@@ -138,6 +140,7 @@ def test_bad_plans_unreachable_paths_and_bad_goals_are_refused(graph, probe):
     check_bad_goals(graph, probe)
 
 
+@pytest.mark.untimed
 def test_track_path_open_and_closed_loop(graph, probe):
     _, track, workspace = graph
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -190,6 +193,7 @@ def check_reachability(graph, probe):
     assert ok.success and not ok.commands, ok.message
 
 
+@pytest.mark.untimed
 def test_inverse_kinematics_above_its_tolerance_is_no_success(graph, probe):
     """narx_node with only a forward model, asked without refinement: the rest input is 10s of mm off."""
     from contarm_interfaces.srv import InverseKinematics
@@ -290,6 +294,10 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
     forward, workspace = forward_model
     track = start_clock_graph(processes, probe, forward)
     commands = probe.collector(TendonCommand, "tendon_command", reliable(1000))
+    arrivals = []   # [ns] on the ROS clock, with each command's stamp
+    probe.node.create_subscription(TendonCommand, "tendon_command", lambda c: arrivals.append(
+        (probe.node.get_clock().now().nanoseconds, c.header.stamp.sec * 10 ** 9 + c.header.stamp.nanosec)),
+        reliable(1000))
     positions = probe.collector(PointStamped, "ee_position", reliable(1000))
     events = probe.collector(ArmEvent, "events", reliable())
     result, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=40), sample_time=0.03))
@@ -301,6 +309,11 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
     assert abs(gaps.max() - result.max_command_gap) < 0.003, (gaps.max(), result.max_command_gap)
     assert gaps.min() > 0.03 / 4, gaps.min()
     assert result.max_command_gap <= 1.5 * 0.03 or result.schedule_slips >= 1
+    # each command stamped command_lead (10 ms by default) after it was sent: the instant it is to act,
+    # which it reaches here ahead of (delivery takes less), so its delivery's jitter does not decide
+    # which of the arm's samples acts on it
+    ahead = np.array([stamp - arrival for arrival, stamp in arrivals]) * 1e-6   # [ms]
+    assert len(ahead) >= 40 and np.all(ahead <= 10.0) and np.median(ahead) > 5.0, np.percentile(ahead, [0, 50, 100])
     measured = np.array([[p.x, p.y, p.z] for p in result.measured])
     assert result.points_unmeasured == int(np.sum(np.isnan(measured[:, 0])))
     # every point's measurement is the simulator's sample stamped between its command and the next
@@ -372,6 +385,7 @@ def rod_ringing_frequency(config, rest, pulled, dt=0.03, samples=100) -> float:
     return (len(crossings) - 1) / (2 * (crossings[-1] - crossings[0]) * dt)
 
 
+@pytest.mark.untimed
 def test_input_shaping_leaves_less_vibration_after_a_fast_move_on_the_dynamic_rod(processes, probe,
                                                                                    small_dynamic_forward_model):
     """The one-section twin (cosserat_node's default dynamic rod, lockstep) with a forward model with

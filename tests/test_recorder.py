@@ -14,7 +14,7 @@ from rosbags.highlevel import AnyReader
 from rclpy.duration import Duration
 from ros_harness import reliable
 
-pytestmark = pytest.mark.topic
+pytestmark = [pytest.mark.topic, pytest.mark.untimed]
 
 ACK_TIMEOUT = Duration(seconds=10)
 

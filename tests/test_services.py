@@ -7,7 +7,7 @@ from contarm_interfaces.msg import TendonCommand
 from contarm_interfaces.srv import ForwardKinematics
 from ros_harness import reliable
 
-pytestmark = pytest.mark.topic
+pytestmark = [pytest.mark.topic, pytest.mark.untimed]
 
 
 @pytest.fixture

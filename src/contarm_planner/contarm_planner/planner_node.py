@@ -22,6 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
+import rclpy.duration
 import rclpy.time
 from contarm_common.ros.node_main import log_at_severity, run_node
 from contarm_common.ros.params import DYNAMIC, ParameterError, declare_validated
@@ -191,6 +192,12 @@ class PlannerNode(Node):
             "pace": ("clock", "clock: one point per sample time; measurement: the next point as soon as the "
                      "point's ee_position arrives (a lockstep simulator runs faster than real time)",
                      lambda v: v in PACES or f"must be one of {PACES}"),
+            "command_lead": (0.01, "clock pace: each command is stamped this long after it is sent [s]; the arm "
+                             "acts on a command at its first sample at or after the stamp (DESIGN.md, Stamps), so "
+                             "delivery jitter below the lead does not change which of the arm's samples acts on "
+                             "it and repeated runs repeat (0: stamped when sent, the sample after its arrival). "
+                             "Keep it below half a sample time: the planner sends mid-way between the arm's ticks",
+                             (0.0, 1.0)),
             "approach_time": (1.0, "ramp from the last command to the path's first [s]", (0.0, 60.0)),
             "settle_time": (0.5, "hold at the path's first point before tracking [s]", (0.0, 60.0)),
             "arm_wait": (10.0, "longest wait at a goal's start for an arm (a node publishing actuator_state) "
@@ -565,10 +572,13 @@ class PlannerNode(Node):
             time.sleep(0.05)
 
     def _send(self, values: np.ndarray) -> int:
-        """Publish a command; returns its stamp [ns]: only an ee_position stamped later measures it."""
+        """Publish a command; returns its stamp [ns]: only an ee_position stamped later measures it. In
+        clock pace the stamp is `command_lead` after the send: the instant the command is meant to act."""
         now = self.get_clock().now()
         if self._send_times is not None:   # taken with the stamp: a slow publish must not shift it
             self._send_times.append(time.monotonic())
+        if self.p["pace"] == "clock" and self.p["command_lead"] > 0:
+            now = now + rclpy.duration.Duration(nanoseconds=int(round(self.p["command_lead"] * 1e9)))
         self.command_pub.publish(self._command_msg(values, now))
         self.last_command = np.asarray(values, float).copy()
         return now.nanoseconds
