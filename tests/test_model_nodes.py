@@ -142,6 +142,7 @@ def test_bad_requests_are_refused_and_the_node_keeps_serving(narx, probe):
         assert ok.success and node.running, reason
 
 
+@pytest.mark.untimed
 def test_estimate_follows_the_command_stream(narx, probe, models):
     node, fk, _ = narx
     _, _, data_path = models

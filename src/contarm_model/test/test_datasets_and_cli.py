@@ -110,6 +110,7 @@ def test_lockstep_bag_pairs_each_answer_with_the_next_command(tmp_path):
         dataset_from_bag(tmp_path / "real", arm_length=0.3, lockstep=True)
 
 
+@pytest.mark.untimed   # trains a model: run beside the clock-paced tests
 def test_train_and_evaluate(tmp_path, small_data, capsys):
     """The installed train and evaluate executables, then (in process: the same main(), without a
     second torch start-up each) a bag's data, an input disturbance and an inverse model."""

@@ -296,6 +296,7 @@ def test_inverse_kinematics_batch_near_and_sequence_forms():
     assert dynamic.errors[-1] < 1e-4
 
 
+@pytest.mark.untimed   # trains a model: run beside the clock-paced tests
 def test_the_sequence_form_runs_through_the_dynamics_of_a_model_with_output_feedback():
     """A first-order lag per channel, y(k+1) = a y(k) + (1 - a) g(u(k)), identified with output feedback
     (na = nb = 1, the default training). Its exact inverse is closed form:

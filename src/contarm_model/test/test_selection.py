@@ -18,6 +18,7 @@ def arm_data():
     return data, contiguous_split(len(data))
 
 
+@pytest.mark.untimed   # trains a model: run beside the clock-paced tests
 def test_a_free_run_clamped_by_the_bounds_is_a_failure_not_a_figure(arm_data):
     data, split = arm_data
     dd = direction_data(data, "forward")

@@ -16,6 +16,8 @@ from contarm_model.narx import NarxModel, NarxSpec
 from contarm_model.oscillator import DuffingOscillator, multisine, simulate
 from contarm_model.training import _flat, _unflat, simulate_with_sensitivities, simulation_windows
 
+pytestmark = pytest.mark.untimed   # trains models: at nice 19 beside the clock-paced tests
+
 
 @pytest.fixture(scope="module")
 def noisy_duffing():

@@ -571,14 +571,18 @@ class PlannerNode(Node):
                 return False
             time.sleep(0.05)
 
-    def _send(self, values: np.ndarray) -> int:
+    def _send(self, values: np.ndarray, scheduled: float | None = None) -> int:
         """Publish a command; returns its stamp [ns]: only an ee_position stamped later measures it. In
-        clock pace the stamp is `command_lead` after the send: the instant the command is meant to act."""
+        clock pace the stamp is `command_lead` after the instant the schedule sent it at (`scheduled`,
+        monotonic [s]; default now): the instant it is to act, whether this send came on time or a few
+        ms late (a late send stamped from its own time would land a sample later on the arm)."""
         now = self.get_clock().now()
+        sent = time.monotonic()
         if self._send_times is not None:   # taken with the stamp: a slow publish must not shift it
-            self._send_times.append(time.monotonic())
-        if self.p["pace"] == "clock" and self.p["command_lead"] > 0:
-            now = now + rclpy.duration.Duration(nanoseconds=int(round(self.p["command_lead"] * 1e9)))
+            self._send_times.append(sent)
+        if self.p["pace"] == "clock":
+            ahead = self.p["command_lead"] - (0.0 if scheduled is None else max(0.0, sent - scheduled))
+            now = now + rclpy.duration.Duration(nanoseconds=int(round(ahead * 1e9)))
         self.command_pub.publish(self._command_msg(values, now))
         self.last_command = np.asarray(values, float).copy()
         return now.nanoseconds
@@ -621,7 +625,8 @@ class PlannerNode(Node):
             if goal_handle.is_cancel_requested:
                 return False
             t0 = self._on_schedule(t0, k, dt)
-            self._send(start + (end - start) * min(1.0, (k + 1) / max(1, steps)))
+            self._send(start + (end - start) * min(1.0, (k + 1) / max(1, steps)),
+                       scheduled=t0 + k * dt + shift * k / steps)
             if work is not None and k == max(0, work[0]):
                 work[1]()
             delay = t0 + (k + 1) * dt + shift * (k + 1) / steps - time.monotonic()
@@ -760,7 +765,7 @@ class PlannerNode(Node):
             command = session.command()
             if pace == "clock":
                 t0 = self._on_schedule(t0, k, dt)
-            sent_ns = self._send(command)
+            sent_ns = self._send(command, scheduled=t0 + k * dt)
             self._point_stamps.append(sent_ns)
             deadline = t0 + (k + 1) * dt
             if pace == "measurement":
@@ -880,7 +885,7 @@ class PlannerNode(Node):
                     command = learner.command_at(k, watch.compensation(k))
                 if pace == "clock":
                     t0 = self._on_schedule(t0, k, dt)
-                sent_ns = self._send(command)
+                sent_ns = self._send(command, scheduled=t0 + k * dt)
                 self._point_stamps.append(sent_ns)
                 deadline = t0 + (k + 1) * dt if pace == "clock" else time.monotonic() + self.p["measurement_timeout"]
                 measured[k] = self._measure(sent_ns, deadline, pace)
@@ -1064,7 +1069,7 @@ class PlannerNode(Node):
                 return None
             if pace == "clock":
                 t0 = self._on_schedule(t0, k, dt)
-            sent_ns = self._send(command)
+            sent_ns = self._send(command, scheduled=t0 + k * dt)
             first = sent_ns if first is None else first
             deadline = t0 + (k + 1) * dt if pace == "clock" else time.monotonic() + self.p["measurement_timeout"]
             self._measure(sent_ns, deadline, pace)

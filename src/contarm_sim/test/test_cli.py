@@ -13,6 +13,8 @@ from contarm_sim.reference import ReferenceSolver
 from contarm_sim.solver import Loads, StaticSolver
 from rosbags.highlevel import AnyReader
 
+pytestmark = pytest.mark.untimed   # whole datasets through the tools: at nice 19 beside the clock-paced tests
+
 
 def executable(name: str) -> str:
     return str(find_executable("contarm_sim", name))

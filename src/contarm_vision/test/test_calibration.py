@@ -12,6 +12,8 @@ from scipy.spatial.transform import Rotation
 
 RIG = default_rig()
 
+pytestmark = pytest.mark.untimed   # calibrations from rendered images: at nice 19 beside the clock-paced tests
+
 
 def spun_poses(n, squares, seed=3):
     """Board poses in view of both cameras, every third turned 80-100 degrees about its normal (where
