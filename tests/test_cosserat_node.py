@@ -62,6 +62,7 @@ def settle_on(probe, received, target, what, tol=1e-6):
     probe.spin_until(lambda: received and np.linalg.norm(xyz(received[-1]) - target) < tol, 20, what)
 
 
+@pytest.mark.untimed
 def test_publishes_the_core_solution_for_commands(sim, probe):
     node, commands, topics = sim
     home = expected_tip([CONFIG.actuation.pretension] * 6)
@@ -108,6 +109,7 @@ BAD_COMMANDS = [
 ]
 
 
+@pytest.mark.untimed
 def test_bad_commands_are_refused_and_the_node_keeps_its_state(sim, probe):
     """Each bad command in turn on one node: refused with its reason, the shape of the good one kept."""
     node, commands, topics = sim
@@ -172,6 +174,7 @@ def test_a_command_later_than_its_instant_acts_from_the_next_and_is_logged(sim, 
                       r"it acts from the next instant, later than its stamp says \(1 so far\)")
 
 
+@pytest.mark.untimed
 def test_tip_mass_changes_at_run_time(sim, probe):
     node, commands, topics = sim
     tensions = [0.05, 0.05, 0.05, 1.0, 0.05, 0.05]
@@ -202,6 +205,7 @@ def _set(probe, client, name, values):
     return probe.call(client, SetParameters.Request(parameters=[Parameter(name=name, value=value)])).results[0]
 
 
+@pytest.mark.untimed
 def test_a_rigid_obstacle_holds_the_tip_where_it_met_it(sim, probe):
     node, commands, topics = sim
     start = [0.05] * 6
@@ -226,6 +230,7 @@ def test_a_rigid_obstacle_holds_the_tip_where_it_met_it(sim, probe):
     settle_on(probe, topics["ee"], free_bent, "the free arm once the obstacle is gone", tol=1e-5)
 
 
+@pytest.mark.untimed
 def test_measured_tensions_drive_the_rod(processes, probe):
     processes.start_node("contarm_sim", "cosserat_node", label="cosserat",
                          params={"config": "roboarm", "tension_source": "measured", "time_constant": 0.0,

@@ -75,6 +75,7 @@ def test_launch_files_show_their_arguments(ros2_env):
         assert "'namespace'" in shown.stdout and "'params_file'" in shown.stdout, shown.stdout
 
 
+@pytest.mark.untimed
 def test_two_namespaced_simulations_side_by_side(processes, probe, ros2_env, small_forward_model):
     forward, _ = small_forward_model
     graphs = {ns: launch(processes, ros2_env, "sim.launch.py", ns, namespace=ns, config="roboarm_1section",
