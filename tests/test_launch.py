@@ -78,14 +78,17 @@ def test_launch_files_show_their_arguments(ros2_env):
 @pytest.mark.untimed
 def test_two_namespaced_simulations_side_by_side(processes, probe, ros2_env, small_forward_model):
     forward, _ = small_forward_model
+    # nodes of earlier tests can linger in the domain's graph (a process killed without saying goodbye
+    # stays until its DDS lease ends): what leaked is judged among the names that came with the launches
+    before = set(probe.node.get_fully_qualified_node_names())
     graphs = {ns: launch(processes, ros2_env, "sim.launch.py", ns, namespace=ns, config="roboarm_1section",
                          forward_model=forward) for ns in ("arm1", "arm2")}
     seen = {ns: probe.collector(PointStamped, f"/{ns}/ee_position", reliable()) for ns in graphs}
     probe.spin_until(lambda: all(len(v) > 5 for v in seen.values()), 60.0, "ee_position from both graphs")
     probe.spin_until(lambda: {f"/{ns}/{n}" for ns in graphs for n in ("cosserat", "narx", "planner")}
                      <= set(probe.node.get_fully_qualified_node_names()), 30.0, "every node of both graphs")
-    names = set(probe.node.get_fully_qualified_node_names())
-    assert "/cosserat" not in names   # nothing leaked out of the namespaces
+    names = set(probe.node.get_fully_qualified_node_names()) - before
+    assert "/cosserat" not in names, names   # nothing leaked out of the namespaces
     for ns, process in graphs.items():
         every_node_exited_cleanly(ctrl_c(process), ("cosserat_node", "narx_node", "planner_node"))
 
@@ -108,6 +111,12 @@ def test_hardware_vision_and_record_launch_files(processes, probe, ros2_env, sma
     record = launch(processes, ros2_env, "record.launch.py", "record", namespace="lab", output=bag)
     probe.spin_until(lambda: len(states) > 5, 60.0, "actuator_state from the hardware graph")
     probe.spin_until(lambda: vision_diagnostics, 30.0, "diagnostics from the vision graph")
+    # every node of the hardware graph up (its services served) before Ctrl-C: in one clean-clone run
+    # narx_node was still importing torch when it came (KeyboardInterrupt, exit -2)
+    from contarm_interfaces.srv import ForwardKinematics, PlanPath
+
+    for service, name in ((ForwardKinematics, "/lab/forward_kinematics"), (PlanPath, "/lab/plan_path")):
+        probe.wait_for_service(probe.node.create_client(service, name), timeout=60.0)
     probe.spin_for(1.0)   # the recorder has discovered and recorded a while
     every_node_exited_cleanly(ctrl_c(record), ("recorder_node",))
     assert (bag / "metadata.yaml").is_file()
