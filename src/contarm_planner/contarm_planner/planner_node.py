@@ -192,7 +192,8 @@ class PlannerNode(Node):
             "pace": ("clock", "clock: one point per sample time; measurement: the next point as soon as the "
                      "point's ee_position arrives (a lockstep simulator runs faster than real time)",
                      lambda v: v in PACES or f"must be one of {PACES}"),
-            "command_lead": (0.01, "clock pace: each command is stamped this long after it is sent [s]; the arm "
+            "command_lead": (0.01, "clock pace: each command is stamped this long after the instant its schedule "
+                             "sends it at [s] (a send a few ms late keeps its stamp); the arm "
                              "acts on a command at its first sample at or after the stamp (DESIGN.md, Stamps), so "
                              "delivery jitter below the lead does not change which of the arm's samples acts on "
                              "it and repeated runs repeat (0: stamped when sent, the sample after its arrival). "
