@@ -23,8 +23,6 @@ if ! [[ "$workers" =~ ^[0-9]+$ ]]; then
 fi
 
 started=$SECONDS
-# the untimed tests from the start, at nice 19: on what the unit phase's workers and the clock-paced
-# tests leave idle (their output follows the others')
 untimed_log="$(mktemp "${TMPDIR:-/tmp}/contarm-untimed.XXXXXX")"
 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
   nice -n 19 python -m pytest -m "untimed and not beside_units" -p no:xdist "$@" > "$untimed_log" 2>&1 &
