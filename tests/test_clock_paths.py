@@ -76,8 +76,9 @@ class Heard:
         return errors, largest_gap(commands[start:start + len(planned), 0])
 
 
-def track(probe, client, goal, timeout=180.0):
-    """The goal's result and the stamp of its last run's first command (index 0's feedback)."""
+def track(probe, client, goal, timeout=180.0, every_run=False):
+    """The goal's result and the stamp of its last run's first command (index 0's feedback); with
+    `every_run`, the stamps of every run's first command."""
     starts = []
 
     def collect(msg):
@@ -93,7 +94,7 @@ def track(probe, client, goal, timeout=180.0):
     answer = result.result()
     assert len(starts) == max(1, goal.learning_runs), (f"{len(starts)} runs' first feedback heard; the goal's "
                                                        f"status {answer.status}: {answer.result.message}")
-    return answer.result, starts[-1]
+    return answer.result, (starts if every_run else starts[-1])
 
 
 RUN_REPEATED = re.compile(r"learning run (\d+)/\d+: .*the tip within ([\d.]+) mm of where the run before said "
@@ -240,7 +241,7 @@ def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_doe
             name="camera_latency", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=latency))]))
         assert answer.results[0].successful
         for attempt in range(2):
-            learned, first = track(probe, client, circle_goal(workspace, n, learning_runs=runs))
+            learned, firsts = track(probe, client, circle_goal(workspace, n, learning_runs=runs), every_run=True)
             assert learned.success, learned.message
             # a goal whose runs were no repetitions is run once more to judge the learning: its schedule
             # slipped (the machine stalled the planner: points skipped; seen in CI, a run 13 mm off the one
@@ -252,9 +253,11 @@ def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_doe
                 break
             print(f"the schedule slipped {learned.schedule_slips} time(s), runs {unrepeated} did not repeat: "
                   "the goal once more")
-        own, gap = heard.judge(learned, first)
+        own, gap = heard.judge(learned, firsts[-1])
+        own_open, _ = heard.judge(learned, firsts[0])       # the first run is the open loop
         per_run = np.array([vector(v) for v in learned.run_max_abs_error_percent])   # seen by the cameras
         last = own.max_abs() / learned.arm_length * 100                              # the true tip
+        open_loop = own_open.max_abs() / learned.arm_length * 100
         assert own.points_unmeasured <= n // 10
         assert gap <= 1.5 * DT or learned.schedule_slips >= 1, (gap, learned.schedule_slips)
         moving = per_run[0] > 0.1
@@ -263,18 +266,22 @@ def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_doe
         # tip 2.5-3.5 mm from where the run before said, in 3 of 4 goals, the rod not yet still; from rest
         # 10 of 10 goals repeated locally, x and y falling run by run to 0.12-0.22 and 0.13-0.32 of open
         # loop). So: every axis above 0.5 % L open loop at least halved in the last run, seen by the cameras
-        # and by the true tip, and no axis worse than open loop
-        big = per_run[0] > 0.5
-        assert np.any(big), per_run
-        assert np.all(per_run[-1][big] <= per_run[0][big] / 2), (latency, per_run)
-        assert np.all(last[big] <= per_run[0][big] / 2), (latency, per_run, last)
+        # and by the true tip, and no axis worse than open loop. Open loop is the first run's true tip as
+        # heard here: the cameras' figure for it leaves out the points whose stereo position came too late
+        # (in one CI run y 1.17 % L where the next run, corrected nowhere near its peak, had 1.73)
+        assert own_open.points_unmeasured <= n // 10
+        big = open_loop > 0.5
+        assert np.any(big), (per_run, open_loop)
+        assert np.all(per_run[-1][big] <= open_loop[big] / 2), (latency, per_run, open_loop)
+        assert np.all(last[big] <= open_loop[big] / 2), (latency, open_loop, last)
         assert np.all(per_run[-1][moving] <= per_run[0][moving] + 0.1), (latency, per_run)
-        figures[latency] = (per_run.round(3).tolist(), last.round(3).tolist(), round(gap * 1000, 1))
+        figures[latency] = (per_run.round(3).tolist(), open_loop.round(3).tolist(), last.round(3).tolist(),
+                            round(gap * 1000, 1))
     # the cameras saw the tip: stamps of stereo positions are the simulator's sample instants
     truth = {round(p[0], 6) for p in heard.positions}
     assert sum(round(seconds(m.header.stamp), 6) in truth for m in seen) >= len(seen) * 0.9
-    print(f"vision in the loop, clock pace: per camera latency [s]: (per run seen by the cameras [% L], last "
-          f"run's true tip [% L], largest gap [ms]) {figures}")
+    print(f"vision in the loop, clock pace: per camera latency [s]: (per run seen by the cameras [% L], the "
+          f"true tip's first and last run [% L], largest gap [ms]) {figures}")
 
 
 def test_contact_on_the_clock_is_detected_the_push_stopped_and_the_arm_held(processes, probe, small_forward_model):

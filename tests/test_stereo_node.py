@@ -125,7 +125,7 @@ def _pairs(probe, left, right, rig, make, positions, want, rng, limit=200):
 
 
 def test_yuyv_frames_over_reliable_qos_and_wrong_sizes_refused(processes, probe, tmp_path):
-    """USB-camera YUYV frames over `qos:=reliable`: every pair gives a position; then frames cropped
+    """USB-camera YUYV frames over `qos:=reliable` give positions; then frames cropped
     to another size than the calibration's: no position, diagnostics ERROR naming both sizes."""
     rig = default_rig()
     calibration = tmp_path / "stereo.yaml"
@@ -147,7 +147,12 @@ def test_yuyv_frames_over_reliable_qos_and_wrong_sizes_refused(processes, probe,
     rng = np.random.default_rng(1)
     _pairs(probe, left, right, rig, yuyv, positions, 10, rng)
     probe.spin_until(lambda: len(positions) >= 10, 10.0, "positions from YUYV frames")
-    count = len(positions)
+    # Pairs still in flight when the tenth position came (CI: an 11th) answer later: count once the
+    # node has been quiet for 0.5 s, so only the cropped frames could add to it.
+    count = -1
+    while count != len(positions):
+        count = len(positions)
+        probe.spin_for(0.5)
     for _ in range(10):
         _pairs(probe, left, right, rig, lambda f, s: image_msg(np.ascontiguousarray(f[:360]), s), positions, 10 ** 6,
                rng, limit=1)
