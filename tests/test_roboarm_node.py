@@ -170,6 +170,17 @@ def _goal_writes(emulator):
     return out
 
 
+def _all_goal_writes(emulator):
+    """(time [s], the six goals [ticks]) of every goal SYNC_WRITE of all six servos the bus received."""
+    out = []
+    for packet, at in zip(list(emulator.received), list(emulator.received_at)):
+        if packet.code == p.SYNC_WRITE:
+            address, rows = p.parse_sync_write(packet.params)
+            if address == ct.GOAL_POSITION and len(rows) == 6:
+                out.append((at, [p.from_u16(rows[i]) for i in range(1, 7)]))
+    return out
+
+
 def test_the_step_limit_holds_per_cycle_period_whatever_the_command_rate(processes, probe):
     """A 200 Hz stream of one far goal against a 30 ms cycle and max_step 30: on the wire, the goal of
     servo 1 never moves more than max_step per elapsed cycle period (a whole step for writes within one
@@ -341,5 +352,49 @@ def test_the_measured_tension_is_the_hard_stop_with_a_stiffer_spring(processes, 
         assert tensions.max() <= 4.0 + 2 * 0.164, tensions.max()
         assert 3.6 < tensions[-5:].mean() <= 4.2   # held at the maximum, give or take a step
         assert server.emulator.servos[1].position < 760   # 4 N on the stiff spring is 741 ticks, far below 1023
+    finally:
+        server.close()
+
+
+@pytest.mark.parametrize("margin, deadband, holds", [(-1, -1.0, True), (1, 0.0, False)],
+                         ids=["defaults", "factory-margin-no-deadband"])
+def test_at_rest_the_tension_loop_settles_on_a_tick_and_holds_it(processes, probe, margin, deadband, holds):
+    """A constant tension command on springs 3 % stiffer than the config's (the feed-forward a little
+    off, the integrator makes up the rest): the servos sit on whole ticks, so a tension is held to a
+    tick's quantum (206 N/m x 10 mm x 5.12 mrad: 10.5 mN). With the node's defaults (the servos'
+    compliance margin written 0, the loop deaf to errors within a quantum) every servo settles on
+    one tick and stays (the goal written each cycle is that tick); with the factory margin 1 and no
+    deadband, the goals walk up and down a tick for as long as the command stands."""
+    server = _in_process_bus(start_position=500.0, stiffness=[206.0] * 6)
+    try:
+        states = probe.collector(JointState, "actuator_state", reliable())
+        params = {"port": server.port, **FAST, "watchdog_hold": 20.0, "watchdog_home": 30.0}
+        if margin >= 0:
+            params |= {"compliance_margin": margin, "tension_deadband": deadband}
+        processes.start_node("contarm_hw", "roboarm_node", label="roboarm", params=params).wait_for_log("driving")
+        assert all(s.table[ct.CW_COMPLIANCE_MARGIN] == s.table[ct.CCW_COMPLIANCE_MARGIN] == max(margin, 0)
+                   for s in server.emulator.servos.values())
+        pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
+        probe.wait_for_subscribers(pub)
+        target = np.array([1.23, 0.41, 0.77, 0.58, 0.96, 0.35])
+        probe.publish_until(pub, TendonCommand(mode=TendonCommand.MODE_TENSION, values=target.tolist()),
+                            lambda: states and np.allclose(states[-1].effort, target, atol=0.03), 10.0,
+                            "tensions near their targets")
+        probe.spin_for(4.0)                      # the integrator's slow part (ki 40 ticks/(N s))
+        quantum = 206.0 * 0.010 * np.radians(300) / 1023
+        settled_at = time.monotonic()
+        probe.spin_for(5.0)   # the walk is slow: the integrator moves a goal 0.2 ticks/s on a 5 mN error
+        late = [goals for t, goals in _all_goal_writes(server.emulator) if t >= settled_at]
+        distinct = [sorted({goals[k] for goals in late}) for k in range(6)]
+        tensions = np.array([s.effort for s in states[-20:]])
+        print(f"margin {margin}, deadband {deadband}: {len(late)} goal writes in 5 s after settling, each "
+              f"servo's goals {distinct}; tension errors "
+              f"{np.round((tensions[-1] - target) * 1000, 1).tolist()} mN (a quantum: {quantum * 1000:.1f} mN)")
+        assert late
+        if holds:
+            assert all(len(d) == 1 for d in distinct), distinct
+            assert np.all(np.abs(tensions - target) <= quantum), tensions - target
+        else:
+            assert any(len(d) >= 2 for d in distinct), distinct
     finally:
         server.close()

@@ -31,6 +31,7 @@ class ServoModel:
         act = config.actuation
         self.pretension = act.pretension
         self.newton_per_rad = act.tendon_stiffness * act.spool_radius  # N per rad of spool
+        self.newton_per_tick = self.newton_per_rad * RAD_PER_TICK       # N per servo tick (its quantum)
         self.n = config.n_tendons
 
     @staticmethod

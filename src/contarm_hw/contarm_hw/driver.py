@@ -69,15 +69,20 @@ class RoboArmDriver:
         self.budget = StepBudget(safety.max_step, cycle_period)   # max_step per cycle_period [s]
 
     # -- start and stop ----------------------------------------------------------------------
-    def start(self, speed_rad_s: float, return_delay_us: int | None = None) -> np.ndarray:
+    def start(self, speed_rad_s: float, return_delay_us: int | None = None,
+              compliance_margin: int | None = None) -> np.ndarray:
         """Ping every device, read the positions, set the speed, torque on. `return_delay_us`: the
         servos' Return Delay Time (e-Manual address 5, 2 us per unit; factory 500 us) written where it
-        differs (EEPROM: not rewritten at every start); None leaves it."""
+        differs (EEPROM: not rewritten at every start); None leaves it. `compliance_margin`: the CW and
+        CCW Compliance Margin [ticks] (addresses 26, 27; RAM, factory 1) written to every servo; None
+        leaves it."""
         missing = [i for i in self.ids + [self.loadcell_id] if self.link.transact(p.ping(i)) is None]
         if missing:
             raise HardwareError(f"no answer from ids {missing} on {self.link.port} at {self.link.baud} baud")
         if return_delay_us is not None:
             self.set_return_delay(return_delay_us)
+        if compliance_margin is not None:
+            self.set_compliance_margin(compliance_margin)
         positions = np.array([self.read_servo(i).position for i in self.ids])
         if not np.all(np.isfinite(positions)):
             raise HardwareError(f"could not read the present positions: {positions.tolist()}")
@@ -102,6 +107,18 @@ class RoboArmDriver:
             if reply.params[0] != units and self.link.transact(
                     p.write(ident, ct.RETURN_DELAY_TIME, bytes([units]))) is None:
                 raise HardwareError(f"servo {ident} did not acknowledge its return delay")
+
+    def set_compliance_margin(self, ticks: int) -> None:
+        """Both Compliance Margins of every servo to `ticks` (0..255), each write acknowledged. Within
+        the margin of its goal the horn gets no torque (e-Manual, Compliance): it stops anywhere in
+        goal +- margin, on the side it came from, so at the factory 1 the same goals leave a servo up
+        to 2 ticks apart by the way it came; at 0 it holds the goal tick itself."""
+        if not 0 <= int(ticks) <= 255 or int(ticks) != ticks:
+            raise ValueError(f"compliance margin must be an integer number of ticks in 0..255, got {ticks}")
+        for ident in self.ids:
+            # CW (26) and CCW (27) are adjacent: one WRITE of two bytes
+            if self.link.transact(p.write(ident, ct.CW_COMPLIANCE_MARGIN, bytes([int(ticks)] * 2))) is None:
+                raise HardwareError(f"servo {ident} did not acknowledge its compliance margin")
 
     def set_speed(self, rad_s: float) -> None:
         word = ct.moving_speed_word(rad_s)

@@ -13,7 +13,11 @@ to home at `home_speed`. On shutdown: home at the safe speed, then torque off.
 
 At start the servos' Return Delay Time is set to `return_delay` (default 0 us,
 factory 500 us) where it differs: a cycle's seven transactions each wait it out,
-and at the factory value a 100 Hz cycle does not fit its 10 ms.
+and at the factory value a 100 Hz cycle does not fit its 10 ms. Their Compliance
+Margins are set to `compliance_margin` (default 0 ticks, factory 1): with a
+margin the horn stops anywhere within it of its goal, on the side it came from,
+and repeated commands leave the tendons a tick or two apart (10 mN a tick at the
+RoboArm's springs, several mm at the two-section tip).
 
 Step limit: a goal moves at most `max_step` ticks per cycle period (1/`rate`)
 of time, however fast commands come (a command is written on arrival with the
@@ -111,12 +115,20 @@ class RoboArmNode(Node):
                           "6.18 rad/s at 12 V)", (0.01, MAX_SPEED_RAD_S)),
             "kp": (20.0, "tension loop proportional gain [ticks/N]", (0.0, 10000.0)),
             "ki": (40.0, "tension loop integral gain [ticks/(N s)]", (0.0, 10000.0)),
+            "tension_deadband": (-1.0, "tension loop: a tension error within this counts as none [N] (the servo "
+                                 "holds whole ticks: a loop acting on the leftover of a tick walks the goal up "
+                                 "and down); -1: a tick's tension by the spring model",
+                                 lambda v: v == -1.0 or 0.0 <= v <= 10.0 or "must be -1 or in [0, 10] N"),
             "rate": (33.3, "control and publishing rate [Hz]", (0.1, 1000.0)),
             "timeout": (0.01, "reply timeout per transaction [s]", (0.0005, 1.0)),
             "return_delay": (0, "the servos' Return Delay Time [us], written at start where it differs (e-Manual "
                              "address 5; factory 500: seven transactions a cycle wait it, too long for 100 Hz); "
                              "-1 leaves it", lambda v: (v == -1 or (0 <= v <= 508 and v % 2 == 0))
                              or "must be -1 or an even number of microseconds in 0..508"),
+            "compliance_margin": (0, "the servos' CW and CCW Compliance Margin [ticks], written at start (e-Manual "
+                                  "addresses 26-27, factory 1: the horn stops anywhere within it of its goal, so "
+                                  "the same goals leave the servos up to 2 ticks apart by the way they came); "
+                                  "-1 leaves it", (-1, 255)),
             "retries": (2, "resends after a timeout", (0, 10)),
         })
         if params["watchdog_hold"] > params["watchdog_home"]:
@@ -137,11 +149,15 @@ class RoboArmNode(Node):
             self.link = SerialLink(params["port"], params["baud"], params["timeout"], params["retries"])
             self.driver = RoboArmDriver(self.link, params["servo_ids"], params["loadcell_id"], self.safety,
                                         cycle_period=self.dt)
-            self.driver.start(params["run_speed"], None if params["return_delay"] < 0 else params["return_delay"])
+            self.driver.start(params["run_speed"], None if params["return_delay"] < 0 else params["return_delay"],
+                              None if params["compliance_margin"] < 0 else params["compliance_margin"])
         except (LinkError, HardwareError) as error:
             raise ParameterError(str(error)) from None
         self.watchdog = Watchdog(params["watchdog_hold"], params["watchdog_home"])
-        self.tension_loop = TensionLoop(n, params["kp"], params["ki"], self.dt)
+        deadband = params["tension_deadband"]
+        if deadband < 0:
+            deadband = self.servo_model.newton_per_tick
+        self.tension_loop = TensionLoop(n, params["kp"], params["ki"], self.dt, deadband=deadband)
         self.age_gate = CommandAgeGate(params["max_command_age"], params["command_age_by"])
         self.mode = None              # TendonCommand mode of the last command
         # the last accepted command, by its mode: servo goals [ticks] or target tensions [N] (the other None)

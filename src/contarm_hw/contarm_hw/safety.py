@@ -156,10 +156,21 @@ class Watchdog:
 
 
 class TensionLoop:
-    """Tension mode: a PI loop per tendon from load-cell tension error to a servo goal."""
+    """Tension mode: a PI loop per tendon from load-cell tension error to a servo goal.
 
-    def __init__(self, n: int, kp: float, ki: float, dt: float, integral_limit: float = 200.0) -> None:
-        self.kp, self.ki, self.dt, self.limit = kp, ki, dt, integral_limit
+    The servo sits on whole ticks, so the tension it can hold is quantised (one tick of spool turns
+    the series spring by k r 300deg/1023: about 10 mN on the RoboArm). An integrator that sees the
+    leftover error of that quantum never settles: it walks the goal a tick up and down (a limit
+    cycle, a different tick each run), and so does a proportional term that tips a goal sitting near
+    a tick's rounding edge. At the best tick the error is up to a quantum: half of it from the
+    rounding, half from where in its encoder tick the horn stopped. `deadband` [N]: an error within
+    it counts as none, for both terms (a quantum stops the walk; 0: no deadband)."""
+
+    def __init__(self, n: int, kp: float, ki: float, dt: float, integral_limit: float = 200.0,
+                 deadband: float = 0.0) -> None:
+        if not deadband >= 0:
+            raise ValueError(f"deadband must be >= 0 [N], got {deadband}")
+        self.kp, self.ki, self.dt, self.limit, self.deadband = kp, ki, dt, integral_limit, float(deadband)
         self.integral = np.zeros(n)
 
     def reset(self) -> None:
@@ -168,5 +179,6 @@ class TensionLoop:
     def goals(self, base: np.ndarray, target: np.ndarray, measured: np.ndarray) -> np.ndarray:
         """Servo goals [ticks]: base (the feed-forward of the spring model) + PI(target - measured)."""
         error = np.asarray(target, float) - np.asarray(measured, float)
+        error = np.where(np.abs(error) > self.deadband, error, 0.0)
         self.integral = np.clip(self.integral + self.ki * error * self.dt, -self.limit, self.limit)
         return np.asarray(base, float) + self.kp * error + self.integral

@@ -68,6 +68,45 @@ def test_start_sets_the_return_delay_once_and_replies_come_sooner(bus):
         driver.set_return_delay(3)
 
 
+def _stop_positions(driver, bus, goal: int) -> tuple[float, float]:
+    """Where servo 1's horn stops at `goal` [ticks] coming from 20 ticks below, then from 20 above."""
+    def settle(target):
+        driver.write_goals(np.full(6, float(target)))
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:   # each read moves the emulated horns on by the time since
+            reading = driver.read_servo(1)
+            if bus.emulator.servos[1].speed == 0.0 and abs(reading.position - target) <= 1:
+                break
+        return bus.emulator.servos[1].position
+
+    settle(goal - 20)
+    from_below = settle(goal)
+    settle(goal + 20)
+    return from_below, settle(goal)
+
+
+def test_start_sets_the_compliance_margin_and_a_goal_is_held_from_either_side(bus):
+    """CW/CCW Compliance Margin (addresses 26/27, factory 1, e-Manual): no torque while the horn is
+    within the margin of its goal, so at 1 it stops a tick short on the side it came from (the same
+    goal, two positions 2 ticks apart); written 0 at start, it stops at the goal from either side."""
+    # slow (0.5 rad/s, 98 ticks/s): the horn moves about 0.1 tick between two reads of this loop, so
+    # where within the margin it stops is the margin's doing, not the step's
+    driver = driver_for(bus)
+    driver.start(0.5)                                            # None: the factory margin stays
+    assert all(s.table[ct.CW_COMPLIANCE_MARGIN] == s.table[ct.CCW_COMPLIANCE_MARGIN] == 1
+               for s in bus.emulator.servos.values())
+    from_below, from_above = _stop_positions(driver, bus, 560)
+    assert 559.0 <= from_below < 559.5 and 560.5 < from_above <= 561.0, (from_below, from_above)
+    driver.start(0.5, compliance_margin=0)
+    assert all(s.table[ct.CW_COMPLIANCE_MARGIN] == s.table[ct.CCW_COMPLIANCE_MARGIN] == 0
+               for s in bus.emulator.servos.values())
+    from_below, from_above = _stop_positions(driver, bus, 560)
+    assert abs(from_above - 560) < 0.5 and abs(from_below - 560) < 0.5, (from_below, from_above)
+    assert driver.read_servo(1).position == 560
+    with pytest.raises(ValueError, match="0..255"):
+        driver.set_compliance_margin(256)
+
+
 @pytest.mark.parametrize("bus", [Faults(silent={3, 100})], indirect=True)
 def test_missing_devices_are_named_at_start(bus):
     with pytest.raises(HardwareError, match=r"no answer from ids \[3, 100\]"):

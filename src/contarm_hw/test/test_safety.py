@@ -114,3 +114,39 @@ def test_a_servo_outside_its_limits_is_stepped_in_not_jumped():
         assert np.all(np.abs(d.goals - goals) <= 20 + 1e-9)
         goals = d.goals
     assert np.allclose(goals, [100.0, 500.0, 890.0])  # 40 -> 60 -> 80 -> 100 (in range), 950 -> 890
+
+
+def test_the_integrator_holds_within_its_deadband_on_a_servo_that_sits_on_whole_ticks():
+    """A tendon whose spring is 3 % stiffer than the feed-forward's model, its servo on whole ticks
+    (tension = k_true r (round(goal) - home) 300deg/1023 + pretension). The tension it can hold is
+    quantised by k_true r 300deg/1023 (10.5 mN): without a deadband the loop never settles on the
+    leftover error and the goal walks a tick up and down for ever; with a quantum of deadband (the
+    model's: 3 % short of the true one) it settles within one quantum of the target and stays."""
+    import math
+
+    rad_per_tick, home, pretension = math.radians(300) / 1023, 500.0, 0.3
+    k_model, radius = 200.0, 0.010
+    k_true = 1.03 * k_model
+    quantum = k_true * radius * rad_per_tick
+
+    def plant(goal):
+        return pretension + k_true * radius * (round(goal) - home) * rad_per_tick
+
+    target = np.array([1.234])
+    base = home + (target - pretension) / (k_model * radius * rad_per_tick)   # the feed-forward (wrong by 3 %)
+    for deadband, settles in ((0.0, False), (k_model * radius * rad_per_tick, True)):
+        loop = TensionLoop(1, kp=20.0, ki=40.0, dt=0.01, deadband=deadband)
+        ticks = []
+        goal = loop.goals(base, target, np.array([plant(home)]))
+        for _ in range(3000):                      # 30 s at 100 Hz
+            goal = loop.goals(base, target, np.array([plant(goal[0])]))
+            ticks.append(round(goal[0]))
+        late = ticks[1000:]                        # after 10 s
+        changes = sum(a != b for a, b in zip(late, late[1:]))
+        if settles:
+            assert changes == 0, changes
+            assert abs(plant(late[-1]) - target[0]) <= quantum
+        else:
+            assert changes >= 4, changes           # the limit cycle
+    with pytest.raises(ValueError, match="deadband"):
+        TensionLoop(1, 1.0, 1.0, 0.01, deadband=-0.1)
