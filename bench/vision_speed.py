@@ -4,7 +4,9 @@
   with the true calibration and with one estimated from 20 rendered checkerboard pairs and registered
   with the 7 calibration LEDs.
 - Speed: frame pairs per second on one core (detection in both frames with the ROI that follows
-  the LED, triangulation, gate), on a moving LED; rendering is not timed there.
+  the LED, triangulation, gate), on a moving LED; rendering is not timed there. Beside it, the same
+  with the check for a second LED as it was (blur and label the whole frame: 3.2 ms a frame), where
+  the detector now searches only around the pixels above the threshold (the same count, tested).
 - Rendering: ms per 640x480 frame of render_leds (what cosserat_node's cameras cost per sample, two
   frames in each 30 ms sample beside the rod), against the same frame drawn the plain numpy way (the
   renderer before: a float frame, numpy normals, round and clip: 7-9 ms, which kept the simulator from
@@ -84,18 +86,30 @@ def run() -> dict:
     # speed on a moving LED (a circle of 100 mm, 200 frames), pre-rendered
     path = [np.array([0.1 * np.cos(a), 0.1 * np.sin(a), 0.579]) for a in np.linspace(0, 2 * np.pi, 200)]
     video = [(render_leds(rig.left, p[None], rng=rng), render_leds(rig.right, p[None], rng=rng)) for p in path]
-    left, right = LedDetector(), LedDetector()
-    started = time.perf_counter()
-    for _ in range(3):
-        for a, b in video:
-            da, db = left.detect(a), right.detect(b)
-            triangulate(registered, [da.u, da.v], [db.u, db.v])
-    rate = 3 * len(video) / (time.perf_counter() - started)
+
+    class WholeFrameCheck(LedDetector):
+        """The check for a second LED as it was: blur and label the whole frame every time."""
+
+        def _count_blobs(self, image):
+            return len(self._blobs(image)[2])
+
+    def pairs_per_s(detector_type) -> float:
+        left, right = detector_type(), detector_type()
+        started = time.perf_counter()
+        for _ in range(3):
+            for a, b in video:
+                da, db = left.detect(a), right.detect(b)
+                triangulate(registered, [da.u, da.v], [db.u, db.v])
+        return 3 * len(video) / (time.perf_counter() - started)
+
+    rate, rate_whole_frame = pairs_per_s(LedDetector), pairs_per_s(WholeFrameCheck)
     render_ms = _ms_per_frame(lambda p: render_leds(rig.left, p[None], rng=rng), path[:50])
     numpy_ms = _ms_per_frame(lambda p: _numpy_frame(rig.left, p, rng), path[:50])
     return {"true_calibration": true, "estimated_calibration": est, "stereo_rms_px": round(estimated.rms, 4),
             "base_residual_mm": round(registered.base_residual * 1000, 4), "calibration_s": round(calibration_s, 2),
-            "pairs_per_s_one_core": round(rate, 1), "image": [640, 480], "points": len(points),
+            "pairs_per_s_one_core": round(rate, 1),
+            "pairs_per_s_one_core_whole_frame_check": round(rate_whole_frame, 1),
+            "image": [640, 480], "points": len(points),
             "render_ms_per_frame": {"render_leds": round(render_ms, 3), "plain_numpy": round(numpy_ms, 3)},
             "goals": {"rms_mm_max": 1.0, "max_mm_max": 3.0, "estimated_rms_mm_max": 2.0, "pairs_per_s_min": 90,
                       "render_ms_per_frame_max": 5.0}}

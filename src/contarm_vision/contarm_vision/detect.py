@@ -86,16 +86,38 @@ class LedDetector:
         self.last = (found.u, found.v)
         return found
 
+    @property
+    def _blur_radius(self) -> int:
+        """[px] half the Gaussian kernel's size: OpenCV's own choice for a uint8 image and this sigma
+        (ksize = round(6 sigma + 1), odd), passed explicitly so that both searches use one kernel."""
+        return (int(round(6.0 * self.blur_px + 1.0)) | 1) // 2 if self.blur_px > 0 else 0
+
     def _blobs(self, image: np.ndarray):
         """(labels, stats, indices of the plausible blobs) of the thresholded, blurred image."""
-        smooth = cv2.GaussianBlur(image, (0, 0), self.blur_px) if self.blur_px > 0 else image
+        r = self._blur_radius
+        smooth = cv2.GaussianBlur(image, (2 * r + 1, 2 * r + 1), self.blur_px) if r else image
         _, mask = cv2.threshold(smooth, self.threshold, 255, cv2.THRESH_BINARY)
         count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         plausible = [k for k in range(1, count) if self.min_area <= stats[k, cv2.CC_STAT_AREA] <= self.max_area]
         return labels, stats, plausible
 
     def _count_blobs(self, image: np.ndarray) -> int:
-        return len(self._blobs(image)[2])
+        """The plausible blobs in the whole frame, as `_blobs` counts them, searched only where one can
+        be. The blur is a weighted mean (weights >= 0, summing to 1), so a blurred pixel above the
+        threshold has a raw pixel above it within the kernel's radius r: outside the raw bright
+        pixels' bounding box grown by 2r + 1 the blurred frame is dark, and inside it, away from its
+        edges by r, it equals the whole frame's blur (near an edge both are dark: their kernels see
+        only pixels more than r from any bright one). So the blobs of that window are the frame's.
+        One LED in 640x480: a 20x20 px window instead of the frame (a frame's connected components
+        take milliseconds)."""
+        bright = cv2.findNonZero(cv2.threshold(image, self.threshold, 255, cv2.THRESH_BINARY)[1])
+        if bright is None:
+            return 0
+        x, y, w, h = cv2.boundingRect(bright)
+        grow = 2 * self._blur_radius + 1
+        top, left = max(0, y - grow), max(0, x - grow)
+        window = image[top:min(image.shape[0], y + h + grow), left:min(image.shape[1], x + w + grow)]
+        return len(self._blobs(window)[2])
 
     def _detect(self, image: np.ndarray, whole: bool = True) -> Detection:
         labels, stats, blobs = self._blobs(image)

@@ -65,6 +65,39 @@ def test_no_led_and_two_leds_are_reported_not_guessed():
         LedDetector().detect(np.zeros((4, 4), np.float32))
 
 
+def test_the_whole_frame_blob_count_searched_where_one_can_be_equals_the_whole_frames():
+    """`_count_blobs` (the check for a second LED) blurs and labels only a window around the raw
+    pixels above the threshold. Against the plain whole-frame blur, threshold and connected
+    components (OpenCV's default kernel for the sigma): the same count on 400 random frames of 0-4
+    blobs of random size and brightness, at random places, frame edges and corners included, one in
+    three of them just at the threshold, over noise; and the explicit kernel is OpenCV's default."""
+    import cv2
+
+    rng = np.random.default_rng(7)
+    for sigma in (0.0, 0.6, 1.0, 1.7, 2.5):
+        detector = LedDetector(blur_px=sigma, threshold=100, min_area=3, max_area=400)
+        if sigma:
+            frame = rng.integers(0, 256, (60, 80), dtype=np.uint8)
+            r = detector._blur_radius
+            assert np.array_equal(cv2.GaussianBlur(frame, (0, 0), sigma),
+                                  cv2.GaussianBlur(frame, (2 * r + 1, 2 * r + 1), sigma))
+        for _ in range(80):
+            h, w = 120, 160
+            frame = np.clip(rng.normal(30, 8, (h, w)), 0, 255).astype(np.uint8)
+            for _ in range(rng.integers(0, 5)):
+                cy, cx = rng.integers(-2, h + 2), rng.integers(-2, w + 2)
+                size = rng.uniform(0.7, 4.0)
+                peak = rng.uniform(95, 110) if rng.random() < 1 / 3 else rng.uniform(110, 255)
+                yy, xx = np.mgrid[0:h, 0:w]
+                blob = peak * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * size ** 2))
+                frame = np.maximum(frame, np.clip(blob, 0, 255).astype(np.uint8))
+            smooth = cv2.GaussianBlur(frame, (0, 0), sigma) if sigma else frame
+            count, _, stats, _ = cv2.connectedComponentsWithStats(
+                cv2.threshold(smooth, 100, 255, cv2.THRESH_BINARY)[1], connectivity=8)
+            expected = sum(3 <= stats[k, cv2.CC_STAT_AREA] <= 400 for k in range(1, count))
+            assert detector._count_blobs(frame) == expected, (sigma, expected)
+
+
 def test_roi_follows_the_led_and_falls_back_to_the_whole_frame():
     detector = LedDetector(roi=40)
     for p in ([0.0, 0.0, 0.57], [0.005, 0.0, 0.57], [0.15, 0.1, 0.55]):  # the last jumps out of the window
