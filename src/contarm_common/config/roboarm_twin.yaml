@@ -1,7 +1,8 @@
 # The RoboArm twin: roboarm.yaml (the same rod, damping, tendon friction, dynamics block) with the
 # AX-12 servo dynamics in place of the first-order lag, so the simulated arm is as hard as the real one:
 # rod inertia and ringing, hysteresis from tendon friction, and servos that reach a goal no faster
-# than their no-load speed, stop within their compliance margin and turn through the gear backlash.
+# than their no-load speed, stop within their compliance margin (0, as roboarm_node writes it: within
+# half an encoder tick) and turn through the gear backlash.
 # `cosserat_node -p config:=roboarm_twin -p dynamics:=true`, `datagen --config roboarm_twin --dynamics`.
 # Keep it in step with roboarm.yaml (src/contarm_sim/test/test_actuation.py checks that only the name and the servo
 # block differ).
@@ -60,5 +61,5 @@ actuation:
   time_constant: 0.02               # s, first-order actuator lag (assumed: a servo settles within a sample)
   servo:                            # actuator dynamics in place of the lag (contarm_common.servo.ServoMotion)
     max_speed_rpm: 59.0             # AX-12A no-load speed at 12 V (e-Manual); under load it is slower
-    compliance_margin: 1            # ticks, the AX-12's factory CW/CCW compliance margin (e-Manual)
+    compliance_margin: 0            # ticks: roboarm_node writes 0 at start (the factory CW/CCW margin is 1, e-Manual)
     backlash: 0.005                 # rad at the spool (assumed: about one tick, 0.29 deg, of gear play)

@@ -140,7 +140,8 @@ def test_the_twin_config_is_roboarm_with_the_servo_dynamics():
 
     arm, twin = load_config("roboarm"), load_config("roboarm_twin")
     assert twin.actuation.servo is not None and arm.actuation.servo is None
-    assert twin.actuation.servo.max_speed_rpm == 59.0 and twin.actuation.servo.compliance_margin == 1.0
+    # the servos as roboarm_node drives them: it writes their compliance margin 0 at start (factory 1)
+    assert twin.actuation.servo.max_speed_rpm == 59.0 and twin.actuation.servo.compliance_margin == 0.0
     arm_yaml, twin_yaml = yaml.safe_load(arm.source), yaml.safe_load(twin.source)
     del twin_yaml["actuation"]["servo"]
     twin_yaml["name"] = arm_yaml["name"]
