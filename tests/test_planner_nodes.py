@@ -64,7 +64,29 @@ def circle_spec(workspace, n=30):
     return spec
 
 
+_FEEDBACK_TAPS: dict = {}
+
+
+def feedback_tap(probe) -> list:
+    """Every TrackPath feedback message on the action's feedback topic, as (goal uuid, feedback), from a
+    subscription of this test's own (reliable, deep, matched before any goal). rclpy's ActionClient
+    drops feedback it takes after the goal's result (a separate DDS stream): at nice 19 on a loaded CI
+    machine it took the result with 44 of 60 feedbacks still queued, though every one had arrived."""
+    if probe.node not in _FEEDBACK_TAPS:
+        heard: list = []
+        subscription = probe.node.create_subscription(
+            TrackPath.Impl.FeedbackMessage, "track_path/_action/feedback",
+            lambda m: heard.append((bytes(m.goal_id.uuid), m.feedback)), reliable(5000))
+        probe.spin_until(lambda: subscription.get_publisher_count() >= 1, 20.0, "track_path's feedback publisher")
+        probe.spin_for(0.2)   # our reader matched by the server's writer too, not only the other way round
+        _FEEDBACK_TAPS[probe.node] = heard
+    return _FEEDBACK_TAPS[probe.node]
+
+
 def run_goal(probe, track, goal, timeout=120.0, on_feedback=None, cancel_after=None):
+    """The goal's result and every feedback of it, in the order published (from `feedback_tap`);
+    `on_feedback` and `cancel_after` see the action client's feedback as it comes."""
+    tap = feedback_tap(probe)
     feedback = []
 
     def collect(msg):
@@ -83,11 +105,16 @@ def run_goal(probe, track, goal, timeout=120.0, on_feedback=None, cancel_after=N
     result = handle.get_result_async()
     probe.spin_until(lambda: result.done(), timeout, "track_path result")
     done = result.result().result
+    goal_id = bytes(handle.goal_id.uuid)
+
+    def of_this_goal():
+        return [f for uuid, f in tap if uuid == goal_id]
+
     # feedback travels on its own topic: the last points' may land after the result
     deadline = time.monotonic() + 5.0
-    while len(feedback) < done.points_sent and time.monotonic() < deadline:
+    while len(of_this_goal()) < done.points_sent and time.monotonic() < deadline:
         probe.spin_for(0.05)
-    return done, feedback
+    return done, of_this_goal()
 
 
 @pytest.mark.untimed
@@ -153,12 +180,10 @@ def test_track_path_open_and_closed_loop(graph, probe):
                                                                  closed_loop=closed))
         assert result.success, result.message
         assert result.points_sent == 60 and len(result.measured) == 60
-        # every point's feedback, in order; rclpy's action client drops feedback that it takes after the
-        # goal's result (topic and service are separate DDS streams: the last points', published just
-        # before it, may lose that race, the last 5 of 60 once in CI before the planner waited 50 ms
-        # before its results): a tail may be missing, never a point in between
+        # every point's feedback, in order, as published (heard on the feedback topic itself: rclpy's
+        # action client drops what it takes after the result, 44 of 60 once in CI at nice 19)
         indices = [f.index for f in feedback]
-        assert indices == list(range(len(indices))) and len(indices) >= 40, indices
+        assert indices == list(range(60)), indices
         assert result.arm_length == pytest.approx(0.295)
         worst = max(result.max_abs_error_percent.x, result.max_abs_error_percent.y, result.max_abs_error_percent.z)
         print(f"closed loop {closed}: max error {worst:.3f} % L")
