@@ -64,23 +64,19 @@ def circle_spec(workspace, n=30):
     return spec
 
 
-_FEEDBACK_TAPS: dict = {}
+FEEDBACK_TOPIC = "track_path/_action/feedback"
 
 
 def feedback_tap(probe) -> list:
-    """Every TrackPath feedback message on the action's feedback topic, as (goal uuid, feedback), from a
-    subscription of this test's own (reliable, deep, matched before any goal). rclpy's ActionClient
-    drops feedback it takes after the goal's result (a separate DDS stream): at nice 19 on a loaded CI
+    """Every TrackPath feedback message on the action's feedback topic, heard by a subscription of this
+    test's own (reliable, deep, matched before any goal; one per probe). rclpy's ActionClient drops
+    feedback it takes after the goal's result (a separate DDS stream): at nice 19 on a loaded CI
     machine it took the result with 44 of 60 feedbacks still queued, though every one had arrived."""
-    if probe.node not in _FEEDBACK_TAPS:
-        heard: list = []
-        subscription = probe.node.create_subscription(
-            TrackPath.Impl.FeedbackMessage, "track_path/_action/feedback",
-            lambda m: heard.append((bytes(m.goal_id.uuid), m.feedback)), reliable(5000))
-        probe.spin_until(lambda: subscription.get_publisher_count() >= 1, 20.0, "track_path's feedback publisher")
+    if not hasattr(probe, "track_feedback"):
+        probe.track_feedback = probe.collector(TrackPath.Impl.FeedbackMessage, FEEDBACK_TOPIC, reliable(5000))
+        probe.wait_for_matched_publishers(FEEDBACK_TOPIC)
         probe.spin_for(0.2)   # our reader matched by the server's writer too, not only the other way round
-        _FEEDBACK_TAPS[probe.node] = heard
-    return _FEEDBACK_TAPS[probe.node]
+    return probe.track_feedback
 
 
 def run_goal(probe, track, goal, timeout=120.0, on_feedback=None, cancel_after=None):
@@ -108,7 +104,7 @@ def run_goal(probe, track, goal, timeout=120.0, on_feedback=None, cancel_after=N
     goal_id = bytes(handle.goal_id.uuid)
 
     def of_this_goal():
-        return [f for uuid, f in tap if uuid == goal_id]
+        return [m.feedback for m in tap if bytes(m.goal_id.uuid) == goal_id]
 
     # feedback travels on its own topic: the last points' may land after the result
     deadline = time.monotonic() + 5.0

@@ -159,26 +159,20 @@ def _in_process_bus(**kw):
     return PtyServer(BusEmulator(load_config("roboarm"), [1, 2, 3, 4, 5, 6], 100, Faults(), **kw)).start()
 
 
+def _goal_writes_of_all(emulator):
+    """(time [s], {servo id: goal [ticks]}) of every goal SYNC_WRITE the bus received."""
+    out = []
+    for packet, at in zip(list(emulator.received), list(emulator.received_at)):
+        if packet.code == p.SYNC_WRITE:
+            address, rows = p.parse_sync_write(packet.params)
+            if address == ct.GOAL_POSITION:
+                out.append((at, {ident: p.from_u16(data) for ident, data in rows.items()}))
+    return out
+
+
 def _goal_writes(emulator):
     """(time [s], goal of servo 1 [ticks]) of every goal SYNC_WRITE the bus received."""
-    out = []
-    for packet, at in zip(list(emulator.received), list(emulator.received_at)):
-        if packet.code == p.SYNC_WRITE:
-            address, rows = p.parse_sync_write(packet.params)
-            if address == ct.GOAL_POSITION and 1 in rows:
-                out.append((at, p.from_u16(rows[1])))
-    return out
-
-
-def _all_goal_writes(emulator):
-    """(time [s], the six goals [ticks]) of every goal SYNC_WRITE of all six servos the bus received."""
-    out = []
-    for packet, at in zip(list(emulator.received), list(emulator.received_at)):
-        if packet.code == p.SYNC_WRITE:
-            address, rows = p.parse_sync_write(packet.params)
-            if address == ct.GOAL_POSITION and len(rows) == 6:
-                out.append((at, [p.from_u16(rows[i]) for i in range(1, 7)]))
-    return out
+    return [(at, goals[1]) for at, goals in _goal_writes_of_all(emulator) if 1 in goals]
 
 
 def test_the_step_limit_holds_per_cycle_period_whatever_the_command_rate(processes, probe):
@@ -384,8 +378,8 @@ def test_at_rest_the_tension_loop_settles_on_a_tick_and_holds_it(processes, prob
         quantum = 206.0 * 0.010 * np.radians(300) / 1023
         settled_at = time.monotonic()
         probe.spin_for(5.0)   # the walk is slow: the integrator moves a goal 0.2 ticks/s on a 5 mN error
-        late = [goals for t, goals in _all_goal_writes(server.emulator) if t >= settled_at]
-        distinct = [sorted({goals[k] for goals in late}) for k in range(6)]
+        late = [goals for t, goals in _goal_writes_of_all(server.emulator) if t >= settled_at and len(goals) == 6]
+        distinct = [sorted({goals[ident] for goals in late}) for ident in range(1, 7)]
         tensions = np.array([s.effort for s in states[-20:]])
         print(f"margin {margin}, deadband {deadband}: {len(late)} goal writes in 5 s after settling, each "
               f"servo's goals {distinct}; tension errors "
