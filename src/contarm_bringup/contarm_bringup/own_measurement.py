@@ -36,6 +36,15 @@ class PointErrors:
         rows = rows[np.all(np.isfinite(rows), axis=1)]
         return np.max(np.abs(rows), axis=0) if len(rows) else np.full(3, np.nan)
 
+    def percentile_abs(self, q: float, from_point: int = 0) -> np.ndarray:
+        """[m] per axis, the q-th percentile (0..100) of |error| over the measured points >= from_point
+        (NaN when there are none)."""
+        if not 0 <= q <= 100:
+            raise ValueError(f"q must be in [0, 100], got {q}")
+        rows = self.error[from_point:]
+        rows = rows[np.all(np.isfinite(rows), axis=1)]
+        return np.percentile(np.abs(rows), q, axis=0) if len(rows) else np.full(3, np.nan)
+
     def rms(self) -> np.ndarray:
         rows = self.error[np.all(np.isfinite(self.error), axis=1)]
         return np.sqrt(np.mean(rows ** 2, axis=0)) if len(rows) else np.full(3, np.nan)

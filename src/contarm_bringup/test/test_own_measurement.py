@@ -23,6 +23,12 @@ def test_each_point_is_judged_by_the_latest_sample_its_command_produced():
     assert np.allclose(errors.max_abs(from_point=1), [0.003, 0.001, 0.001])
     assert np.all(np.isnan(errors.max_abs(from_point=2)))
     assert np.allclose(errors.rms(), np.sqrt([(1e-6 + 9e-6) / 2, (4e-6 + 1e-6) / 2, 1e-6 / 2]))
+    # numpy's linear interpolation between the two measured points by hand: |e| x 1, 3 mm -> 50 % 2, 90 % 2.8
+    assert np.allclose(errors.percentile_abs(50), [0.002, 0.0015, 0.0005])
+    assert np.allclose(errors.percentile_abs(90), [0.0028, 0.0019, 0.0009])
+    assert np.allclose(errors.percentile_abs(100), errors.max_abs())
+    with pytest.raises(ValueError, match="q must be"):
+        errors.percentile_abs(101)
     assert np.allclose(errors.times, [0.0, 0.03, 0.06]) and errors.sample_stamps[1] == 10.055
 
 
