@@ -324,6 +324,17 @@ class IterativeLearning:
 
 
 CARRIED = -1    # the onset of a load carried over from the run before (LoadOnRepeatedRun)
+# the loaded mode's frequency as a fraction of the free arm's, fitted among these (LoadOnRepeatedRun):
+# a carried mass lowers it (the same stiffness, more mass: f sqrt(m / (m + m_load))); on the twin 10 g
+# takes the 1.31 Hz mode to 0.94 Hz (0.72)
+LOADED_FREQUENCY_FRACTIONS = tuple(np.round(np.arange(0.5, 1.0001, 0.05), 2))
+LOADED_MODE_MIN_ROWS = 4    # rows since a load's onset before its mode is told from the free arm's
+
+
+def causal_response(h: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(n, m) the response to inputs u (n, m) through the impulse response h (n,): lower_toeplitz(h) @ u."""
+    n = len(u)
+    return np.stack([np.convolve(h, u[:, i])[:n] for i in range(u.shape[1])], axis=1)
 
 
 class LoadOnRepeatedRun:
@@ -369,6 +380,15 @@ class LoadOnRepeatedRun:
     fitted as a step settled before it (R(az_k) D), compensated from the first row; a removal shows as
     a change.
 
+    A carried mass lowers the mode (the same stiffness, more mass): h of the free arm fits the loaded
+    arm's swing at the wrong frequency, and corrections planned through it leave the ringing at full size
+    (on the twin, 10 g: the 1.31 Hz mode to 0.94 Hz; compensated through 1.31 Hz the tip still rang
+    +-50 mm a second after the detection). With `mode` (frequency [Hz], damping ratio, delay [samples],
+    dt [s]: the step response's own), once the load has `LOADED_MODE_MIN_ROWS` rows, the loaded mode's
+    frequency is fitted too, among `loaded_frequencies` times the free arm's (the one whose steps leave
+    the least residual), and the steps' response and the corrections' (the arm they act on carries the
+    load) are through it; a removed load takes the free arm's back.
+
     What it cannot do: the load is seen only after it has moved the tip (consecutive samples over
     `allowed_error`), and a correction acts through the arm's mode: a step load rings at the mode
     whatever follows (on the twin: 10 g moves the tip 55 mm and rings to 83 mm at 0.94 Hz; a step
@@ -378,7 +398,9 @@ class LoadOnRepeatedRun:
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
                  axis_xy=(0.0, 0.0), search: int = 4, change_window: int | None = None,
                  cancel_ringing: float = 1.0, expected_change=None, uncertainty: float = 1.0,
-                 repeatability: float = 0.0, first_row: int = 0, reach: float = 2.0, carried=None) -> None:
+                 repeatability: float = 0.0, first_row: int = 0, reach: float = 2.0, carried=None,
+                 mode: tuple[float, float, int, float] | None = None,
+                 loaded_frequencies=LOADED_FREQUENCY_FRACTIONS) -> None:
         self.expected = np.asarray(expected, float)
         self.points = np.asarray(points, float)
         n = len(self.points)
@@ -401,8 +423,24 @@ class LoadOnRepeatedRun:
         self.repeatability, self.reach = float(repeatability), float(reach)
         self._change = np.linalg.norm(change, axis=1)
         self.first_row = int(first_row)
-        self.h = np.diff(np.concatenate([[0.0], s]))
-        self._H = lower_toeplitz(self.h)
+        self._free_h = np.diff(np.concatenate([[0.0], s]))
+        self._impulses = {1.0: self._free_h}       # h per fraction of the free arm's frequency
+        if mode is not None:
+            frequency, damping, delay, dt = mode
+            fractions = np.asarray(loaded_frequencies, float)
+            if not (np.isfinite(frequency) and frequency > 0 and 0 <= damping < 1 and int(delay) >= 0
+                    and np.isfinite(dt) and dt > 0) or fractions.ndim != 1 or \
+                    not np.all((fractions > 0) & (fractions <= 1)):
+                raise ValueError(f"mode needs (frequency > 0 Hz, 0 <= damping < 1, delay >= 0, dt > 0 s) and "
+                                 f"loaded_frequencies fractions in (0, 1], got {mode}, {loaded_frequencies}")
+            for fraction in fractions:
+                if fraction != 1.0:
+                    self._impulses[float(fraction)] = mode_impulse_response(n, dt, frequency * fraction,
+                                                                            damping, int(delay))
+        self.frequency_fraction = 1.0             # the mode the steps and corrections act through
+        self.h, self._H, self._H_fraction = self._free_h, lower_toeplitz(self._free_h), 1.0
+        self._load_gone = False                   # removed: the free arm's mode again
+        self.measured_offset = np.full((n, 3), np.nan)   # X_meas - X_expected per row [m]
         d = self.points[:, :2] - np.asarray(axis_xy, float)
         self.azimuth = np.arctan2(d[:, 1], d[:, 0])
         c, si = np.cos(self.azimuth), np.sin(self.azimuth)
@@ -463,14 +501,15 @@ class LoadOnRepeatedRun:
         carried load (onset CARRIED) settled before the run: R(az_k)."""
         if onset == CARRIED:
             return self._R[rows]
-        if onset not in self._regressors:
+        key = (self.frequency_fraction, onset)
+        if key not in self._regressors:
             n = len(self.h)
             M = np.zeros((n, 9))
             R = self._R[onset:].reshape(-1, 9)
             for e in range(9):
                 M[onset:, e] = np.convolve(self.h[:n - onset], R[:, e])[:n - onset]
-            self._regressors[onset] = M.reshape(n, 3, 3)
-        return self._regressors[onset][rows]
+            self._regressors[key] = M.reshape(n, 3, 3)
+        return self._regressors[key][rows]
 
     def _fit(self, onsets: list[int], upto: int):
         """The steps D (m, 3) for these onsets over rows onsets[0]..upto, and the residual's sum of squares."""
@@ -485,9 +524,29 @@ class LoadOnRepeatedRun:
         steps, *_ = np.linalg.lstsq(A, y, rcond=None)
         return steps.reshape(len(onsets), 3), float(np.sum((y - A @ steps) ** 2))
 
+    def _use_mode(self, fraction: float, matrix: bool = True) -> None:
+        """The steps' and the corrections' response through the mode at `fraction` of the free arm's
+        frequency, the deviations recomputed through it (`matrix`: its lifted H too, for the plan)."""
+        self.frequency_fraction, self.h = fraction, self._impulses[fraction]
+        if matrix and self._H_fraction != fraction:
+            self._H, self._H_fraction = lower_toeplitz(self.h), fraction
+        self.deviation = self.measured_offset - causal_response(self.h, self.sent)
+
     def _refit(self, k: int) -> None:
         if not self.onsets:
             return
+        loaded_rows = k - max(self.onsets[0], 0) + 1
+        if len(self._impulses) > 1 and self.onsets[0] != CARRIED and not self._load_gone \
+                and loaded_rows >= LOADED_MODE_MIN_ROWS:
+            # the loaded mode: the frequency whose fitted steps leave the least residual
+            residuals = {}
+            for fraction in self._impulses:
+                self._use_mode(fraction, matrix=False)
+                residuals[fraction] = self._fit(self.onsets, k)[1]
+            self._use_mode(min(residuals, key=residuals.get))
+        self._fit_steps(k)
+
+    def _fit_steps(self, k: int) -> None:
         if self._candidates and k <= self._choose_until:   # the latest change's onset chosen again
             fits = [(self._fit(self.onsets[:-1] + [c], k), c) for c in self._candidates]
             (steps, _), onset = min(fits, key=lambda item: item[0][1])
@@ -539,7 +598,8 @@ class LoadOnRepeatedRun:
         """Row k's measured tip position (3,) [m] (NaN: none came, no evidence); returns the events
         (kind, message, values) as contarm_planner.tracking's load kinds."""
         measured = np.asarray(measured, float).reshape(3)
-        self.deviation[k] = measured - self.expected[k] - self._H[k] @ self.sent
+        self.measured_offset[k] = measured - self.expected[k]
+        self.deviation[k] = self.measured_offset[k] - self._H[k] @ self.sent
         events = []
         self._refit(k)
         if self._reported and not self.loaded and k > self._choose_until:
@@ -561,6 +621,8 @@ class LoadOnRepeatedRun:
         self._candidates, self._choose_until = list(range(earliest, first + 1)), k + 2 * self.search
         self.onsets.append(first)
         self.steps = np.vstack([self.steps, np.zeros((1, 3))])
+        if not self._reported:
+            self._load_gone = False
         self._refit(k)
         if not self._reported:
             events.append((LOAD_DETECTED, f"load detected at point {k}: the tip "
@@ -571,14 +633,17 @@ class LoadOnRepeatedRun:
             return events
         events.append((LOAD_COMPENSATED, f"compensating a load's displacement of "
                        f"{np.linalg.norm(self.displacement) * 1000:.1f} mm (a change fitted from point "
-                       f"{self.onsets[-1]} on through the arm's response; refined every sample)",
+                       f"{self.onsets[-1]} on through the arm's response"
+                       f"{'' if self.frequency_fraction == 1.0 else f', its mode at {self.frequency_fraction:g} of the free arm frequency'}"
+                       f"; refined every sample)",
                        tuple(self.displacement)))
         self._reported = True
         return events
 
     def _removed(self, k: int) -> tuple[str, str, tuple]:
-        """The load-removed event at row k (the load no longer reported on)."""
-        self._reported = False
+        """The load-removed event at row k (the load no longer reported on; the free arm's mode again)."""
+        self._reported, self._load_gone = False, True
+        self._use_mode(1.0)
         return (LOAD_REMOVED, f"load removed at point {k}: the displacement is back to "
                 f"{np.linalg.norm(self.displacement) * 1000:.1f} mm; the commands back to the learned ones",
                 tuple(self.displacement))

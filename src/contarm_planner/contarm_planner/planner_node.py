@@ -1009,7 +1009,7 @@ class PlannerNode(Node):
         the tip expected where the last run put it, moved by what the learning changed, within the
         `repeatability` the runs before showed (the second run is the first with an expectation to
         measure it by); a change of the load judged over a period of the learned mode (without one:
-        the consecutive samples). `expected`, `change`: the learner's expected_positions and
+        the consecutive samples), the loaded arm's mode fitted from it. `expected`, `change`: the learner's expected_positions and
         expected_change for this run."""
         if not np.any(np.isfinite(expected)):
             return None
@@ -1018,7 +1018,8 @@ class PlannerNode(Node):
                                  self.p["load_consecutive"], self.config.base_position[:2], change_window=window,
                                  cancel_ringing=self.p["learning_load_regularisation"],
                                  expected_change=change, repeatability=repeatability, carried=carried,
-                                 first_row=learner.lead_in)
+                                 first_row=learner.lead_in,
+                                 mode=(*learner.mode, learner.delay or 0, dt) if learner.mode is not None else None)
 
     def _aligned_start(self, dt: float) -> float:
         """The monotonic time within half a sample of now that lies half a sample after the arm's ticks

@@ -116,18 +116,23 @@ class ResonantArm:
     learning's ZOH response): x'' + 2 zeta w x' + w^2 (x - X_true(T_lagged) - load) = 0, measured after
     each sample, from rest at the first command; `load` a displacement of the equilibrium (a carried mass)."""
 
-    def __init__(self, first_command, frequency=1.3, damping=0.05, dt=0.03, lag=0.02, substeps=20):
+    def __init__(self, first_command, frequency=1.3, damping=0.05, dt=0.03, lag=0.02, substeps=20,
+                 loaded_frequency=None):
         self.w, self.damping, self.h, self.lag, self.substeps = 2 * np.pi * frequency, damping, dt / substeps, lag, substeps
         self.x, self.v, self.tau = self.steady(np.asarray(first_command, float)), np.zeros(3), np.array(first_command, float)
+        # a carried mass: the same spring and damper, more mass (m w^2 = k, c = 2 zeta w m of the free arm)
+        self.w_loaded = self.w if loaded_frequency is None else 2 * np.pi * loaded_frequency
 
     @staticmethod
     def steady(u):
         return ORIGIN + TRUE @ (u - 1.0) + OFFSET
 
     def step(self, u, load=np.zeros(3)) -> np.ndarray:
+        w = self.w_loaded if np.any(load) else self.w
+        mass_ratio = (w / self.w) ** 2     # m_free / m_loaded
         for _ in range(self.substeps):
             self.tau = self.tau + (u - self.tau) * self.h / self.lag
-            a = -2 * self.damping * self.w * self.v - self.w ** 2 * (self.x - self.steady(self.tau) - load)
+            a = -2 * self.damping * self.w * mass_ratio * self.v - w ** 2 * (self.x - self.steady(self.tau) - load)
             self.v = self.v + a * self.h
             self.x = self.x + self.v * self.h
         return self.x.copy()
@@ -179,17 +184,20 @@ def learned(runs: int = 4) -> IterativeLearning:
 
 
 def loaded_run(learning: IterativeLearning, compensate: bool, off: int | None = None, cancel_ringing: float = 1.0,
-               drop_every: int = 0, on: int = LOAD_ON, carried=None):
+               drop_every: int = 0, on: int = LOAD_ON, carried=None, loaded_frequency=None, fit_mode=False):
     """One run with the load put on at row `on` (-1: on the arm at rest before the run, the watch told of
-    it as `carried`), taken off at `off`: (measured, events, watch, commands)."""
+    it as `carried`), taken off at `off`: (measured, events, watch, commands). `loaded_frequency` [Hz]:
+    the arm's mode while it carries the load; `fit_mode`: the watch told the learning's mode, to fit the
+    loaded one."""
     points = learning.points
     azimuth = np.arctan2(points[:, 1] - ORIGIN[1], points[:, 0] - ORIGIN[0])
     watch = LoadOnRepeatedRun(learning.expected_positions(), points, learning.step_response(), 0.004, 3,
                               axis_xy=ORIGIN[:2], change_window=int(round(1 / (MODE[0] * DT))),
                               cancel_ringing=cancel_ringing, expected_change=learning.expected_change(),
-                              first_row=RUN_UP_MODE, carried=carried)
+                              first_row=RUN_UP_MODE, carried=carried,
+                              mode=(*learning.mode, learning.delay or 0, DT) if fit_mode else None)
     planned = learning.commands()
-    arm = ResonantArm(planned[0], dt=DT)
+    arm = ResonantArm(planned[0], dt=DT, loaded_frequency=loaded_frequency)
     if on < 0:
         arm.x = arm.x + rotate_about_z(LOAD, azimuth[0])      # settled under the load before the run
     measured, events, sent = np.zeros((len(points), 3)), [], np.zeros_like(planned)
@@ -254,6 +262,33 @@ def test_cancelling_the_ringing_beats_the_static_offset_alone_and_a_dropped_fram
     assert late_cancelled < 0.5 * late_static
 
 
+def test_a_load_that_lowers_the_mode_is_compensated_through_the_loaded_mode():
+    """The mass lowers the arm's mode (1.3 Hz -> 0.94, as 10 g on the twin): compensated through the free
+    arm's mode the tip still rings a second after the detection; with the loaded mode fitted (its
+    frequency found within 5 % of the true one) the ringing left is at most half of that, the first
+    swing smaller, and a load that leaves the mode as it was keeps the free arm's."""
+    learning = learned()
+    clean, _, _, _ = loaded_run(learning, compensate=True, off=0)
+    free, events, _, _ = loaded_run(learning, compensate=True, loaded_frequency=0.94)
+    fitted, fitted_events, watch, sent = loaded_run(learning, compensate=True, loaded_frequency=0.94, fit_mode=True)
+    detected = events[0][0]
+    assert [kind for _, kind in fitted_events] == [LOAD_DETECTED, LOAD_COMPENSATED], fitted_events
+    assert fitted_events[0][0] == detected
+    true_fraction = 0.94 / MODE[0]      # the learning's mode (the ring-down's, 5 % off the arm's 1.3 Hz)
+    assert abs(watch.frequency_fraction - true_fraction) < 0.05 + 1e-9, watch.frequency_fraction
+
+    def ringing(measured):   # [m] a second on: the largest swing about the mean (what is left of the offset
+        late = (measured - clean)[detected + 30:]      # is the model's gain error, the same either way)
+        return np.linalg.norm(late - late.mean(axis=0), axis=1).max()
+
+    assert ringing(fitted) < 0.5 * ringing(free), (ringing(fitted), ringing(free))      # 7.0 against 20.4 mm
+    first_free = np.linalg.norm(free - clean, axis=1)[detected + 5:].max()
+    assert np.linalg.norm(fitted - clean, axis=1)[detected + 5:].max() < first_free    # 14.0 against 23.9 mm
+    assert np.all(sent >= LOW) and np.all(sent <= HIGH)
+    _, _, same, _ = loaded_run(learning, compensate=True, fit_mode=True)     # the mode unchanged by the load
+    assert same.frequency_fraction >= 0.9, same.frequency_fraction
+
+
 def test_a_removed_load_takes_the_compensation_back_to_the_learned_commands():
     learning = learned()
     off = LOAD_ON + 40
@@ -275,6 +310,11 @@ def test_a_load_watch_refuses_shapes_and_settings_it_cannot_use():
         LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), cancel_ringing=-1.0)
     with pytest.raises(ValueError, match="expected_change"):
         LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), expected_change=np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="mode needs"):
+        LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), mode=(0.0, 0.1, 0, 0.03))
+    with pytest.raises(ValueError, match="mode needs"):
+        LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), mode=(1.3, 0.1, 0, 0.03),
+                          loaded_frequencies=(0.5, 1.2))
 
 
 def test_a_load_the_run_before_ended_with_is_compensated_from_the_first_row_of_the_next():
