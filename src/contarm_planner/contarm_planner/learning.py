@@ -323,6 +323,37 @@ class IterativeLearning:
         self.runs += 1
 
 
+def load_residual_bound(frequency: float, damping: float, delay: int, dt: float, detected_after: int,
+                        regularisation: float, judged_from: int = 5, rows: int = 120) -> tuple[float, float]:
+    """What the best compensation of a step load can leave, on an arm that is one mode (the lifted model of
+    LoadOnRepeatedRun, known exactly: the load's size and the loaded mode): a unit step from row 0 through the
+    mode at once, corrections from row `detected_after` + 1 on through it `delay` samples late, chosen with
+    the whole future known to minimise |a + H c|^2 + mu' |c - c_static|^2 (mu' = `regularisation` times
+    max diag H^T H, as LoadOnRepeatedRun). Returns (the largest |error| from `judged_from` rows after the
+    detection on, the largest |correction|), both in units of the load's static displacement. With
+    regularisation -> inf (the static step alone) on an undamped mode the error rings at 2 sin(pi f n dt),
+    n = detected_after + 1 + delay: what a correction sent that late leaves of the load's own swing."""
+    if not (frequency > 0 and 0 <= damping < 1 and delay >= 0 and dt > 0 and detected_after >= 0
+            and regularisation >= 0 and rows > detected_after + judged_from + 1):
+        raise ValueError("load_residual_bound: frequency > 0, 0 <= damping < 1, delay and detected_after >= 0, "
+                         "dt > 0, regularisation >= 0 and enough rows")
+    load = np.cumsum(mode_impulse_response(rows, dt, frequency, damping, 0))
+    H = lifted_response(rows, dt, frequency, damping, int(delay))
+    free = np.arange(detected_after + 1, rows)
+    Hf = H[np.ix_(free, free)]
+    A = Hf.T @ Hf
+    mu = regularisation * float(np.max(np.diag(A)))
+    if np.isinf(mu):
+        c = -np.ones(len(free))
+    else:
+        c = np.linalg.solve(A + mu * np.eye(len(free)) + 1e-12 * np.eye(len(free)),
+                            -Hf.T @ load[free] - mu * np.ones(len(free)))
+    corrections = np.zeros(rows)
+    corrections[free] = c
+    error = load + H @ corrections
+    return float(np.max(np.abs(error[detected_after + judged_from:]))), float(np.max(np.abs(c)))
+
+
 CARRIED = -1    # the onset of a load carried over from the run before (LoadOnRepeatedRun)
 # the loaded mode's frequency as a fraction of the free arm's, fitted among these (LoadOnRepeatedRun):
 # a carried mass lowers it (the same stiffness, more mass: f sqrt(m / (m + m_load))); on the twin 10 g

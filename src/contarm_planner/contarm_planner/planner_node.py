@@ -976,7 +976,10 @@ class PlannerNode(Node):
                 f"{learned.get('seconds', 0.0) * 1000:.1f} ms, beside the hold)" + (
                     "; the tip within {:.1f} mm of where the run before said (the learning's change: up to "
                     "{:.1f} mm)".format(*(1000 * v for v in learned["expectation"])) if "expectation" in learned else "")
-                + f"; rested {rests[-1]:.1f} s")
+                + f"; rested {rests[-1]:.1f} s" + (
+                    f"; a load's displacement {np.linalg.norm(watch.displacement) * 1000:.1f} mm fitted through "
+                    f"its mode at {watch.frequency_fraction:g} of the free arm's frequency"
+                    if watch is not None and watch.onsets else ""))
         self._let_feedback_go()
         goal_handle.succeed()
         self._fill_result(result, plan, path_measured, n, late)

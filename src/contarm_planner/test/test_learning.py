@@ -8,7 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from contarm_planner.detection import rotate_about_z
-from contarm_planner.learning import IterativeLearning, LoadOnRepeatedRun, estimate_lead, zero_phase_average
+from contarm_planner.learning import (IterativeLearning, LoadOnRepeatedRun, estimate_lead, load_residual_bound,
+                                      zero_phase_average)
 from contarm_planner.tracking import LOAD_COMPENSATED, LOAD_DETECTED, LOAD_REMOVED
 
 N = 100
@@ -287,6 +288,26 @@ def test_a_load_that_lowers_the_mode_is_compensated_through_the_loaded_mode():
     assert np.all(sent >= LOW) and np.all(sent <= HIGH)
     _, _, same, _ = loaded_run(learning, compensate=True, fit_mode=True)     # the mode unchanged by the load
     assert same.frequency_fraction >= 0.9, same.frequency_fraction
+
+
+def test_the_load_residual_bound_meets_the_closed_form_of_a_late_static_step():
+    """On an undamped mode a step load answered by the static step n samples late leaves the load's swing
+    ringing at 2 sin(pi f n dt) of its size (the two steps' responses, phasors n dt apart); a plan that
+    cancels the ringing (mu 1) leaves less, with corrections beyond the static size, and less still the
+    freer it is (mu 0.1)."""
+    for frequency, detected, delay in ((0.94, 3, 2), (1.3, 2, 0), (0.5, 5, 1)):
+        error, correction = load_residual_bound(frequency, 0.0, delay, 0.03, detected, np.inf, rows=600)
+        n = detected + 1 + delay
+        amplitude = 2 * np.sin(np.pi * frequency * n * 0.03)
+        # the largest of the samples of a ring of that amplitude: within (pi f dt)^2 / 2 of its peak
+        assert amplitude * (1 - (np.pi * frequency * 0.03) ** 2 / 2) <= error <= amplitude + 1e-9
+        assert correction == pytest.approx(1.0)
+    static = load_residual_bound(0.92, 0.09, 2, 0.03, 2, np.inf)[0]
+    cancelled, size = load_residual_bound(0.92, 0.09, 2, 0.03, 2, 1.0)
+    freer, larger = load_residual_bound(0.92, 0.09, 2, 0.03, 2, 0.1)
+    assert freer < cancelled < static and 1.0 < size < larger
+    with pytest.raises(ValueError):
+        load_residual_bound(0.0, 0.1, 2, 0.03, 2, 1.0)
 
 
 def test_a_removed_load_takes_the_compensation_back_to_the_learned_commands():
