@@ -55,6 +55,13 @@ PROFILE_VARIABLES = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES
 # at once on the rod that follows the load cells), consecutive runs came 6.5-10.5 mm apart with the same
 # commands; after 3 s, 3.3-4.2 mm (as far as plain goals with their 1.5 s approach and settle)
 HARDWARE_PLANNER = {"learning_still": 0.0, "learning_rest": 3.0}
+# a load in a learned run told from the expectation on one sample: a step load swings the tip through the
+# arm's mode before any correction acts, so each sample of waiting adds to what no compensation can take
+# back (scripts/load_bound.py: exactly compensated, the twin's 10 g leaves 4.9 % L detected 2 samples after
+# it, 7.4 % L 4 samples after); on the twin and with vision no watched run without a load saw an event (the
+# threshold holds the runs' repeatability), and a one-sample glitch is not answered with more than twice
+# its size (LoadOnRepeatedRun's reach); 2 samples (tracking_graph.PLANNER_PARAMS) detected 4-6 after it
+CLOCK_PLANNER = {"pace": "clock", "load_consecutive": 1}
 CONTACT_LOAD_ALLOWED_ERROR = 0.1   # [m] during the contact run: no load detection
 CONTACT_REST = 3.0                 # [s] before it: the twin's 1.3 Hz mode (zeta ~0.1) rings down
 PLANNER_LOAD_ALLOWED_ERROR = 0.003   # [m] tracking_graph.PLANNER_PARAMS', restored after
@@ -337,7 +344,7 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
     group = ProcessGroup(out / f"{which}_logs")
     client = None
     saved_env: dict = {}
-    planner = {**PLANNER_PARAMS, "pace": "clock", **(planner or {})}
+    planner = {**PLANNER_PARAMS, **CLOCK_PLANNER, **(planner or {})}
     try:
         if which == "twin":
             start_graph(group, config_path, models, out, cosserat={"dynamics": True, "lockstep": False},
