@@ -423,7 +423,9 @@ class LoadOnRepeatedRun:
     What it cannot do: the load is seen only after it has moved the tip (consecutive samples over
     `allowed_error`), and a correction acts through the arm's mode: a step load rings at the mode
     whatever follows (on the twin: 10 g moves the tip 55 mm and rings to 83 mm at 0.94 Hz; a step
-    of the right size sent n samples late leaves about 2 sin(pi f n dt) of it ringing).
+    of the right size sent n samples late leaves about 2 sin(pi f n dt) of it ringing). Known exactly,
+    the best plan still leaves what load_residual_bound works out: on the twin, detected 2 samples after
+    the load, 0.52 of the sag at mu 1 (4.9 % L), 0.16 only with corrections 6.7 times the sag.
     """
 
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
