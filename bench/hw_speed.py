@@ -7,6 +7,11 @@
 - roboarm_node: a tendon_command's SYNC_WRITE written after the message arrives
   (the node measures it and reports the p99 in `diagnostics`), at 1 Mbps while
   it cycles at 33.3 Hz, with 500 commands at 50 Hz.
+- roboarm_node's cycle on a busy machine: 100 Hz against the emulator, tension commands at 33 Hz, one
+  busy loop per core beside it at nice 0, 20 s: the spacing of its `actuator_state` stamps (the
+  instants of its reads), with the cycle's thread under SCHED_FIFO 50 (the default `thread_priority`)
+  and at normal priority (0), side by side (SCHED_FIFO needs root, CAP_SYS_NICE or `ulimit -r`: where it
+  is refused the figure says so).
 Goals (issue #6): write within 2 ms (p99); 33 Hz at 115200 baud, 100 Hz at 1 Mbps.
 """
 from __future__ import annotations
@@ -94,6 +99,64 @@ def _node_latency() -> dict:
         group.stop_all()
 
 
+def _cycle_under_load(priority: int, seconds: float = 20.0) -> dict:
+    import os
+    import subprocess
+    import sys
+
+    import rclpy
+    from contarm_bringup.graph import ProcessGroup, ros_args
+    from contarm_common.domains import use_own_domain
+    from contarm_common.executables import find_executable
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from contarm_interfaces.msg import TendonCommand
+
+    use_own_domain()
+    group = ProcessGroup(Path(tempfile.mkdtemp(prefix="contarm_hw_bench_")))
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 1)]
+    rclpy.init()
+    node = rclpy.create_node("hw_cycle_bench")
+    try:
+        emulator = group.start([find_executable("contarm_hw", "emulate"), "--config", "roboarm_1section",
+                                "--ids", "1,2,3"], "emulate")
+        port = emulator.wait_for_log(r"(/dev/\S+)").group(1)
+        roboarm = group.start([find_executable("contarm_hw", "roboarm_node"),
+                               *ros_args({"config": "roboarm_1section", "port": port, "rate": 100.0,
+                                          "thread_priority": priority})], "roboarm")
+        scheduling = roboarm.wait_for_log(r"scheduling: ([^\n]+)").group(1)
+        roboarm.wait_for_log("driving")
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        stamps: list[float] = []
+        node.create_subscription(JointState, "actuator_state",
+                                 lambda m: stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), reliable)
+        pub = node.create_publisher(TendonCommand, "tendon_command", reliable)
+        started, sent = time.monotonic(), 0
+        while time.monotonic() - started < seconds:
+            t = time.monotonic() - started
+            if t >= sent * 0.03:   # a tension circle, 2 s a turn, on the three tendons
+                values = 0.6 + 0.4 * np.sin(2 * np.pi * t / 2.0 + np.array([0.0, 2.09, 4.19]))
+                message = TendonCommand(mode=TendonCommand.MODE_TENSION, values=[float(v) for v in values])
+                message.header.stamp = node.get_clock().now().to_msg()
+                pub.publish(message)
+                sent += 1
+            rclpy.spin_once(node, timeout_sec=0.002)
+        spacing = np.diff(np.array(stamps[50:])) * 1000
+        return {"thread_priority": priority, "scheduling": scheduling, "busy_loops": len(busy),
+                "cycles": int(len(spacing)), "spacing_p50_ms": round(float(np.median(spacing)), 2),
+                "spacing_p95_ms": round(float(np.percentile(spacing, 95)), 2),
+                "spacing_p99_ms": round(float(np.percentile(spacing, 99)), 2),
+                "spacing_max_ms": round(float(spacing.max()), 2), "over_15_ms": int(np.sum(spacing > 15.0))}
+    finally:
+        for loop in busy:
+            loop.kill()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        group.stop_all()
+
+
 def run() -> dict:
     return {"cycle_115200": _cycles(115_200), "cycle_1M": _cycles(1_000_000), "node": _node_latency(),
+            "cycle_under_load_sched_fifo_50": _cycle_under_load(50), "cycle_under_load_normal": _cycle_under_load(0),
             "goals": {"command_to_write_p99_ms_max": 2.0, "hz_at_115200_min": 33.0, "hz_at_1M_min": 100.0}}

@@ -3,6 +3,9 @@ and positions, the watchdog holds and homes, shutdown goes home with the torque 
 reported while it keeps publishing, and a missing servo stops it at start with one line."""
 from __future__ import annotations
 
+import os
+import resource
+import subprocess
 import time
 
 import numpy as np
@@ -19,6 +22,12 @@ from contarm_interfaces.msg import ArmEvent, TendonCommand
 
 pytestmark = pytest.mark.topic
 FAST = {"watchdog_hold": 0.3, "watchdog_home": 1.0, "home_speed": 3.0, "rate": 50.0, "timeout": 0.02}
+
+
+def fifo_permitted() -> bool:
+    """Whether a process started from here may use SCHED_FIFO (root, or an RLIMIT_RTPRIO above 0; a
+    non-root CAP_SYS_NICE is not looked for)."""
+    return os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= 50
 
 
 def start_emulator(processes, *args):
@@ -47,6 +56,15 @@ def test_commands_watchdog_and_shutdown(processes, probe):
     diagnostics = probe.collector(DiagnosticArray, "diagnostics", reliable())
     node = processes.start_node("contarm_hw", "roboarm_node", label="roboarm", params={"port": port, **FAST})
     node.wait_for_log("driving 6 servos")
+    # the cycle's thread (the node's main thread: the spin) under SCHED_FIFO 50 where that is permitted, as
+    # util-linux's chrt reads it from the kernel; else the node's warning says it runs at normal priority
+    scheduling = subprocess.run(["chrt", "-p", str(node.pid)], capture_output=True, text=True, check=True).stdout
+    if fifo_permitted():
+        assert "SCHED_FIFO" in scheduling and "priority: 50" in scheduling, scheduling
+        node.wait_for_log("scheduling: SCHED_FIFO priority 50")
+    else:
+        assert "SCHED_OTHER" in scheduling, scheduling
+        node.wait_for_log("not permitted")
     probe.spin_until(lambda: len(states) > 3 and diagnostics, 10.0, "actuator_state and diagnostics")
     # started where the servos were: no jump (520 ticks -> +0.10 rad from home 500)
     assert np.allclose(states[-1].position, (520 - 500) * np.radians(300) / 1023, atol=0.01)

@@ -19,6 +19,11 @@ margin the horn stops anywhere within it of its goal, on the side it came from,
 and repeated commands leave the tendons a tick or two apart (10 mN a tick at the
 RoboArm's springs, several mm at the two-section tip).
 
+Scheduling: the cycle's thread asks for SCHED_FIFO at `thread_priority` (default 50, as
+ros2_control's controller manager; 0: normal scheduling), so that the machine's other work does not
+make it late (contarm_common.realtime); where that is not permitted the node says so and runs at
+normal priority.
+
 Step limit: a goal moves at most `max_step` ticks per cycle period (1/`rate`)
 of time, however fast commands come (a command is written on arrival with the
 fraction of the step its time since the last write allows). Tension: the
@@ -43,6 +48,7 @@ from collections import deque
 import numpy as np
 from contarm_common.command_age import JUDGEMENTS, CommandAgeGate, CommandSchedule
 from contarm_common.commands import CommandError, in_arm_order
+from contarm_common.realtime import FIFO_PRIORITY_MAX, request_fifo_priority
 from contarm_common.ros.node_main import log_at_severity, run_node
 from contarm_common.ros.params import ParameterError, declare_validated
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -130,6 +136,9 @@ class RoboArmNode(Node):
                                   "the same goals leave the servos up to 2 ticks apart by the way they came); "
                                   "-1 leaves it", (-1, 255)),
             "retries": (2, "resends after a timeout", (0, 10)),
+            "thread_priority": (50, "SCHED_FIFO priority of the cycle's thread (as ros2_control's controller "
+                                "manager: 50); 0: normal scheduling. Needs root, CAP_SYS_NICE or `ulimit -r`; "
+                                "refused, the node warns and runs at normal priority", (0, FIFO_PRIORITY_MAX)),
         })
         if params["watchdog_hold"] > params["watchdog_home"]:
             raise ParameterError("parameter 'watchdog_hold' must not exceed 'watchdog_home'")
@@ -180,6 +189,13 @@ class RoboArmNode(Node):
         self.create_subscription(TendonCommand, "tendon_command", self._on_command, newest_command)
         self.create_service(Trigger, "~/reset_alarms", self._reset_alarms)
         self.timer = self.create_timer(self.dt, self._cycle)
+        # the cycle runs in this thread (contarm_common.ros.node_main spins the node here): on a busy
+        # machine a normally scheduled cycle came every 10-17 ms for 10 ms asked, and a servo goal a
+        # cycle late moved the tip by millimetres where a command steps fast
+        self.realtime, scheduling = request_fifo_priority(params["thread_priority"])
+        if params["thread_priority"] and not self.realtime:
+            self.get_logger().warning(scheduling)
+        self.get_logger().info(f"scheduling: {scheduling}")
         self.get_logger().info(f"driving {n} servos {params['servo_ids']} and load cells {params['loadcell_id']} on "
                                f"{params['port']} at {params['baud']} baud, {params['rate']:g} Hz")
 

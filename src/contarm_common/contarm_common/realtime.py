@@ -1,0 +1,36 @@
+"""Real-time scheduling for a control loop's thread (Linux SCHED_FIFO), as ros2_control's
+controller_manager asks for its update loop: a fixed-priority thread runs as soon as it wakes,
+ahead of every normally scheduled (SCHED_OTHER) process, whatever their nice values, so that a
+busy machine delays its cycle by what higher real-time work takes, not by the load.
+
+Allowed for root, for a process with CAP_SYS_NICE, or for a user whose RLIMIT_RTPRIO admits the
+priority (`ulimit -r`; e.g. `@realtime - rtprio 99` in /etc/security/limits.conf, the group the
+ros2_control docs set up). The kernel's real-time throttling (/proc/sys/kernel/sched_rt_runtime_us,
+by default 95 % of each second) keeps a runaway thread from locking the machine up.
+"""
+from __future__ import annotations
+
+import os
+
+FIFO_PRIORITY_MAX = 99
+
+
+def request_fifo_priority(priority: int) -> tuple[bool, str]:
+    """Run the calling thread (and the threads it starts from now on) under SCHED_FIFO at `priority`
+    (1..99); 0 leaves it as it is. Returns (whether it now runs so, a sentence saying what happened)."""
+    if not 0 <= int(priority) <= FIFO_PRIORITY_MAX:
+        raise ValueError(f"priority must be in 0..{FIFO_PRIORITY_MAX}, got {priority}")
+    if priority == 0:
+        return False, "normal scheduling (priority 0 asked)"
+    if not hasattr(os, "sched_setscheduler"):
+        return False, "no SCHED_FIFO on this platform: normal scheduling"
+    try:
+        # pid 0: the calling thread (Linux schedules threads; the process's other threads keep theirs)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except PermissionError:
+        return False, (f"SCHED_FIFO {priority} not permitted (needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO of at "
+                       f"least {priority}: `ulimit -r`, /etc/security/limits.conf): normal scheduling, the cycle "
+                       "as late as the machine's load makes it")
+    except OSError as error:
+        return False, f"SCHED_FIFO {priority} refused ({error}): normal scheduling"
+    return True, f"SCHED_FIFO priority {priority}"
