@@ -1,7 +1,8 @@
 """What the best compensation of a step load can leave on an arm with one lightly damped mode, as
 contarm_planner.learning.load_residual_bound works it out (the load and the loaded mode known exactly,
 the corrections planned with the whole future known): the largest error from 5 samples after the
-detection on, and the largest correction, for detections n samples after the load and the
+detection on, and the largest correction, for detections n rows after the load's first (the row that
+shows its first sample of motion: the clock demo's "detected after [samples]" less one) and the
 regularisations mu of LoadOnRepeatedRun. Sizes are relative to the load's static displacement; with
 `--displacement` and `--arm-length` also in mm and % L.
 

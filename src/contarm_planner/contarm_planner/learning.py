@@ -327,7 +327,8 @@ def load_residual_bound(frequency: float, damping: float, delay: int, dt: float,
                         regularisation: float, judged_from: int = 5, rows: int = 120) -> tuple[float, float]:
     """What the best compensation of a step load can leave, on an arm that is one mode (the lifted model of
     LoadOnRepeatedRun, known exactly: the load's size and the loaded mode): a unit step from row 0 through the
-    mode at once, corrections from row `detected_after` + 1 on through it `delay` samples late, chosen with
+    mode at once (row 0 shows its first sample of motion), detected on row `detected_after`, corrections
+    from row `detected_after` + 1 on through it `delay` samples late, chosen with
     the whole future known to minimise |a + H c|^2 + mu' |c - c_static|^2 (mu' = `regularisation` times
     max diag H^T H, as LoadOnRepeatedRun). Returns (the largest |error| from `judged_from` rows after the
     detection on, the largest |correction|), both in units of the load's static displacement. With
@@ -424,8 +425,9 @@ class LoadOnRepeatedRun:
     `allowed_error`), and a correction acts through the arm's mode: a step load rings at the mode
     whatever follows (on the twin: 10 g moves the tip 55 mm and rings to 83 mm at 0.94 Hz; a step
     of the right size sent n samples late leaves about 2 sin(pi f n dt) of it ringing). Known exactly,
-    the best plan still leaves what load_residual_bound works out: on the twin, detected 2 samples after
-    the load, 0.52 of the sag at mu 1 (4.9 % L), 0.16 only with corrections 6.7 times the sag.
+    the best plan still leaves what load_residual_bound works out: on the twin, detected on the row after
+    the load's first (the clock demo's "detected after 2 samples"), 0.39 of the sag at mu 1 (3.7 % L),
+    0.34 at 0.3 (3.1 % L), 0.12 (1.1 % L) only with corrections 5.3 times the sag.
     """
 
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
