@@ -252,7 +252,7 @@ class PlannerNode(Node):
                                              "diagonal (0: the load's static offset only, no cancellation; "
                                              "smaller: faster cancellation with larger corrections; 0.3: the "
                                              "twin's 10 g load 6.0-6.3 % L against 6.9-7.4 at 1, corrections "
-                                             "up to about 2.6 times its sag)", (0.0, 100.0)),
+                                             "up to about 2.3 times its sag by scripts/load_bound.py)", (0.0, 100.0)),
             "jacobian_step": (0.01, "input step of the finite-difference Jacobians [input unit]", (1e-6, 10.0)),
             "load_allowed_error": (0.004, "|X_real - X_est| above which a load is suspected [m] (settable at run "
                                    "time: read when a goal starts)", (1e-5, 1.0), DYNAMIC),
