@@ -3,9 +3,8 @@ and positions, the watchdog holds and homes, shutdown goes home with the torque 
 reported while it keeps publishing, and a missing servo stops it at start with one line."""
 from __future__ import annotations
 
-import os
-import resource
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -24,10 +23,11 @@ pytestmark = pytest.mark.topic
 FAST = {"watchdog_hold": 0.3, "watchdog_home": 1.0, "home_speed": 3.0, "rate": 50.0, "timeout": 0.02}
 
 
-def fifo_permitted() -> bool:
-    """Whether a process started from here may use SCHED_FIFO (root, or an RLIMIT_RTPRIO above 0; a
-    non-root CAP_SYS_NICE is not looked for)."""
-    return os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= 50
+def fifo_permitted(priority: int = 50) -> bool:
+    """Whether a process started from here may use SCHED_FIFO at `priority`, as the kernel answers a
+    child that asks (root in a container may lack CAP_SYS_NICE; a user may have an RLIMIT_RTPRIO)."""
+    ask = f"import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({priority}))"
+    return subprocess.run([sys.executable, "-c", ask], capture_output=True).returncode == 0
 
 
 def start_emulator(processes, *args):

@@ -1,6 +1,5 @@
 """contarm_common.realtime: a child process asks for SCHED_FIFO; what it got is read back by util-linux's
 `chrt -p` (the kernel's answer, not this module's), both where it is permitted and where it is not."""
-import os
 import resource
 import shutil
 import subprocess
@@ -15,11 +14,12 @@ ASK = ("import sys, time; from contarm_common.realtime import request_fifo_prior
 
 
 def ask_in_child(priority: int, allowed: bool = True) -> tuple[str, str]:
-    """(the child's own line, `chrt -p` of the child while it waits); not `allowed`: the child without
-    CAP_SYS_NICE (util-linux's setpriv drops it, for root) and with an RLIMIT_RTPRIO of 0."""
+    """(the child's own line, `chrt -p` of the child while it waits); not `allowed`: the child with an
+    RLIMIT_RTPRIO of 0 and, where this process has it, without CAP_SYS_NICE (util-linux's setpriv drops
+    it from the bounding set)."""
     command = [sys.executable, "-c", ASK.format(priority=priority)]
-    if not allowed and os.geteuid() == 0:
-        command = ["setpriv", "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice", *command]
+    if not allowed and kernel_permits(priority):
+        command = [*DROP_SYS_NICE, *command]
     child = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                              preexec_fn=None if allowed else no_realtime_allowance)
     try:
@@ -30,25 +30,40 @@ def ask_in_child(priority: int, allowed: bool = True) -> tuple[str, str]:
     return line, policy
 
 
+DROP_SYS_NICE = ["setpriv", "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice"]
+
+
 def no_realtime_allowance():   # in the child before exec
     resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
 
 
-def fifo_permitted() -> bool:
-    """Whether this process may use SCHED_FIFO at all (root, CAP_SYS_NICE or an RLIMIT_RTPRIO)."""
-    if os.geteuid() == 0:
-        return True
-    return resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= 1
+def kernel_answer(priority: int, prefix=(), preexec=None) -> str:
+    """What the kernel tells a child (started with `prefix`, `preexec`) that asks for SCHED_FIFO at
+    `priority`: 'permitted', 'refused', or 'not run' (the prefix itself failed)."""
+    ask = ("import os\ntry:\n    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(%d))\n    print('permitted')\n"
+           "except PermissionError:\n    print('refused')" % priority)
+    done = subprocess.run([*prefix, sys.executable, "-c", ask], capture_output=True, text=True, preexec_fn=preexec)
+    answer = done.stdout.strip()
+    return answer if answer in ("permitted", "refused") else "not run"
+
+
+def kernel_permits(priority: int) -> bool:
+    return kernel_answer(priority) == "permitted"
 
 
 @pytest.mark.skipif(shutil.which("chrt") is None or shutil.which("setpriv") is None,
                     reason="util-linux's chrt and setpriv are not installed: nothing independent to read the "
                     "child's scheduling with, nor to take its allowance away")
 def test_a_permitted_request_runs_the_thread_under_sched_fifo_and_a_refused_one_says_so():
-    if fifo_permitted():
+    if kernel_permits(23):
         line, policy = ask_in_child(23)
         assert line.startswith("True SCHED_FIFO priority 23"), line
         assert "SCHED_FIFO" in policy and "priority: 23" in policy, policy
+        if kernel_answer(23, DROP_SYS_NICE, no_realtime_allowance) != "refused":
+            pytest.skip("setpriv could not take CAP_SYS_NICE away here (no CAP_SETPCAP): no refused request "
+                        "to compare with")
+    else:
+        print("SCHED_FIFO is not permitted here (no root with CAP_SYS_NICE, no RLIMIT_RTPRIO): the refusal only")
     line, policy = ask_in_child(23, allowed=False)
     assert line.startswith("False SCHED_FIFO 23 not permitted"), line
     assert "SCHED_OTHER" in policy, policy
