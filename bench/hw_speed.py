@@ -16,6 +16,7 @@ Goals (issue #6): write within 2 ms (p99); 33 Hz at 115200 baud, 100 Hz at 1 Mbp
 """
 from __future__ import annotations
 
+import contextlib
 import tempfile
 import time
 from pathlib import Path
@@ -53,26 +54,40 @@ def _cycles(baud: int, n: int = 300) -> dict:
         server.close()
 
 
-def _node_latency() -> dict:
+@contextlib.contextmanager
+def _roboarm_graph(node_name: str, emulator_args=(), params=None):
+    """`emulate` on a pty and roboarm_node on it (`params` beside the port), each its own process, and a
+    probe node of this process: yields (probe, the roboarm_node process)."""
     import rclpy
     from contarm_bringup.graph import ProcessGroup, ros_args
     from contarm_common.domains import use_own_domain
     from contarm_common.executables import find_executable
+
+    use_own_domain()
+    group = ProcessGroup(Path(tempfile.mkdtemp(prefix="contarm_hw_bench_")))
+    rclpy.init()
+    probe = rclpy.create_node(node_name)
+    try:
+        emulator = group.start([find_executable("contarm_hw", "emulate"), *emulator_args], "emulate")
+        port = emulator.wait_for_log(r"(/dev/\S+)").group(1)
+        roboarm = group.start([find_executable("contarm_hw", "roboarm_node"),
+                               *ros_args({"port": port, **(params or {})})], "roboarm")
+        roboarm.wait_for_log("driving")
+        yield probe, roboarm
+    finally:
+        probe.destroy_node()
+        rclpy.try_shutdown()
+        group.stop_all()
+
+
+def _node_latency() -> dict:
+    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from contarm_interfaces.msg import TendonCommand
 
-    use_own_domain()
-    group = ProcessGroup(Path(tempfile.mkdtemp(prefix="contarm_hw_bench_")))
-    rclpy.init()
-    node = rclpy.create_node("hw_bench")
-    try:
-        emulator = group.start([find_executable("contarm_hw", "emulate")], "emulate")
-        port = emulator.wait_for_log(r"(/dev/\S+)").group(1)
-        group.start([find_executable("contarm_hw", "roboarm_node"),
-                     *ros_args({"port": port, "watchdog_hold": 5.0, "watchdog_home": 10.0})],
-                    "roboarm").wait_for_log("driving")
+    with _roboarm_graph("hw_bench", params={"watchdog_hold": 5.0, "watchdog_home": 10.0}) as (node, _):
         reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         diagnostics = []
         node.create_subscription(DiagnosticArray, "diagnostics", diagnostics.append, reliable)
@@ -93,10 +108,6 @@ def _node_latency() -> dict:
         values = {kv.key: kv.value for kv in link.values}
         return {"commands": 500, "command_to_write_p99_ms": float(values["command_to_write_p99_ms"]),
                 "cycles": int(values["cycles"]), "timeouts": int(values["timeouts"])}
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        group.stop_all()
 
 
 def _cycle_under_load(priority: int, seconds: float = 20.0) -> dict:
@@ -105,55 +116,42 @@ def _cycle_under_load(priority: int, seconds: float = 20.0) -> dict:
     import sys
 
     import rclpy
-    from contarm_bringup.graph import ProcessGroup, ros_args
-    from contarm_common.domains import use_own_domain
-    from contarm_common.executables import find_executable
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
     from contarm_interfaces.msg import TendonCommand
 
-    use_own_domain()
-    group = ProcessGroup(Path(tempfile.mkdtemp(prefix="contarm_hw_bench_")))
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 1)]
-    rclpy.init()
-    node = rclpy.create_node("hw_cycle_bench")
     try:
-        emulator = group.start([find_executable("contarm_hw", "emulate"), "--config", "roboarm_1section",
-                                "--ids", "1,2,3"], "emulate")
-        port = emulator.wait_for_log(r"(/dev/\S+)").group(1)
-        roboarm = group.start([find_executable("contarm_hw", "roboarm_node"),
-                               *ros_args({"config": "roboarm_1section", "port": port, "rate": 100.0,
-                                          "thread_priority": priority})], "roboarm")
-        scheduling = roboarm.wait_for_log(r"scheduling: ([^\n]+)").group(1)
-        roboarm.wait_for_log("driving")
-        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        stamps: list[float] = []
-        node.create_subscription(JointState, "actuator_state",
-                                 lambda m: stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), reliable)
-        pub = node.create_publisher(TendonCommand, "tendon_command", reliable)
-        started, sent = time.monotonic(), 0
-        while time.monotonic() - started < seconds:
-            t = time.monotonic() - started
-            if t >= sent * 0.03:   # a tension circle, 2 s a turn, on the three tendons
-                values = 0.6 + 0.4 * np.sin(2 * np.pi * t / 2.0 + np.array([0.0, 2.09, 4.19]))
-                message = TendonCommand(mode=TendonCommand.MODE_TENSION, values=[float(v) for v in values])
-                message.header.stamp = node.get_clock().now().to_msg()
-                pub.publish(message)
-                sent += 1
-            rclpy.spin_once(node, timeout_sec=0.002)
-        spacing = np.diff(np.array(stamps[50:])) * 1000
-        return {"thread_priority": priority, "scheduling": scheduling, "busy_loops": len(busy),
-                "cycles": int(len(spacing)), "spacing_p50_ms": round(float(np.median(spacing)), 2),
-                "spacing_p95_ms": round(float(np.percentile(spacing, 95)), 2),
-                "spacing_p99_ms": round(float(np.percentile(spacing, 99)), 2),
-                "spacing_max_ms": round(float(spacing.max()), 2), "over_15_ms": int(np.sum(spacing > 15.0))}
+        params = {"config": "roboarm_1section", "rate": 100.0, "thread_priority": priority}
+        with _roboarm_graph("hw_cycle_bench", ("--config", "roboarm_1section", "--ids", "1,2,3"),
+                            params) as (node, roboarm):
+            scheduling = roboarm.wait_for_log(r"scheduling: ([^\n]+)").group(1)
+            reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+            stamps: list[float] = []
+            node.create_subscription(JointState, "actuator_state",
+                                     lambda m: stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec),
+                                     reliable)
+            pub = node.create_publisher(TendonCommand, "tendon_command", reliable)
+            started, sent = time.monotonic(), 0
+            while time.monotonic() - started < seconds:
+                t = time.monotonic() - started
+                if t >= sent * 0.03:   # a tension circle, 2 s a turn, on the three tendons
+                    values = 0.6 + 0.4 * np.sin(2 * np.pi * t / 2.0 + np.array([0.0, 2.09, 4.19]))
+                    message = TendonCommand(mode=TendonCommand.MODE_TENSION, values=[float(v) for v in values])
+                    message.header.stamp = node.get_clock().now().to_msg()
+                    pub.publish(message)
+                    sent += 1
+                rclpy.spin_once(node, timeout_sec=0.002)
     finally:
         for loop in busy:
             loop.kill()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        group.stop_all()
+    spacing = np.diff(np.array(stamps[50:])) * 1000
+    return {"thread_priority": priority, "scheduling": scheduling, "busy_loops": len(busy),
+            "cycles": int(len(spacing)), "spacing_p50_ms": round(float(np.median(spacing)), 2),
+            "spacing_p95_ms": round(float(np.percentile(spacing, 95)), 2),
+            "spacing_p99_ms": round(float(np.percentile(spacing, 99)), 2),
+            "spacing_max_ms": round(float(spacing.max()), 2), "over_15_ms": int(np.sum(spacing > 15.0))}
 
 
 def run() -> dict:

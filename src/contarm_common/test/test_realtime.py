@@ -55,6 +55,9 @@ def kernel_permits(priority: int) -> bool:
                     reason="util-linux's chrt and setpriv are not installed: nothing independent to read the "
                     "child's scheduling with, nor to take its allowance away")
 def test_a_permitted_request_runs_the_thread_under_sched_fifo_and_a_refused_one_says_so():
+    line, policy = ask_in_child(0)
+    assert line.startswith("False normal scheduling"), line
+    assert "SCHED_OTHER" in policy, policy
     if kernel_permits(23):
         line, policy = ask_in_child(23)
         assert line.startswith("True SCHED_FIFO priority 23"), line
@@ -66,9 +69,6 @@ def test_a_permitted_request_runs_the_thread_under_sched_fifo_and_a_refused_one_
         print("SCHED_FIFO is not permitted here (no root with CAP_SYS_NICE, no RLIMIT_RTPRIO): the refusal only")
     line, policy = ask_in_child(23, allowed=False)
     assert line.startswith("False SCHED_FIFO 23 not permitted"), line
-    assert "SCHED_OTHER" in policy, policy
-    line, policy = ask_in_child(0)
-    assert line.startswith("False normal scheduling"), line
     assert "SCHED_OTHER" in policy, policy
 
 

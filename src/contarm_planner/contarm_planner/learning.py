@@ -666,11 +666,11 @@ class LoadOnRepeatedRun:
         if self._reported and not self.loaded:
             events.append(self._removed(k))
             return events
+        mode = "" if self.frequency_fraction == 1.0 else \
+            f", its mode at {self.frequency_fraction:g} of the free arm's frequency"
         events.append((LOAD_COMPENSATED, f"compensating a load's displacement of "
                        f"{np.linalg.norm(self.displacement) * 1000:.1f} mm (a change fitted from point "
-                       f"{self.onsets[-1]} on through the arm's response"
-                       f"{'' if self.frequency_fraction == 1.0 else f', its mode at {self.frequency_fraction:g} of the free arm frequency'}"
-                       f"; refined every sample)",
+                       f"{self.onsets[-1]} on through the arm's response{mode}; refined every sample)",
                        tuple(self.displacement)))
         self._reported = True
         return events

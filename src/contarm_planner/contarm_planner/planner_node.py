@@ -1014,8 +1014,8 @@ class PlannerNode(Node):
         the tip expected where the last run put it, moved by what the learning changed, within the
         `repeatability` the runs before showed (the second run is the first with an expectation to
         measure it by); a change of the load judged over a period of the learned mode (without one:
-        the consecutive samples), the loaded arm's mode fitted from it. `expected`, `change`: the learner's expected_positions and
-        expected_change for this run."""
+        the consecutive samples), the loaded arm's mode fitted from it. `expected`, `change`: the
+        learner's expected_positions and expected_change for this run."""
         if not np.any(np.isfinite(expected)):
             return None
         window = int(round(1.0 / (learner.mode[0] * dt))) if learner.mode is not None else None
