@@ -393,6 +393,17 @@ def test_at_rest_the_tension_loop_settles_on_a_tick_and_holds_it(processes, prob
                             lambda: states and np.allclose(states[-1].effort, target, atol=0.03), 10.0,
                             "tensions near their targets")
         probe.spin_for(4.0)                      # the integrator's slow part (ki 40 ticks/(N s))
+
+        def goals_unchanged_for(seconds: float) -> bool:
+            writes = [(t, goals) for t, goals in _goal_writes_of_all(server.emulator) if len(goals) == 6]
+            recent = [goals for t, goals in writes if t >= time.monotonic() - seconds]
+            return bool(recent) and all(goals == recent[-1] for goals in recent)
+
+        # on a loaded machine the last tick of the approach can come later (seen in CI: servo 1 612 -> 613
+        # inside the window): up to 6 s more until no goal has changed for 1.5 s (a walk never stops)
+        deadline = time.monotonic() + 6.0
+        while time.monotonic() < deadline and not goals_unchanged_for(1.5):
+            probe.spin_for(0.25)
         quantum = 206.0 * 0.010 * np.radians(300) / 1023
         settled_at = time.monotonic()
         probe.spin_for(5.0)   # the walk is slow: the integrator moves a goal 0.2 ticks/s on a 5 mN error
