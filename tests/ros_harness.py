@@ -11,8 +11,10 @@ import contextlib
 import os
 import signal
 import subprocess
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import rclpy
 from contarm_bringup.graph import GraphTimeout as HarnessTimeout  # noqa: F401
@@ -136,6 +138,32 @@ class GraphProbe:
         subscription = self.subscriptions[topic]
         self.spin_until(lambda: subscription.get_publisher_count() >= count, timeout,
                         f"{count} matched publisher(s) on {topic}")
+
+
+def fifo_permitted(priority: int = 50) -> bool:
+    """Whether a process started from here may use SCHED_FIFO at `priority`, as the kernel answers a
+    child that asks (root in a container may lack CAP_SYS_NICE; a user may have an RLIMIT_RTPRIO)."""
+    ask = f"import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({priority}))"
+    return subprocess.run([sys.executable, "-c", ask], capture_output=True).returncode == 0
+
+
+SCHED_FIFO = 1   # the policy's number in /proc/<pid>/task/<tid>/stat (linux/sched.h)
+
+
+def fifo_threads(pid: int) -> list[int]:
+    """The rt_priority of each of process `pid`'s threads that runs under SCHED_FIFO, as the kernel
+    shows it in /proc/<pid>/task/<tid>/stat (proc(5): fields 40 rt_priority and 41 policy, counted
+    after the parenthesised command name, which may hold spaces)."""
+    priorities = []
+    for stat in Path(f"/proc/{pid}/task").glob("*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError):
+            continue   # a thread that ended meanwhile
+        # fields[0] is field 3 (state): field n is fields[n - 3]
+        if int(fields[41 - 3]) & 0xFF == SCHED_FIFO:
+            priorities.append(int(fields[40 - 3]))
+    return sorted(priorities)
 
 
 def reliable(depth: int = 1000) -> QoSProfile:

@@ -12,7 +12,7 @@ from geometry_msgs.msg import Point, PointStamped, PoseStamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.action import ActionClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_harness import action_handshake, reliable
+from ros_harness import action_handshake, fifo_permitted, fifo_threads, reliable
 from visualization_msgs.msg import MarkerArray
 
 from contarm_interfaces.action import TrackPath
@@ -291,11 +291,12 @@ def start_clock_graph(processes, probe, forward, **planner):
                          params={"config": CONFIG, "rate": 1 / 0.03}).wait_for_log("dynamics in")
     processes.start_node("contarm_model", "narx_node", label="narx",
                          params={"forward_model": str(forward), "config": CONFIG}).wait_for_log("serving")
-    processes.start_node("contarm_planner", "planner_node", label="planner",
-                         params={"config": CONFIG, "pace": "clock", **FAST, **planner}).wait_for_log("planning for")
+    planner_process = processes.start_node("contarm_planner", "planner_node", label="planner",
+                                           params={"config": CONFIG, "pace": "clock", **FAST, **planner})
+    planner_process.wait_for_log("planning for")
     track = ActionClient(probe.node, TrackPath, "track_path", feedback_sub_qos_profile=reliable())
     action_handshake(probe, track, REFUSED)
-    return track
+    return track, planner_process
 
 
 def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_replan(processes, probe,
@@ -313,7 +314,7 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
     from rcl_interfaces.srv import SetParameters
 
     forward, workspace = forward_model
-    track = start_clock_graph(processes, probe, forward)
+    track, planner = start_clock_graph(processes, probe, forward)
     commands = probe.collector(TendonCommand, "tendon_command", reliable(1000))
     arrivals = []   # [ns] on the ROS clock, with each command's stamp
     probe.node.create_subscription(TendonCommand, "tendon_command", lambda c: arrivals.append(
@@ -321,9 +322,21 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
         reliable(1000))
     positions = probe.collector(PointStamped, "ee_position", reliable(1000))
     events = probe.collector(ArmEvent, "events", reliable())
-    result, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=40), sample_time=0.03))
+    # the planner's threads under SCHED_FIFO as the kernel shows them: the ee_position listener's at rest,
+    # the command stream's too during a goal (its executor worker, given back after it)
+    permitted = fifo_permitted(40)
+    streaming = []
+    at_rest = fifo_threads(planner.pid)
+    result, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=40), sample_time=0.03),
+                         on_feedback=lambda fb: fb.index == 20 and streaming.append(fifo_threads(planner.pid)))
     assert result.success, result.message
     probe.spin_for(0.3)
+    after = fifo_threads(planner.pid)
+    if permitted:
+        assert at_rest == [40] and streaming == [[40, 40]] and after == [40], (at_rest, streaming, after)
+    else:
+        assert at_rest == after == [] and streaming == [[]], (at_rest, streaming, after)
+        planner.wait_for_log("track_path's command stream: SCHED_FIFO 40 not permitted")
     stamps = np.array([c.header.stamp.sec + 1e-9 * c.header.stamp.nanosec for c in commands])
     gaps = np.diff(stamps)
     assert len(stamps) >= 40 + 6                   # approach, settle and the path's 40 points
@@ -480,7 +493,7 @@ def test_iterative_learning_in_clock_pace_lowers_the_error_and_compensates_a_loa
     (check_a_load_put_on_in_a_learned_run)."""
     forward, workspace = forward_model
     # the one-section arm rings at about 4 Hz (zeta ~0.14): 1 s of rest between runs lets it settle
-    track = start_clock_graph(processes, probe, forward, learning_rest=1.0)
+    track, _ = start_clock_graph(processes, probe, forward, learning_rest=1.0)
     commands = probe.collector(TendonCommand, "tendon_command", reliable(5000))
     positions = probe.collector(PointStamped, "ee_position", reliable(5000))
     refused, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=30), learning_runs=3,

@@ -4,7 +4,6 @@ reported while it keeps publishing, and a missing servo stops it at start with o
 from __future__ import annotations
 
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -12,7 +11,7 @@ import pytest
 import rclpy.duration
 from contarm_hw.link import SerialLink
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from ros_harness import reliable
+from ros_harness import fifo_permitted, reliable
 from sensor_msgs.msg import JointState
 
 from contarm_hw import control_table as ct
@@ -21,13 +20,6 @@ from contarm_interfaces.msg import ArmEvent, TendonCommand
 
 pytestmark = pytest.mark.topic
 FAST = {"watchdog_hold": 0.3, "watchdog_home": 1.0, "home_speed": 3.0, "rate": 50.0, "timeout": 0.02}
-
-
-def fifo_permitted(priority: int = 50) -> bool:
-    """Whether a process started from here may use SCHED_FIFO at `priority`, as the kernel answers a
-    child that asks (root in a container may lack CAP_SYS_NICE; a user may have an RLIMIT_RTPRIO)."""
-    ask = f"import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({priority}))"
-    return subprocess.run([sys.executable, "-c", ask], capture_output=True).returncode == 0
 
 
 def start_emulator(processes, *args):

@@ -15,9 +15,12 @@ import os
 FIFO_PRIORITY_MAX = 99
 
 
-def request_fifo_priority(priority: int) -> tuple[bool, str]:
-    """Run the calling thread (and the threads it starts from now on) under SCHED_FIFO at `priority`
-    (1..99); 0 leaves it as it is. Returns (whether it now runs so, a sentence saying what happened)."""
+def request_fifo_priority(priority: int, inherited: bool = True) -> tuple[bool, str]:
+    """Run the calling thread under SCHED_FIFO at `priority` (1..99); 0 leaves it as it is. With
+    `inherited` the threads it starts from now on run so too; without, they start under normal
+    scheduling (SCHED_RESET_ON_FORK, sched(7): e.g. a worker pool a loop's thread starts lazily
+    that must not take the CPU from the loop's own process or others). Returns (whether it now runs
+    so, a sentence saying what happened)."""
     if not 0 <= int(priority) <= FIFO_PRIORITY_MAX:
         raise ValueError(f"priority must be in 0..{FIFO_PRIORITY_MAX}, got {priority}")
     if priority == 0:
@@ -26,7 +29,8 @@ def request_fifo_priority(priority: int) -> tuple[bool, str]:
         return False, "no SCHED_FIFO on this platform: normal scheduling"
     try:
         # pid 0: the calling thread (Linux schedules threads; the process's other threads keep theirs)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        policy = os.SCHED_FIFO if inherited else os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
+        os.sched_setscheduler(0, policy, os.sched_param(int(priority)))
     except PermissionError:
         return False, (f"SCHED_FIFO {priority} not permitted (needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO of at "
                        f"least {priority}: `ulimit -r`, /etc/security/limits.conf): normal scheduling, the cycle "
@@ -34,3 +38,10 @@ def request_fifo_priority(priority: int) -> tuple[bool, str]:
     except OSError as error:
         return False, f"SCHED_FIFO {priority} refused ({error}): normal scheduling"
     return True, f"SCHED_FIFO priority {priority}"
+
+
+def normal_scheduling() -> None:
+    """Put the calling thread back under normal scheduling (SCHED_OTHER; always permitted, sched(7)):
+    a pool's worker thread that ran a loop under SCHED_FIFO goes back to the pool as it came."""
+    if hasattr(os, "sched_setscheduler"):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))

@@ -77,3 +77,44 @@ def test_a_priority_outside_1_to_99_is_refused():
         request_fifo_priority(100)
     with pytest.raises(ValueError):
         request_fifo_priority(-1)
+
+
+THREADS = ("import os, sys, threading; from contarm_common.realtime import normal_scheduling, request_fifo_priority\n"
+           "ok, text = request_fifo_priority(23, inherited={inherited})\n"
+           "done = threading.Event()\n"
+           "started = threading.Thread(target=done.wait)\n"
+           "started.start()\n"
+           "print(ok, os.getpid(), started.native_id, flush=True)\n"
+           "sys.stdin.readline()\n"
+           "normal_scheduling()\n"
+           "print('back', flush=True)\n"
+           "sys.stdin.readline()\n"
+           "done.set()\n")
+
+
+def chrt(tid: int) -> str:
+    return subprocess.run(["chrt", "-p", str(tid)], capture_output=True, text=True, check=True).stdout
+
+
+@pytest.mark.skipif(shutil.which("chrt") is None, reason="util-linux's chrt is not installed: nothing independent "
+                    "to read the threads' scheduling with")
+def test_a_thread_started_after_a_request_inherits_it_only_when_asked_and_normal_scheduling_gives_it_back():
+    if not kernel_permits(23):
+        pytest.skip("SCHED_FIFO is not permitted here (no root with CAP_SYS_NICE, no RLIMIT_RTPRIO): no "
+                    "real-time thread to start others from")
+    for inherited, child_policy in ((True, "SCHED_FIFO"), (False, "SCHED_OTHER")):
+        child = subprocess.Popen([sys.executable, "-c", THREADS.format(inherited=inherited)], stdin=subprocess.PIPE,
+                                 stdout=subprocess.PIPE, text=True)
+        try:
+            ok, pid, tid = child.stdout.readline().split()
+            assert ok == "True"
+            main = chrt(int(pid))
+            assert "SCHED_FIFO" in main and "priority: 23" in main, main
+            assert ("SCHED_RESET_ON_FORK" in main) != inherited, main
+            assert child_policy in chrt(int(tid)), (inherited, chrt(int(tid)))
+            child.stdin.write("\n")
+            child.stdin.flush()
+            assert child.stdout.readline().strip() == "back"
+            assert "SCHED_OTHER" in chrt(int(pid))
+        finally:
+            child.communicate("\n", timeout=10)

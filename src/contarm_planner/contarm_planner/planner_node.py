@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import rclpy.duration
 import rclpy.time
+from contarm_common.realtime import FIFO_PRIORITY_MAX, normal_scheduling, request_fifo_priority
 from contarm_common.ros.node_main import log_at_severity, run_node
 from contarm_common.ros.params import DYNAMIC, ParameterError, declare_validated
 from geometry_msgs.msg import Point, PointStamped, PoseStamped, Vector3
@@ -150,7 +151,7 @@ class MeasurementListener:
     a clock-paced goal miss its measurements. The helper node takes no global arguments (a launch
     file's `__node:=` would otherwise rename it too) and subscribes the planner's resolved topic."""
 
-    def __init__(self, owner: Node, topic: str, callback, qos) -> None:
+    def __init__(self, owner: Node, topic: str, callback, qos, priority: int = 0) -> None:
         from rclpy.executors import SingleThreadedExecutor
 
         self.node = rclpy.create_node(f"{owner.get_name()}_measurements", namespace=owner.get_namespace(),
@@ -159,11 +160,17 @@ class MeasurementListener:
         self.executor = SingleThreadedExecutor(context=owner.context)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
+        self.priority = priority
         self.thread = threading.Thread(target=self._spin, name="measurements", daemon=True)
         self.thread.start()
 
     def _spin(self) -> None:
         from rclpy.executors import ExternalShutdownException, ShutdownException
+
+        # a sample handled late is a point without a measurement at its deadline
+        realtime, scheduling = request_fifo_priority(self.priority, inherited=False)
+        log = self.node.get_logger()
+        (log.warning if self.priority and not realtime else log.info)(f"ee_position listener: {scheduling}")
 
         while not self._stop.is_set() and self.node.context.ok():
             try:
@@ -267,6 +274,11 @@ class PlannerNode(Node):
             "contact_moved_fraction": (0.2, "contact when the tip moves less than this fraction of the "
                                        "expected motion", (0.01, 0.99)),
             "frame_id": ("contarm_base", "frame of the published path and markers", lambda v: bool(v) or "empty"),
+            "thread_priority": (40, "SCHED_FIFO priority of a goal's command stream and of the ee_position "
+                                "listener (below a driver's 50 on the same machine, as ros2_control's controller "
+                                "manager); 0: normal scheduling. The re-plans and the learning's updates stay at "
+                                "normal priority. Needs root, CAP_SYS_NICE or `ulimit -r`; refused, the node warns "
+                                "and streams at normal priority", (0, FIFO_PRIORITY_MAX)),
         })
         from contarm_common.arm import ConfigError, load_config
 
@@ -307,7 +319,7 @@ class PlannerNode(Node):
         # constructor returns (created before the state above, the first callback raised AttributeError, the
         # listener's thread died with it and the planner heard no measurement again; seen in a CI run)
         self._measurements = MeasurementListener(self, self.resolve_topic_name("ee_position"), self._on_position,
-                                                 reliable)
+                                                 reliable, priority=p["thread_priority"])
         self.add_on_set_parameters_callback(self._on_parameters)
         # feedback per point: a history deep enough that a slow client misses none of a path's points
         self.action = ActionServer(self, TrackPath, "track_path", execute_callback=self._execute,
@@ -657,6 +669,12 @@ class PlannerNode(Node):
         if not self._tracking.acquire(blocking=False):
             goal_handle.abort()
             return TrackPath.Result(success=False, message="already tracking")
+        # the command stream under SCHED_FIFO for the goal (this thread is the executor's worker: given back
+        # as it came); the threads it starts (the re-plan pool's) at normal priority. At normal priority on a
+        # busy 2-core machine (the arm's graph beside it) two commands came up to 50-62 ms apart for 30 ms
+        realtime, scheduling = request_fifo_priority(self.p["thread_priority"], inherited=False)
+        if self.p["thread_priority"] and not realtime:
+            self.get_logger().warning(f"track_path's command stream: {scheduling}", once=True)
         try:
             return self._track(goal_handle)
         except Exception as error:  # noqa: BLE001 (a bug must end the goal, not leave the client waiting)
@@ -667,6 +685,8 @@ class PlannerNode(Node):
         finally:
             with self._position_cv:
                 self._measurement_log = None
+            if realtime:
+                normal_scheduling()
             self._tracking.release()
 
     def _track(self, goal_handle):
@@ -776,7 +796,7 @@ class PlannerNode(Node):
             measured = self._measure(sent_ns, deadline, pace)
             outcome = session.observe(measured)
             if outcome.replan is not None:
-                replanning = (outcome.replan, self._replans.submit(
+                replanning = (outcome.replan, self._beside(
                     self._solve_inverse, outcome.replan.targets, outcome.replan.sequence, tracking.LOAD_REPLAN))
             for event in outcome.events:
                 kind, severity = TRACKING_EVENTS[event.kind]
@@ -953,11 +973,11 @@ class PlannerNode(Node):
                 min(rest, int(round(1.0 / dt))), lambda rest_from=rest_from: self._still(rest_from, dt))
             job: list = []
             # the last run's statistics within its final hold (its length is the settle's, as a plain goal's)
-            work = (min(rest - 1, max(3, rest - 10)), lambda: job.append(self._replans.submit(learn))) if final else None
+            work = (min(rest - 1, max(3, rest - 10)), lambda: job.append(self._beside(learn))) if final else None
             if self._hold(last, last, rest, dt, goal_handle, until=still, work=work) is False:
                 return self._finish_canceled(goal_handle, result, plan, measured[run_up:], n)
             rests.append((self.get_clock().now().nanoseconds - rest_from) * 1e-9)
-            job = job or [self._replans.submit(learn)]
+            job = job or [self._beside(learn)]
             while not job[0].done():   # (5-80 ms) held on meanwhile
                 if not self._hold(last, last, 1, dt, goal_handle):
                     return self._finish_canceled(goal_handle, result, plan, measured[run_up:], n)
@@ -1087,6 +1107,23 @@ class PlannerNode(Node):
         with self._position_cv:
             held = [xyz for stamp, xyz in (self._measurement_log or []) if first is not None and stamp >= first]
         return np.array(held).reshape(-1, 3)
+
+    def _beside(self, work, *args):
+        """`work(*args)` in the worker beside the command stream (a future): under SCHED_FIFO one below the
+        stream's priority while it runs, normal scheduling after. The two share the interpreter's lock:
+        a normally scheduled worker that the machine's other work preempted while holding it held the
+        stream up with it (a learning update of 15-60 ms beside the hold between runs gave gaps of
+        60-97 ms between commands, 2-3 samples, on the hardware path with a busy loop beside it)."""
+        priority = max(0, self.p["thread_priority"] - 1)
+
+        def run():
+            realtime, _ = request_fifo_priority(priority, inherited=False)
+            try:
+                return work(*args)
+            finally:
+                if realtime:
+                    normal_scheduling()
+        return self._replans.submit(run)
 
     def _switch_in_replan(self, session: TrackingSession, request, future) -> None:
         """A finished re-plan into the session, its events published; returns None (none under way)."""

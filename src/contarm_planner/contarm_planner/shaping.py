@@ -14,9 +14,9 @@ On a sample clock dt an impulse between two samples is split between them in pro
 
 `residual_vibration_ratio` is the closed form of what a shaper leaves of a mode's vibration (the
 ratio to an unshaped step's), V = exp(-zeta w t_n) |sum_i A_i exp(zeta w t_i) exp(j w_d t_i)|; the
-mode itself comes from a step response (`identify_mode`: the damped period from the spacing of its
-extrema, zeta from the log decrement of their peak-to-peak swings, so the final value need not be
-known), measured or the forward model's free run.
+mode itself comes from a step response (`identify_mode`: one damped sinusoid on an offset and a
+drift fitted by least squares to every sample, so the final value need not be known), measured or
+the forward model's free run.
 """
 from __future__ import annotations
 
@@ -24,6 +24,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+# at import, not in the call: the planner identifies a mode in a worker beside its command stream, and
+# a first import there held the interpreter for 70-80 ms (a command gap of 2.5 samples)
+from scipy.optimize import least_squares
 
 
 @dataclass(frozen=True)
@@ -109,20 +112,6 @@ def residual_vibration_ratio(shaper: Shaper, mode: Mode) -> float:
     return float(math.exp(-mode.damping * w * shaper.times[-1]) * abs(terms.sum()))
 
 
-def _extrema(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sub-sample times (in samples) and values of x's alternating local extrema (parabolic fit)."""
-    d = np.diff(x)
-    turns = np.flatnonzero(np.sign(d[:-1]) * np.sign(d[1:]) < 0) + 1
-    times, values = [], []
-    for k in turns:
-        a, b, c = x[k - 1], x[k], x[k + 1]
-        curvature = a - 2 * b + c
-        shift = 0.0 if curvature == 0 else 0.5 * (a - c) / curvature
-        times.append(k + shift)
-        values.append(b - 0.25 * (a - c) * shift)
-    return np.array(times), np.array(values)
-
-
 def on_sample_clock(stamps: np.ndarray, values: np.ndarray, dt: float, max_gap: int = 4) -> np.ndarray:
     """Samples stamped `stamps` [s] (any order; a lost camera frame leaves a hole) on a clock of period
     dt from the first stamp, linearly interpolated across holes of at most `max_gap` samples; the
@@ -147,39 +136,96 @@ def on_sample_clock(stamps: np.ndarray, values: np.ndarray, dt: float, max_gap: 
     return np.stack([np.interp(grid, t, v[:, axis]) for axis in range(v.shape[1])], axis=1)
 
 
+RINGING_F = 60.0   # F statistic a mode must reach (noise around a decay, the best of the grid: 10-20)
+
+
+def _ringing_basis(t: np.ndarray, decay: float, damped: float) -> np.ndarray:
+    """Columns 1, t, exp(-decay t) cos(damped t), exp(-decay t) sin(damped t): an offset, a slow drift
+    (creep) and one damped mode of any amplitude and phase, linear in all but decay and damped [1/s]."""
+    envelope = np.exp(-decay * t)
+    return np.stack([np.ones_like(t), t, envelope * np.cos(damped * t), envelope * np.sin(damped * t)], axis=1)
+
+
+def _projection_residual(y: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """What a least-squares fit of every column of y on `basis` leaves (variable projection: the linear
+    parameters eliminated, Golub & Pereyra 1973)."""
+    q, _ = np.linalg.qr(basis)
+    return y - q @ (q.T @ y)
+
+
 def identify_mode(response: np.ndarray, dt: float, start: int = 0, min_swing: float | None = None) -> Mode:
     """The dominant ringing mode of a step response (n,) or (n, m) sampled at dt, from sample `start`
-    on (after the move): the axis that swings most; the damped period twice the mean spacing of its
-    extrema, zeta from the log decrement of peak-to-peak swings a period apart. Raises ValueError
-    when fewer than four extrema swing by more than `min_swing` (default 1 % of the largest)."""
+    on (after the move): one damped sinusoid common to all axes (each its own amplitude, phase, offset
+    and drift) fitted by least squares, its frequency and decay by variable projection from the
+    periodogram's peak (1.5 periods in the record up to 0.45 of the sample rate). A fit to every sample, not to
+    the extrema: a ring-down seen through cameras (0.1 mm of noise on a 10 mm swing) put spurious
+    extrema between the true ones, and their spacing read a 1.35 Hz mode as 1.4-2.2 Hz (4-9 Hz at
+    0.3 mm). Raises ValueError when the response does not ring: the mode's first swing (peak to peak)
+    below `min_swing` (default 4 times the fit's residual RMS, on the axis that swings most), fewer
+    than three swings above it, or a fit not significantly better than a non-oscillating one (an F
+    statistic below RINGING_F)."""
     y = np.asarray(response, float)
     y = y[:, None] if y.ndim == 1 else y
     y = y[start:]
     if len(y) < 8 or not np.all(np.isfinite(y)):
         raise ValueError("need a finite step response of at least 8 samples after the move")
-    best = None
-    for axis in range(y.shape[1]):
-        times, values = _extrema(y[:, axis])
-        if len(values) < 2:
-            continue
-        swings = np.abs(np.diff(values))
-        if best is None or swings.max() > best[2].max():
-            best = (times, values, swings)
-    if best is None:
-        raise ValueError("the response does not ring: no extrema")
-    times, values, swings = best
-    floor = 0.01 * swings.max() if min_swing is None else min_swing
-    keep = 0
-    while keep < len(swings) and swings[keep] > floor:
-        keep += 1
-    if keep < 3:
-        raise ValueError(f"the response rings for {keep} swings above {floor:.3g}: too few to identify a mode")
-    times, swings = times[:keep + 1], swings[:keep]
-    damped_period = 2.0 * dt * float(np.mean(np.diff(times)))
-    # swing k spans extrema k, k+1; a period later (two extrema on) it is exp(-delta) times smaller
-    delta = float(np.mean(np.log(swings[:-2] / swings[2:])))
-    zeta = max(0.0, delta) / math.sqrt(4 * math.pi ** 2 + delta ** 2)
-    return Mode(frequency=1.0 / (damped_period * math.sqrt(1.0 - zeta ** 2)), damping=zeta)
+    if not dt > 0:
+        raise ValueError("dt must be > 0")
+    t = dt * np.arange(len(y))
+    duration = t[-1]
+    total = float(np.sum((y - y.mean(axis=0)) ** 2))
+    if math.sqrt(total / y.size) <= 1e-9 * float(np.max(np.abs(y))):
+        raise ValueError("the response does not ring: it is constant (to rounding)")
+
+    def cost(decay: float, damped: float) -> float:
+        return float(np.sum(_projection_residual(y, _ringing_basis(t, decay, damped)) ** 2))
+
+    # the non-oscillating fit (offset, drift and one exponential) to compare with
+    decays = np.geomspace(0.05, 50.0, 16) / max(duration, dt)
+    still = min(cost(decay, 0.0) for decay in decays)
+    lowest, highest = 2 * math.pi * 1.5 / duration, 2 * math.pi * 0.45 / dt
+    if lowest >= highest:
+        raise ValueError("the response is too short to hold 1.5 periods of any mode below 0.45 of the sample rate")
+    # the start: the damped frequency at the peak of the detrended record's periodogram (all axes, padded
+    # 8-fold), the decay the best of a few dampings there; then both refined (a few dozen fits in all: this
+    # runs beside a command stream that shares the interpreter)
+    drift = _projection_residual(y, np.stack([np.ones_like(t), t], axis=1))
+    padded = 8 * len(y)
+    power = np.sum(np.abs(np.fft.rfft(drift, n=padded, axis=0)) ** 2, axis=1)
+    omegas = 2 * math.pi * np.fft.rfftfreq(padded, dt)
+    inside = (omegas >= lowest) & (omegas <= highest)
+    if not np.any(inside):
+        raise ValueError("the response does not ring: no frequency to fit between 1.5 periods and 0.45 of the "
+                         "sample rate")
+    peak = float(omegas[inside][np.argmax(power[inside])])
+    starts = [z * peak / math.sqrt(1 - z * z) for z in (0.0, 0.03, 0.07, 0.15, 0.3)]
+    start_decay = min(starts, key=lambda decay: cost(decay, peak))
+    fit = least_squares(lambda q: _projection_residual(y, _ringing_basis(t, q[0], q[1])).ravel(),
+                        x0=[start_decay, peak], bounds=([0.0, 0.5 * lowest], [10.0 * highest, 1.1 * highest]),
+                        x_scale=[max(peak, 1.0), peak], max_nfev=60)
+    decay, damped = (float(v) for v in fit.x)
+    residual = cost(decay, damped)
+    # the mode's share of the fit by an F statistic: what it explains beyond the non-oscillating fit per
+    # parameter it adds (a sine amplitude per axis and the frequency), against the residual's variance
+    added, dof = y.shape[1] + 1, y.size - 4 * y.shape[1] - 2
+    explained = (still - residual) / added / max(residual / max(dof, 1), 1e-300)
+    if still <= 1e-12 * total or explained < RINGING_F:
+        raise ValueError("the response does not ring: a non-oscillating fit leaves nearly as little "
+                         f"({still:.3g} against {residual:.3g}, F = {explained:.3g} < {RINGING_F:g})")
+    basis = _ringing_basis(t, decay, damped)
+    coefficients, *_ = np.linalg.lstsq(basis, y, rcond=None)
+    swing = 2.0 * float(np.max(np.hypot(coefficients[2], coefficients[3])))   # [response unit] first peak to peak
+    rms = math.sqrt(residual / y.size)
+    floor = 4.0 * rms if min_swing is None else min_swing
+    if swing <= floor:
+        raise ValueError(f"the response does not ring: its first swing {swing:.3g} is below {floor:.3g}")
+    # half periods before the swing has decayed to the floor
+    swings = math.inf if decay == 0 else damped * math.log(swing / floor) / (math.pi * decay)
+    if min(swings, duration * damped / math.pi) < 3:
+        raise ValueError(f"the response rings for {min(swings, duration * damped / math.pi):.1f} swings above "
+                         f"{floor:.3g}: too few to identify a mode")
+    natural = math.hypot(decay, damped)
+    return Mode(frequency=natural / (2 * math.pi), damping=decay / natural)
 
 
 def model_step_response(model, before: np.ndarray, after: np.ndarray, samples: int = 200,

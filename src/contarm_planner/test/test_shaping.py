@@ -136,3 +136,23 @@ def test_residual_amplitude_leaves_out_missing_samples():
     samples = np.array([[0.0, 1.0], [np.nan, np.nan], [2.0, -1.0], [1.0, 0.0]])
     np.testing.assert_allclose(residual_amplitude(samples, 0), [1.0, 1.0])
     assert np.all(np.isnan(residual_amplitude(samples[:2], 0)))
+
+
+def test_a_noisy_ring_down_is_identified_and_noise_around_a_decay_is_no_mode():
+    """A 10 mm step's ring-down of the arm's mode as cameras see it: 0.3 mm of white noise (seeded) on
+    each axis, the second axis a third of the first. Read from the extrema's spacing (this function
+    before), noise extrema between the true ones gave 4-9 Hz for the 1.3 Hz mode; fitted to every
+    sample, the mode to 1 % and its damping to 0.01. A first-order settle plus the same noise has no
+    mode."""
+    rng = np.random.default_rng(11)
+    for mode in (MODE, Mode(0.9, 0.1)):
+        step = 0.01 * second_order(np.ones(200), mode)   # [m]
+        response = np.stack([step, step / 3, np.zeros_like(step)], axis=1) + 3e-4 * rng.standard_normal((200, 3))
+        found = identify_mode(response, DT)
+        assert found.frequency == pytest.approx(mode.frequency, rel=0.01), (mode, found)
+        assert found.damping == pytest.approx(mode.damping, abs=0.01), (mode, found)
+    t = DT * np.arange(150)
+    for seed in range(10):
+        settle = 0.01 * (1.0 - np.exp(-t / 0.4))[:, None] + 3e-4 * np.random.default_rng(seed).standard_normal((150, 3))
+        with pytest.raises(ValueError, match="does not ring|too few"):
+            identify_mode(settle, DT)
