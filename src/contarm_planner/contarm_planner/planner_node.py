@@ -226,9 +226,11 @@ class PlannerNode(Node):
                                   lambda v: (len(v) == 3 and all(x >= 0 for x in v)) or "needs 3 values >= 0"),
             "energy_points": (20, "path points whose tensions estimate a candidate's energy", (2, 1000)),
             "closed_loop_gain": (0.3, "integral gain of the closed-loop correction", (0.01, 1.5)),
-            "learning_gain": (0.5, "iterative learning (track_path learning_runs): fraction of a run's error "
+            "learning_gain": (0.65, "iterative learning (track_path learning_runs): fraction of a run's error "
                               "corrected in the next run (in clock pace runs differ by the schedule's phase "
-                              "against the arm's clock and by friction: a gain below 1 averages that out)",
+                              "against the arm's clock and by friction: a gain below 1 averages that out; the "
+                              "twin's 100 mm circle at run 8: 0.40 / 0.55 / 0.33 % L at 0.5, 0.38 / 0.48 / 0.34 "
+                              "at 0.65 and 0.8; with vision 0.38 / 0.50 / 0.34 at 0.65, 0.50 / 0.77 / 0.34 at 0.8)",
                               (0.01, 1.5)),
             "learning_lead": (-1, "iterative learning: the arm's lag behind its commands [samples] that the "
                               "corrections lead by; -1: estimated from the first run", (-1, 10)),
@@ -276,9 +278,10 @@ class PlannerNode(Node):
             "frame_id": ("contarm_base", "frame of the published path and markers", lambda v: bool(v) or "empty"),
             "thread_priority": (40, "SCHED_FIFO priority of a goal's command stream and of the ee_position "
                                 "listener (below a driver's 50 on the same machine, as ros2_control's controller "
-                                "manager); 0: normal scheduling. The re-plans and the learning's updates stay at "
-                                "normal priority. Needs root, CAP_SYS_NICE or `ulimit -r`; refused, the node warns "
-                                "and streams at normal priority", (0, FIFO_PRIORITY_MAX)),
+                                "manager); 0: normal scheduling. The worker beside the stream (re-plans, the learning's "
+                                "updates) runs at one below it while it works. Needs root, CAP_SYS_NICE or "
+                                "`ulimit -r`; refused, the node warns and streams at normal priority",
+                                (0, FIFO_PRIORITY_MAX)),
         })
         from contarm_common.arm import ConfigError, load_config
 
@@ -670,8 +673,9 @@ class PlannerNode(Node):
             goal_handle.abort()
             return TrackPath.Result(success=False, message="already tracking")
         # the command stream under SCHED_FIFO for the goal (this thread is the executor's worker: given back
-        # as it came); the threads it starts (the re-plan pool's) at normal priority. At normal priority on a
-        # busy 2-core machine (the arm's graph beside it) two commands came up to 50-62 ms apart for 30 ms
+        # as it came); the threads it starts (the re-plan pool's) start at normal priority (_beside raises
+        # theirs while they work). At normal priority on a busy 2-core machine (the arm's graph and a busy
+        # loop beside it) commands came up to 48-97 ms apart for 30 ms
         realtime, scheduling = request_fifo_priority(self.p["thread_priority"], inherited=False)
         if self.p["thread_priority"] and not realtime:
             self.get_logger().warning(f"track_path's command stream: {scheduling}", once=True)
