@@ -17,6 +17,7 @@
   <exec_depend>contarm_common</exec_depend>
   <exec_depend>contarm_model</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
