@@ -136,14 +136,21 @@ def on_sample_clock(stamps: np.ndarray, values: np.ndarray, dt: float, max_gap: 
     return np.stack([np.interp(grid, t, v[:, axis]) for axis in range(v.shape[1])], axis=1)
 
 
-RINGING_F = 60.0   # F statistic a mode must reach (noise around a decay, the best of the grid: 10-20)
+RINGING_F = 20.0   # F statistic a mode must reach (white noise around a first-order settle: 2-12)
 
 
-def _ringing_basis(t: np.ndarray, decay: float, damped: float) -> np.ndarray:
-    """Columns 1, t, exp(-decay t) cos(damped t), exp(-decay t) sin(damped t): an offset, a slow drift
-    (creep) and one damped mode of any amplitude and phase, linear in all but decay and damped [1/s]."""
+def _settle_basis(t: np.ndarray, settle: float) -> np.ndarray:
+    """Columns 1, t, exp(-settle t): an offset, a slow drift (creep) and the move's own non-oscillating
+    settle [1/s], linear in all but `settle`."""
+    return np.stack([np.ones_like(t), t, np.exp(-settle * t)], axis=1)
+
+
+def _ringing_basis(t: np.ndarray, settle: float, decay: float, damped: float) -> np.ndarray:
+    """_settle_basis and one damped mode of any amplitude and phase: exp(-decay t) cos(damped t),
+    exp(-decay t) sin(damped t) [1/s]."""
     envelope = np.exp(-decay * t)
-    return np.stack([np.ones_like(t), t, envelope * np.cos(damped * t), envelope * np.sin(damped * t)], axis=1)
+    return np.hstack([_settle_basis(t, settle), np.stack([envelope * np.cos(damped * t),
+                                                          envelope * np.sin(damped * t)], axis=1)])
 
 
 def _projection_residual(y: np.ndarray, basis: np.ndarray) -> np.ndarray:
@@ -153,17 +160,33 @@ def _projection_residual(y: np.ndarray, basis: np.ndarray) -> np.ndarray:
     return y - q @ (q.T @ y)
 
 
+def _ring_start(y: np.ndarray) -> int:
+    """The first extremum, on the axis that moves most, after the record's fastest sample: where the move
+    has ended and the ringing begins. The move itself is no damped sinusoid (a forward model's step: 45 mm
+    in 3 samples, then +-2 mm of ringing at 4.4 Hz; fitted with it, the mode read 5.0 Hz, zeta 0.3); 0
+    when the move has not turned within the record's first quarter."""
+    quarter = len(y) // 4
+    if quarter < 3:
+        return 0
+    # on a 3-sample average, within the record's first quarter: noise (a camera's) neither makes a
+    # fastest sample late in a ring-down nor a turn a sample after it
+    smooth = np.convolve(np.diff(y[:, int(np.argmax(np.ptp(y, axis=0)))]), np.ones(3) / 3, mode="valid")
+    fastest = int(np.argmax(np.abs(smooth[:quarter])))
+    turned = np.flatnonzero(np.sign(smooth[fastest:quarter]) != np.sign(smooth[fastest]))
+    return fastest + int(turned[0]) + 1 if len(turned) else 0
+
+
 def identify_mode(response: np.ndarray, dt: float, start: int = 0, min_swing: float | None = None) -> Mode:
     """The dominant ringing mode of a step response (n,) or (n, m) sampled at dt, from sample `start`
-    on (after the move): one damped sinusoid common to all axes (each its own amplitude, phase, offset
-    and drift) fitted by least squares, its frequency and decay by variable projection from the
-    periodogram's peak (1.5 periods in the record up to 0.45 of the sample rate). A fit to every sample, not to
+    on, its ringing from the first extremum after the move (_ring_start): one damped sinusoid common to all axes on a non-oscillating settle (each axis
+    its own amplitudes, phase, offset and drift) fitted by least squares, the rates by variable
+    projection from the periodogram's peak (1.5 periods in the record up to 0.45 of the sample rate). A fit to every sample, not to
     the extrema: a ring-down seen through cameras (0.1 mm of noise on a 10 mm swing) put spurious
     extrema between the true ones, and their spacing read a 1.35 Hz mode as 1.4-2.2 Hz (4-9 Hz at
-    0.3 mm). Raises ValueError when the response does not ring: the mode's first swing (peak to peak)
-    below `min_swing` (default 4 times the fit's residual RMS, on the axis that swings most), fewer
-    than three swings above it, or a fit not significantly better than a non-oscillating one (an F
-    statistic below RINGING_F)."""
+    0.3 mm). Raises ValueError when the response does not ring: the mode's first swing (peak to peak,
+    on the axis that swings most) within 4 times the fit's residual RMS or below `min_swing`, fewer
+    than three swings (half periods) before it decays to `min_swing` (default 1 % of the first), or a
+    fit not significantly better than a non-oscillating one (an F statistic below RINGING_F)."""
     y = np.asarray(response, float)
     y = y[:, None] if y.ndim == 1 else y
     y = y[start:]
@@ -171,27 +194,31 @@ def identify_mode(response: np.ndarray, dt: float, start: int = 0, min_swing: fl
         raise ValueError("need a finite step response of at least 8 samples after the move")
     if not dt > 0:
         raise ValueError("dt must be > 0")
+    y = y[_ring_start(y):]
     t = dt * np.arange(len(y))
     duration = t[-1]
     total = float(np.sum((y - y.mean(axis=0)) ** 2))
     if math.sqrt(total / y.size) <= 1e-9 * float(np.max(np.abs(y))):
         raise ValueError("the response does not ring: it is constant (to rounding)")
 
-    def cost(decay: float, damped: float) -> float:
-        return float(np.sum(_projection_residual(y, _ringing_basis(t, decay, damped)) ** 2))
+    def cost(basis: np.ndarray) -> float:
+        return float(np.sum(_projection_residual(y, basis) ** 2))
 
-    # the non-oscillating fit (offset, drift and one exponential) to compare with
-    decays = np.geomspace(0.05, 50.0, 16) / max(duration, dt)
-    still = min(cost(decay, 0.0) for decay in decays)
+    # the non-oscillating fit (offset, drift and the move's settle) to compare with
+    settles = np.geomspace(0.05, 50.0, 16) / max(duration, dt)
+    settle = float(min(settles, key=lambda rate: cost(_settle_basis(t, rate))))
+    settle = float(least_squares(lambda q: _projection_residual(y, _settle_basis(t, q[0])).ravel(), x0=[settle],
+                                 bounds=([0.0], [100.0 / dt]), x_scale=[max(settle, 1.0)], max_nfev=30).x[0])
+    still = cost(_settle_basis(t, settle))
     lowest, highest = 2 * math.pi * 1.5 / duration, 2 * math.pi * 0.45 / dt
     if lowest >= highest:
         raise ValueError("the response is too short to hold 1.5 periods of any mode below 0.45 of the sample rate")
-    # the start: the damped frequency at the peak of the detrended record's periodogram (all axes, padded
-    # 8-fold), the decay the best of a few dampings there; then both refined (a few dozen fits in all: this
-    # runs beside a command stream that shares the interpreter)
-    drift = _projection_residual(y, np.stack([np.ones_like(t), t], axis=1))
+    # the start: the damped frequency at the peak of the periodogram of what the settle leaves (all axes,
+    # padded 8-fold), the decay the best of a few dampings there; then all three rates refined (a few dozen
+    # fits in all: this runs beside a command stream that shares the interpreter)
+    left = _projection_residual(y, _settle_basis(t, settle))
     padded = 8 * len(y)
-    power = np.sum(np.abs(np.fft.rfft(drift, n=padded, axis=0)) ** 2, axis=1)
+    power = np.sum(np.abs(np.fft.rfft(left, n=padded, axis=0)) ** 2, axis=1)
     omegas = 2 * math.pi * np.fft.rfftfreq(padded, dt)
     inside = (omegas >= lowest) & (omegas <= highest)
     if not np.any(inside):
@@ -199,24 +226,28 @@ def identify_mode(response: np.ndarray, dt: float, start: int = 0, min_swing: fl
                          "sample rate")
     peak = float(omegas[inside][np.argmax(power[inside])])
     starts = [z * peak / math.sqrt(1 - z * z) for z in (0.0, 0.03, 0.07, 0.15, 0.3)]
-    start_decay = min(starts, key=lambda decay: cost(decay, peak))
-    fit = least_squares(lambda q: _projection_residual(y, _ringing_basis(t, q[0], q[1])).ravel(),
-                        x0=[start_decay, peak], bounds=([0.0, 0.5 * lowest], [10.0 * highest, 1.1 * highest]),
-                        x_scale=[max(peak, 1.0), peak], max_nfev=60)
-    decay, damped = (float(v) for v in fit.x)
-    residual = cost(decay, damped)
+    start_decay = min(starts, key=lambda decay: cost(_ringing_basis(t, settle, decay, peak)))
+    fit = least_squares(lambda q: _projection_residual(y, _ringing_basis(t, *q)).ravel(),
+                        x0=[settle, start_decay, peak],
+                        bounds=([0.0, 0.0, 0.5 * lowest], [100.0 / dt, 10.0 * highest, 1.1 * highest]),
+                        x_scale=[max(settle, 1.0), max(peak, 1.0), peak], max_nfev=90)
+    settle, decay, damped = (float(v) for v in fit.x)
+    basis = _ringing_basis(t, settle, decay, damped)
+    residual = cost(basis)
     # the mode's share of the fit by an F statistic: what it explains beyond the non-oscillating fit per
-    # parameter it adds (a sine amplitude per axis and the frequency), against the residual's variance
-    added, dof = y.shape[1] + 1, y.size - 4 * y.shape[1] - 2
+    # parameter it adds (two amplitudes per axis, the decay and the frequency), against the residual's variance
+    added, dof = 2 * y.shape[1] + 2, y.size - 5 * y.shape[1] - 3
     explained = (still - residual) / added / max(residual / max(dof, 1), 1e-300)
     if still <= 1e-12 * total or explained < RINGING_F:
         raise ValueError("the response does not ring: a non-oscillating fit leaves nearly as little "
                          f"({still:.3g} against {residual:.3g}, F = {explained:.3g} < {RINGING_F:g})")
-    basis = _ringing_basis(t, decay, damped)
     coefficients, *_ = np.linalg.lstsq(basis, y, rcond=None)
-    swing = 2.0 * float(np.max(np.hypot(coefficients[2], coefficients[3])))   # [response unit] first peak to peak
+    swing = 2.0 * float(np.max(np.hypot(coefficients[3], coefficients[4])))   # [response unit] first peak to peak
     rms = math.sqrt(residual / y.size)
-    floor = 4.0 * rms if min_swing is None else min_swing
+    if swing <= 4.0 * rms:   # the residual is noise or the fit's misfit: a swing within it is no mode
+        raise ValueError(f"the response does not ring: its first swing {swing:.3g} is within 4 times the fit's "
+                         f"residual RMS {rms:.3g}")
+    floor = 0.01 * swing if min_swing is None else min_swing
     if swing <= floor:
         raise ValueError(f"the response does not ring: its first swing {swing:.3g} is below {floor:.3g}")
     # half periods before the swing has decayed to the floor
