@@ -44,6 +44,11 @@ def log_at_severity(logger, severity: int, message: str) -> None:
 
 
 def _interrupt(signum, frame) -> None:
+    # ignored from the first one on, before anything unwinds: `ros2 launch` on Ctrl-C may deliver a second
+    # SIGINT (the group's and its own) while the first unwinds, and one that landed before the except
+    # clause below ignored them interrupted the cleanup (roboarm_node exited -2 in a CI launch test)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
