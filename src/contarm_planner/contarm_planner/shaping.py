@@ -14,9 +14,9 @@ On a sample clock dt an impulse between two samples is split between them in pro
 
 `residual_vibration_ratio` is the closed form of what a shaper leaves of a mode's vibration (the
 ratio to an unshaped step's), V = exp(-zeta w t_n) |sum_i A_i exp(zeta w t_i) exp(j w_d t_i)|; the
-mode itself comes from a step response (`identify_mode`: one damped sinusoid on an offset and a
-drift fitted by least squares to every sample, so the final value need not be known), measured or
-the forward model's free run.
+mode itself comes from a step response (`identify_mode`: one damped sinusoid on an offset, a drift
+and a non-oscillating settle, fitted by least squares to every sample of the ringing, so the final
+value need not be known), measured or the forward model's free run.
 """
 from __future__ import annotations
 
@@ -136,7 +136,7 @@ def on_sample_clock(stamps: np.ndarray, values: np.ndarray, dt: float, max_gap: 
     return np.stack([np.interp(grid, t, v[:, axis]) for axis in range(v.shape[1])], axis=1)
 
 
-RINGING_F = 20.0   # F statistic a mode must reach (white noise around a first-order settle: 2-12)
+RINGING_F = 20.0   # F statistic a mode must reach (white noise around a first-order settle: 2.6-6.0)
 
 
 def _settle_basis(t: np.ndarray, settle: float) -> np.ndarray:
@@ -178,10 +178,10 @@ def _ring_start(y: np.ndarray) -> int:
 
 def identify_mode(response: np.ndarray, dt: float, start: int = 0, min_swing: float | None = None) -> Mode:
     """The dominant ringing mode of a step response (n,) or (n, m) sampled at dt, from sample `start`
-    on, its ringing from the first extremum after the move (_ring_start): one damped sinusoid common to all axes on a non-oscillating settle (each axis
-    its own amplitudes, phase, offset and drift) fitted by least squares, the rates by variable
-    projection from the periodogram's peak (1.5 periods in the record up to 0.45 of the sample rate). A fit to every sample, not to
-    the extrema: a ring-down seen through cameras (0.1 mm of noise on a 10 mm swing) put spurious
+    on, its ringing from the first extremum after the move (_ring_start): one damped sinusoid common
+    to all axes on a non-oscillating settle (each axis its own amplitudes, phase, offset and drift)
+    fitted by least squares, the rates by variable projection from the periodogram's peak (1.5
+    periods in the record up to 0.45 of the sample rate). A fit to every sample, not to the extrema: a ring-down seen through cameras (0.1 mm of noise on a 10 mm swing) put spurious
     extrema between the true ones, and their spacing read a 1.35 Hz mode as 1.4-2.2 Hz (4-9 Hz at
     0.3 mm). Raises ValueError when the response does not ring: the mode's first swing (peak to peak,
     on the axis that swings most) within 4 times the fit's residual RMS or below `min_swing`, fewer
