@@ -278,8 +278,8 @@ class PlannerNode(Node):
             "frame_id": ("contarm_base", "frame of the published path and markers", lambda v: bool(v) or "empty"),
             "thread_priority": (40, "SCHED_FIFO priority of a goal's command stream and of the ee_position "
                                 "listener (below a driver's 50 on the same machine, as ros2_control's controller "
-                                "manager); 0: normal scheduling. The worker beside the stream (re-plans, the learning's "
-                                "updates) runs at one below it while it works. Needs root, CAP_SYS_NICE or "
+                                "manager); 0: normal scheduling. The worker beside the stream (re-plans, the "
+                                "learning's updates) runs at one below it while it works. Needs root, CAP_SYS_NICE or "
                                 "`ulimit -r`; refused, the node warns and streams at normal priority",
                                 (0, FIFO_PRIORITY_MAX)),
         })

@@ -181,12 +181,14 @@ def identify_mode(response: np.ndarray, dt: float, start: int = 0, min_swing: fl
     on, its ringing from the first extremum after the move (_ring_start): one damped sinusoid common
     to all axes on a non-oscillating settle (each axis its own amplitudes, phase, offset and drift)
     fitted by least squares, the rates by variable projection from the periodogram's peak (1.5
-    periods in the record up to 0.45 of the sample rate). A fit to every sample, not to the extrema: a ring-down seen through cameras (0.1 mm of noise on a 10 mm swing) put spurious
-    extrema between the true ones, and their spacing read a 1.35 Hz mode as 1.4-2.2 Hz (4-9 Hz at
-    0.3 mm). Raises ValueError when the response does not ring: the mode's first swing (peak to peak,
-    on the axis that swings most) within 4 times the fit's residual RMS or below `min_swing`, fewer
-    than three swings (half periods) before it decays to `min_swing` (default 1 % of the first), or a
-    fit not significantly better than a non-oscillating one (an F statistic below RINGING_F)."""
+    periods in the record up to 0.45 of the sample rate). A fit to every sample, not to the extrema:
+    a ring-down seen through cameras (0.1 mm of noise on a 10 mm swing) put spurious extrema between
+    the true ones, and their spacing read a 1.35 Hz mode as 1.4-2.2 Hz (4-9 Hz at 0.3 mm).
+
+    Raises ValueError when the response does not ring: the mode's first swing (peak to peak, on the
+    axis that swings most) within 4 times the fit's residual RMS or below `min_swing`, fewer than
+    three swings (half periods) before it decays to `min_swing` (default 1 % of the first), or a fit
+    not significantly better than a non-oscillating one (an F statistic below RINGING_F)."""
     y = np.asarray(response, float)
     y = y[:, None] if y.ndim == 1 else y
     y = y[start:]
