@@ -15,6 +15,10 @@ from rclpy.node import Node
 class Slow(Node):
     def __init__(self):
         super().__init__("slow_cleanup", use_global_arguments=False)
+        self.spinning = self.create_timer(0.01, self.ready)
+
+    def ready(self):   # once spinning: a signal before run_node holds the node would leave nothing to clean up
+        self.spinning.cancel()
         print("ready", flush=True)
 
     def destroy_node(self):
