@@ -11,11 +11,10 @@ between its command and the next (contarm_bringup.own_measurement), command gaps
 from __future__ import annotations
 
 import re
-import time
 
 import numpy as np
 import pytest
-from contarm_bringup.own_measurement import largest_gap, point_errors, run_commands
+from contarm_bringup.own_measurement import largest_gap, point_errors, received_at, run_commands
 from contarm_planner.cases import ring_height
 from geometry_msgs.msg import Point, PointStamped
 from rclpy.action import ActionClient
@@ -48,13 +47,17 @@ def circle_goal(workspace, n, **fields):
 
 
 class Heard:
-    """tendon_command (arrival here, stamp) and a position topic (stamp, xyz), as this test hears them."""
+    """tendon_command (arrival here, stamp) and a position topic (stamp, xyz), as this test hears them.
+    A command's arrival is the instant this process's DDS reader received it (`received_at`), not the
+    later one the callback ran at: that adds the test's own executor, normally scheduled beside the
+    graph on a loaded machine (in one CI run 48.2 ms between callbacks in the vision graph)."""
 
     def __init__(self, probe, position_topic):
         self.probe = probe
         self.commands, self.positions = [], []
         commands = probe.node.create_subscription(
-            TendonCommand, "tendon_command", lambda m: self.commands.append((time.monotonic(), seconds(m.header.stamp))),
+            TendonCommand, "tendon_command",
+            lambda m, info: self.commands.append((received_at(info), seconds(m.header.stamp))),
             reliable(5000))
         probe.spin_until(lambda: commands.get_publisher_count() >= 1, 20.0, "the planner's tendon_command")
         positions = probe.node.create_subscription(
@@ -179,7 +182,7 @@ def test_the_hardware_path_tracks_on_the_clock_and_learns_without_a_gap(processe
         if result is learned:
             assert result.points_unmeasured == errors.points_unmeasured, (result.points_unmeasured,
                                                                           errors.points_unmeasured)
-        assert largest <= 1.5 * DT or result.schedule_slips >= 1, (largest, result.schedule_slips)
+        assert largest <= 1.5 * DT or result.schedule_slips >= 1, (largest, result.max_command_gap, result.schedule_slips)
         # each point the planner measured, it measured with a sample stamped between its command and the
         # next (DESIGN.md's stamp rule), as heard here
         measured = np.array([vector(p) for p in result.measured])
@@ -268,7 +271,7 @@ def test_vision_in_the_loop_on_the_clock_learns_and_a_doubled_camera_latency_doe
         last = own.max_abs() / learned.arm_length * 100                              # the true tip
         open_loop = own_open.max_abs() / learned.arm_length * 100
         assert own.points_unmeasured <= n // 10
-        assert gap <= 1.5 * DT or learned.schedule_slips >= 1, (gap, learned.schedule_slips)
+        assert gap <= 1.5 * DT or learned.schedule_slips >= 1, (gap, learned.max_command_gap, learned.schedule_slips)
         moving = per_run[0] > 0.1
         assert np.any(moving), per_run
         # each run from rest, so runs repeat (with a 1 s rest they often did not: the planner found a run's

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from contarm_bringup.own_measurement import received_at
+
 
 class PlanError(RuntimeError):
     """A request the graph refused (plan_path, forward or inverse kinematics): the message says why."""
@@ -104,8 +106,9 @@ class RunCounter:
 
 class StreamLog:
     """`tendon_command` and a position topic as this process receives them, for judging a run by its own
-    measurements (contarm_bringup.own_measurement): per message the arrival [s, time.monotonic()], the
-    stamp [s] and the values. Appended from the executor; read after a run (`since` a mark)."""
+    measurements (contarm_bringup.own_measurement): per command its arrival [s, system clock: the
+    instant this process's DDS reader received it, `received_at`] and stamp [s]; per position its stamp
+    [s] and values. Appended from the executor; read after a run (`since` a mark)."""
 
     def __init__(self) -> None:
         self.commands: list[tuple[float, float]] = []                  # (arrival, stamp)
@@ -115,10 +118,8 @@ class StreamLog:
     def _seconds(stamp) -> float:
         return stamp.sec + 1e-9 * stamp.nanosec
 
-    def on_command(self, msg) -> None:
-        import time
-
-        self.commands.append((time.monotonic(), self._seconds(msg.header.stamp)))
+    def on_command(self, msg, message_info) -> None:
+        self.commands.append((received_at(message_info), self._seconds(msg.header.stamp)))
 
     def on_position(self, msg) -> None:
         self.positions.append((self._seconds(msg.header.stamp), msg.point.x, msg.point.y, msg.point.z))

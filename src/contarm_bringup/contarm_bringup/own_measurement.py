@@ -9,7 +9,10 @@ the time the next one acts, what the planner's result claims to report, found he
     e_k = p(s_k) - planned[k],  s_k = max {s : t_k <= s < t_k+1}
 
 A point whose interval holds no sample is unmeasured (NaN); the statistics say how many. Command
-gaps are judged by arrival at the client (what an arm on the network sees), not by stamp.
+gaps are judged by arrival at the client (what an arm on the network sees), not by stamp: the instant
+the client's DDS reader received each command (`received_at`, the middleware's reception timestamp),
+not the later one its Python callback ran at, which adds the client's own executor and scheduling
+(in one CI run a 48 ms gap where the sends were on time).
 Plain numpy, no rclpy: tested alone.
 """
 from __future__ import annotations
@@ -92,6 +95,18 @@ def point_errors(command_stamps: np.ndarray, planned: np.ndarray, sample_stamps:
             latest = inside[np.argmax(s[inside])]
             error[k], judged[k] = p[latest] - planned[k], s[latest]
     return PointErrors(times=t - t[0], error=error, sample_stamps=judged)
+
+
+def received_at(message_info: dict) -> float:
+    """[s, system clock] the instant the subscriber's DDS reader received a message: rclpy's message
+    info (a subscription callback taking `(msg, info)`), its `received_timestamp` [ns]; where the
+    middleware leaves it 0 (no reception timestamp), its `source_timestamp` [ns], the publisher's write
+    instant. Raises ValueError where both are missing."""
+    for key in ("received_timestamp", "source_timestamp"):
+        ns = int(message_info.get(key) or 0)
+        if ns > 0:
+            return ns * 1e-9
+    raise ValueError(f"the message info carries no reception or source timestamp: {message_info!r}")
 
 
 def largest_gap(arrivals: np.ndarray) -> float:

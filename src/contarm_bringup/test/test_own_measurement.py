@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from contarm_bringup.own_measurement import largest_gap, point_errors, run_commands
+from contarm_bringup.own_measurement import largest_gap, point_errors, received_at, run_commands
 
 PLANNED = np.array([[0.0, 0.0, 0.5], [0.01, 0.0, 0.5], [0.02, 0.0, 0.5]])
 STAMPS = np.array([10.00, 10.03, 10.06])   # [s] the commands of three points, 30 ms apart
@@ -58,3 +58,14 @@ def test_bad_input_is_refused_and_gaps_are_by_arrival():
         point_errors(STAMPS, PLANNED, [], np.zeros((0, 3)), 0.0)
     assert largest_gap([0.0, 0.03, 0.075, 0.09]) == pytest.approx(0.045)
     assert largest_gap([1.0]) == 0.0
+
+
+def test_a_command_arrives_when_the_reader_received_it_else_when_it_was_written():
+    # rclpy's message info [ns]: the reader's reception instant first, the writer's as the fallback
+    info = {"source_timestamp": 1_798_083_754_005_949_201, "received_timestamp": 1_798_083_754_006_095_605,
+            "publication_sequence_number": 1, "reception_sequence_number": None}
+    assert received_at(info) == pytest.approx(1_798_083_754.006095605, abs=1e-6)
+    assert received_at({**info, "received_timestamp": 0}) == pytest.approx(1_798_083_754.005949201,
+                                                                                           abs=1e-6)
+    with pytest.raises(ValueError, match="no reception or source timestamp"):
+        received_at({"source_timestamp": 0, "received_timestamp": 0})
