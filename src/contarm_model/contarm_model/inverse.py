@@ -8,6 +8,16 @@
    sum(T)/(n T_max) + w |g(T) - target|^2 / tol^2 over T in [T_min, T_max]
    (L-BFGS-B, gradients by torch autograd), warm-started from step 1 or the
    previous target. Every answer carries its predicted position error.
+   Targets in time order are a path: with `continuity` c > 0 consecutive
+   answers are coupled, + c sum_k |(T_k - T_k-1) / T_max|^2. A redundant arm
+   (six tendons for three coordinates) has several least-tension branches,
+   and each target solved alone picked one or another: on the twin's 100 mm
+   circle one tendon jumped 0.36 N between two samples, twice, which the
+   servos cannot follow (at most ~0.37 N a sample) and the rod answered with
+   sharp tip features no learning removed. Coupled (c = 3e4, narx_node's
+   default; the planner's 0.5 mm tolerance), the largest change is 0.045 N a
+   sample, the mean total tension lower (2.02 against 2.12 N: alone the
+   solves ended in worse local minima), the largest predicted error 0.11 mm.
 3. Sequence form (several targets, `dynamic=True`): the arm does not settle
    between path points (actuator lag, one sample per point), so the commands
    after the first are refined together so that the forward model's free run,
@@ -77,6 +87,9 @@ class InverseKinematics:
         The inputs of the workspace points: a target then starts from the inputs of its nearest
         trained position, and `prior_weight` > 0 keeps the answer near them (where the forward
         model is accurate) at the price of a little more total tension.
+    continuity : float
+        Weight of the squared change of each input (over its upper limit) between consecutive
+        targets of a path, beside the least-tension term (module doc, step 2; 0: each target alone).
 
     Raises
     ------
@@ -86,10 +99,14 @@ class InverseKinematics:
 
     def __init__(self, forward: NarxModel, low: np.ndarray, high: np.ndarray, workspace: np.ndarray,
                  inverse: NarxModel | None = None, settle_steps: int = 30, workspace_tolerance: float = 0.02,
-                 workspace_inputs: np.ndarray | None = None, prior_weight: float = 0.0) -> None:
+                 workspace_inputs: np.ndarray | None = None, prior_weight: float = 0.0,
+                 continuity: float = 0.0) -> None:
         self.forward, self.inverse = forward, inverse
         self.workspace_inputs = None if workspace_inputs is None else np.asarray(workspace_inputs, float)
         self.prior_weight = float(prior_weight)
+        if not (np.isfinite(continuity) and continuity >= 0):
+            raise ValueError(f"continuity must be >= 0, got {continuity}")
+        self.continuity = float(continuity)
         self.low, self.high = np.asarray(low, float), np.asarray(high, float)
         self.workspace = np.asarray(workspace, float)
         self.settle_steps = settle_steps
@@ -163,15 +180,23 @@ class InverseKinematics:
         for _ in range(rounds):
             out[todo] = self._refine_batch(targets[todo], out[todo], tolerance,
                                            None if priors is None else priors[todo], max_iterations,
-                                           None if near is None else np.atleast_2d(near)[todo])
+                                           None if near is None else np.atleast_2d(near)[todo],
+                                           path=(out, todo))
             errors = np.linalg.norm(self.steady_state(out[todo]) - targets[todo], axis=1)
             todo = todo[errors > tolerance]
             if len(todo) == 0:
                 break
         return out
 
-    def _refine_batch(self, targets, guesses, tolerance, priors, max_iterations, near=None) -> np.ndarray:
+    def _refine_batch(self, targets, guesses, tolerance, priors, max_iterations, near=None,
+                      path=None) -> np.ndarray:
+        """path: (all the path's inputs, the rows solved here): with `continuity` > 0 the solved rows are
+        coupled to their neighbours along the path (the others held at their values)."""
         scale = float(np.max(self.high))
+        coupled = None
+        if self.continuity > 0 and near is None and path is not None and len(path[0]) > 1:
+            whole, rows = torch.as_tensor(path[0], dtype=DTYPE), torch.as_tensor(path[1])
+            coupled = (whole, rows)
         target_t = torch.as_tensor(targets, dtype=DTYPE)
         weight = 10.0
         prior_t = None if priors is None or self.prior_weight == 0 or near is not None else \
@@ -186,6 +211,9 @@ class InverseKinematics:
             value = cost + weight * miss
             if prior_t is not None:
                 value = value + self.prior_weight * torch.sum(((t - prior_t) / scale) ** 2)
+            if coupled is not None:
+                inputs = coupled[0].index_put((coupled[1],), t)
+                value = value + self.continuity * torch.sum((torch.diff(inputs, dim=0) / scale) ** 2)
             return value
 
         return self._minimise(objective, guesses, max_iterations)

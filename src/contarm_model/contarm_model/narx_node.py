@@ -53,6 +53,10 @@ class NarxNode(Node):
             "frame_id": ("contarm_base", "frame of ee_position_estimate", lambda v: bool(v) or "empty"),
             "ik_prior_weight": (0.0, "pull of the IK answer toward the inputs of the nearest trained position "
                                 "(0: least total tension only)", (0.0, 1000.0)),
+            "ik_continuity": (30000.0, "weight of the squared change of each input between consecutive targets of a "
+                              "path (over its upper limit), beside the least-tension term: the answers follow one "
+                              "branch of a redundant arm's solutions instead of jumping between them (0: each target "
+                              "alone)", (0.0, 1e7)),
             "max_sequence": (5000, "longest sequence a request may carry", (1, 1000000)),
             "threads": (1, "torch threads for the models", (1, 256)),
         })
@@ -93,7 +97,7 @@ class NarxNode(Node):
         self.ik = Ik(self.forward, low, high, np.asarray(meta.get("workspace_points", []), float).reshape(-1, 3),
                      self.inverse, workspace_tolerance=p["workspace_tolerance"],
                      workspace_inputs=None if trained_inputs is None else np.asarray(trained_inputs, float),
-                     prior_weight=p["ik_prior_weight"])
+                     prior_weight=p["ik_prior_weight"], continuity=p["ik_continuity"])
         if len(self.ik.workspace) == 0:
             raise ParameterError("the forward model carries no workspace points; retrain it with train")
         self.ik_tolerance = p["ik_tolerance"]

@@ -296,6 +296,36 @@ def test_inverse_kinematics_batch_near_and_sequence_forms():
     assert dynamic.errors[-1] < 1e-4
 
 
+def test_a_path_s_answers_on_a_redundant_model_stay_on_one_branch_with_continuity():
+    """Six inputs for three outputs (a smooth untrained network, as an arm's redundant tendons): the
+    targets of a path the inputs reach smoothly (at most 0.1 a step), each solved alone for least
+    total tension, jump between solution branches (over 0.6 a step); coupled along the path the
+    answers change at most a third of that a step, still within the tolerance, for at most 2 % more
+    total tension."""
+    from contarm_model.inverse import InverseKinematics
+
+    rng = np.random.default_rng(3)
+    u = rng.uniform(0.05, 2.0, (400, 6))
+    y = np.column_stack([np.sin(u[:, 0]) + u[:, 1], u[:, 1] * u[:, 2], np.cos(u[:, 2]) - u[:, 0]])
+    model = NarxModel.for_data(NarxSpec(6, 3, na=2, nb=0, hidden=(8,)), u, y, seed=3)
+    low, high = np.full(6, 0.05), np.full(6, 2.0)
+    t = np.linspace(0.0, 1.0, 40)[:, None]
+    truth = 1.0 + 0.6 * np.sin(2 * np.pi * t + 0.9 * np.arange(6)[None])
+    assert np.abs(np.diff(truth, axis=0)).max() < 0.1
+    answers = {}
+    for continuity in (0.0, 3000.0):
+        ik = InverseKinematics(model, low, high, workspace=np.zeros((1, 3)), workspace_tolerance=100.0,
+                               continuity=continuity)
+        targets = ik.steady_state(truth)
+        answers[continuity] = ik.solve(targets, np.full(6, 0.05), tolerance=1e-4)
+        assert np.all(answers[continuity].errors < 1e-4), answers[continuity].errors.max()
+    alone, coupled = (np.abs(np.diff(answers[c].commands, axis=0)).max() for c in (0.0, 3000.0))
+    assert alone > 0.6 and coupled < alone / 3, (alone, coupled)
+    assert answers[3000.0].commands.sum() < 1.02 * answers[0.0].commands.sum()
+    with pytest.raises(ValueError, match="continuity"):
+        InverseKinematics(model, low, high, workspace=np.zeros((1, 3)), continuity=-1.0)
+
+
 @pytest.mark.untimed   # trains a model: run beside the clock-paced tests
 def test_the_sequence_form_runs_through_the_dynamics_of_a_model_with_output_feedback():
     """A first-order lag per channel, y(k+1) = a y(k) + (1 - a) g(u(k)), identified with output feedback
