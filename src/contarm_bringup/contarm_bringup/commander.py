@@ -183,8 +183,18 @@ class Commander:
         # at the median and up to 2 s (planner_node's note); this node's callbacks never block
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
+        self._stopping = threading.Event()
+        self._spin = threading.Thread(target=self._spin_until_closed, daemon=True)
         self._spin.start()
+
+    def _spin_until_closed(self) -> None:
+        # spun in short slices until close() asks, so close() can join this thread before the executor is
+        # shut down: Executor.shutdown destroys its guard conditions while a spin() in another thread may
+        # still be in its last spin_once (rclpy InvalidHandle "destruction was requested", seen in CI)
+        import rclpy
+
+        while not self._stopping.is_set() and rclpy.ok(context=self.node.context):
+            self.executor.spin_once(timeout_sec=0.05)
 
     def record_streams(self, position_topic: str = "ee_position") -> StreamLog:
         """Subscribe `tendon_command` and `position_topic` (the arm's truth, or what the cameras saw)
@@ -206,6 +216,8 @@ class Commander:
     def close(self) -> None:
         import rclpy
 
+        self._stopping.set()
+        self._spin.join(timeout=5.0)
         self.executor.shutdown()
         self.node.destroy_node()
         if self._owns_context:
