@@ -256,12 +256,14 @@ class PlannerNode(Node):
             "learning_run_up": (30, "iterative learning: samples before a run's first point whose commands "
                                 "are learned too, so that the arm is moving when the path starts (about a period "
                                 "of the arm's first mode: 0.9 s at 33 Hz)", (0, 300)),
-            "learning_load_regularisation": (0.3, "iterative learning with compensate_load: mu of the load "
+            "learning_load_regularisation": (0.03, "iterative learning with compensate_load: mu of the load "
                                              "compensation's ringing cancellation, relative to its largest "
                                              "diagonal (0: the load's static offset only, no cancellation; "
-                                             "smaller: faster cancellation with larger corrections; 0.3: the "
-                                             "twin's 10 g load 6.0-6.3 % L against 6.9-7.4 at 1, corrections "
-                                             "up to about 2.3 times its sag by scripts/load_bound.py)", (0.0, 100.0)),
+                                             "smaller: faster cancellation with larger corrections, always within "
+                                             "the tension limits; the twin's 10 g load in clock pace, x / y: 3.4-3.7 "
+                                             "/ 0.75-0.99 % L at 0.03, 3.8 / 0.87 at 0.1, 4.2-4.4 / 1.35-1.42 at "
+                                             "0.3, 4.1 / 1.55 at 0.01; corrections up to about 4-5 times its sag "
+                                             "at 0.03 by scripts/load_bound.py)", (0.0, 100.0)),
             "jacobian_step": (0.01, "input step of the finite-difference Jacobians [input unit]", (1e-6, 10.0)),
             "load_allowed_error": (0.004, "|X_real - X_est| above which a load is suspected [m] (settable at run "
                                    "time: read when a goal starts)", (1e-5, 1.0), DYNAMIC),
