@@ -23,7 +23,10 @@
    after the first are refined together so that the forward model's free run,
    started settled at the first command, reaches target k one sample after
    command k is sent: minimise sum_k |y_k(T) - target_k|^2 / tol^2 + the same
-   least-tension term, from the steady-state answers.
+   least-tension term and the same coupling along the path, from the
+   steady-state answers (on the twin's circle at 0.2 mm, as the demo's graphs
+   ask: the largest change a sample 0.333 N alone, 0.104 coupled in step 2 only,
+   0.060 in both).
 A target far from every position seen in training is refused: the models
 know nothing there.
 """
@@ -249,9 +252,13 @@ class InverseKinematics:
         shape = commands[1:].shape
 
         def objective(rest: torch.Tensor) -> torch.Tensor:
-            positions = self._sequence_after_torch(torch.cat([first, rest], dim=0))
+            inputs = torch.cat([first, rest], dim=0)
+            positions = self._sequence_after_torch(inputs)
             miss = torch.sum((positions[1:] - target_t[1:]) ** 2) / tolerance ** 2
-            return torch.sum(rest) / (shape[1] * scale) + weight * miss
+            value = torch.sum(rest) / (shape[1] * scale) + weight * miss
+            if self.continuity > 0:    # the same coupling along the path as `refine`'s
+                value = value + self.continuity * torch.sum((torch.diff(inputs, dim=0) / scale) ** 2)
+            return value
 
         out = commands.copy()
         out[1:] = self._minimise(objective, commands[1:], max_iterations)

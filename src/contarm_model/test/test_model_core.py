@@ -296,12 +296,13 @@ def test_inverse_kinematics_batch_near_and_sequence_forms():
     assert dynamic.errors[-1] < 1e-4
 
 
-def test_a_path_s_answers_on_a_redundant_model_stay_on_one_branch_with_continuity():
+@pytest.mark.parametrize("sequence", [False, True])
+def test_a_path_s_answers_on_a_redundant_model_stay_on_one_branch_with_continuity(sequence):
     """Six inputs for three outputs (a smooth untrained network, as an arm's redundant tendons): the
     targets of a path the inputs reach smoothly (at most 0.1 a step), each solved alone for least
     total tension, jump between solution branches (over 0.6 a step); coupled along the path the
     answers change at most a third of that a step, still within the tolerance, for at most 2 % more
-    total tension."""
+    total tension; the same in the sequence form (its targets: the free run of the smooth inputs)."""
     from contarm_model.inverse import InverseKinematics
 
     rng = np.random.default_rng(3)
@@ -316,8 +317,8 @@ def test_a_path_s_answers_on_a_redundant_model_stay_on_one_branch_with_continuit
     for continuity in (0.0, 3000.0):
         ik = InverseKinematics(model, low, high, workspace=np.zeros((1, 3)), workspace_tolerance=100.0,
                                continuity=continuity)
-        targets = ik.steady_state(truth)
-        answers[continuity] = ik.solve(targets, np.full(6, 0.05), tolerance=1e-4)
+        targets = ik.sequence_after(truth) if sequence else ik.steady_state(truth)
+        answers[continuity] = ik.solve(targets, np.full(6, 0.05), tolerance=1e-4, dynamic=sequence)
         assert np.all(answers[continuity].errors < 1e-4), answers[continuity].errors.max()
     alone, coupled = (np.abs(np.diff(answers[c].commands, axis=0)).max() for c in (0.0, 3000.0))
     assert alone > 0.6 and coupled < alone / 3, (alone, coupled)
