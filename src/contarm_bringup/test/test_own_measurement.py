@@ -65,7 +65,7 @@ def test_a_command_arrives_when_the_reader_received_it_else_when_it_was_written(
     info = {"source_timestamp": 1_798_083_754_005_949_201, "received_timestamp": 1_798_083_754_006_095_605,
             "publication_sequence_number": 1, "reception_sequence_number": None}
     assert received_at(info) == pytest.approx(1_798_083_754.006095605, abs=1e-6)
-    assert received_at({**info, "received_timestamp": 0}) == pytest.approx(1_798_083_754.005949201,
-                                                                                           abs=1e-6)
+    fallback = received_at({**info, "received_timestamp": 0})
+    assert fallback == pytest.approx(1_798_083_754.005949201, abs=1e-6)
     with pytest.raises(ValueError, match="no reception or source timestamp"):
         received_at({"source_timestamp": 0, "received_timestamp": 0})

@@ -196,10 +196,9 @@ class InverseKinematics:
         """path: (all the path's inputs, the rows solved here): with `continuity` > 0 the solved rows are
         coupled to their neighbours along the path (the others held at their values)."""
         scale = float(np.max(self.high))
-        coupled = None
+        coupled = None     # (the path's inputs, the rows solved here) as tensors
         if self.continuity > 0 and near is None and path is not None and len(path[0]) > 1:
-            whole, rows = torch.as_tensor(path[0], dtype=DTYPE), torch.as_tensor(path[1])
-            coupled = (whole, rows)
+            coupled = (torch.as_tensor(path[0], dtype=DTYPE), torch.as_tensor(path[1]))
         target_t = torch.as_tensor(targets, dtype=DTYPE)
         weight = 10.0
         prior_t = None if priors is None or self.prior_weight == 0 or near is not None else \
