@@ -6,12 +6,14 @@ shows its first sample of motion: the clock demo's "detected after [samples]" le
 regularisations mu of LoadOnRepeatedRun. Sizes are relative to the load's static displacement; with
 `--displacement` and `--arm-length` also in mm and % L.
 
-    scripts/with_env.sh python scripts/load_bound.py [--frequency 0.92] [--damping 0.09] [--delay 2]
+    scripts/with_env.sh python scripts/load_bound.py [--frequency 0.92] [--damping 0.09] [--delay 0]
         [--dt 0.03] [--displacement 0.055] [--arm-length 0.59] [--json out.json]
 
-The defaults are the twin's (roboarm_twin, 10 g at the tip: the free arm's mode 1.32 Hz, zeta 0.13, by
-the planner's ring-down; the loaded mode 0.7 of it, by LoadOnRepeatedRun's fit; the tip sags 55 mm; the
-planner's lead 2 samples).
+The defaults are the twin's (roboarm_twin, 10 g at the tip: the free arm's mode 1.31 Hz, zeta 0.11, by
+the planner's ring-down; the loaded mode 0.7 of it; the tip sags 45-55 mm; the mode's delay 0 samples, as
+the planner's learning estimates it on the twin, estimate_delay: until 2026-12-24 this script assumed 2,
+the lead of the planned points, and its bounds were those of a compensation two samples later). A bound
+of the one-mode model; what the twin's own rod allows at the servos' limits: scripts/load_oracle.py.
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frequency", type=float, default=0.92, help="the loaded mode [Hz]")
     parser.add_argument("--damping", type=float, default=0.09, help="its damping ratio")
-    parser.add_argument("--delay", type=int, default=2, help="samples from a command to its response")
+    parser.add_argument("--delay", type=int, default=0, help="samples from a command to its response")
     parser.add_argument("--dt", type=float, default=0.03, help="sample time [s]")
     parser.add_argument("--displacement", type=float, default=0.055, help="the load's static displacement [m]")
     parser.add_argument("--arm-length", type=float, default=0.59, help="L [m]")

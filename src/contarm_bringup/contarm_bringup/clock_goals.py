@@ -57,8 +57,8 @@ PROFILE_VARIABLES = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES
 HARDWARE_PLANNER = {"learning_still": 0.0, "learning_rest": 3.0}
 # a load in a learned run told from the expectation on one sample: a step load swings the tip through the
 # arm's mode before any correction acts, so each sample of waiting adds to what no compensation can take
-# back (scripts/load_bound.py: exactly compensated at mu 1, the twin's 10 g leaves 3.7 % L detected on the
-# row after its first, 4.9 % L a row later, 7.4 % L three rows later); on the twin and with vision no
+# back (scripts/load_bound.py: exactly compensated at mu 1, the twin's 10 g leaves 1.6 % L detected on the
+# row after its first, 2.55 % L a row later, 4.6 % L three rows later); on the twin and with vision no
 # watched run without a load saw an event (the threshold holds the runs' repeatability), and a one-sample
 # glitch is not answered with more than twice its size (LoadOnRepeatedRun's reach); 2 samples
 # (tracking_graph.PLANNER_PARAMS) detected 4-6 after it

@@ -106,6 +106,15 @@ class Actuation:
     time_constant: float       # s, first-order actuator lag (0: none)
     servo: ServoSpec | None = None   # actuator dynamics in place of the lag (None: the lag)
 
+    @property
+    def tension_rate(self) -> float | None:
+        """[N/s] the fastest a tendon's tension can change with servo dynamics: the no-load speed wound
+        through the spool into the series spring, k r w_max (the twin: 200 N/m x 10 mm x 59 rpm = 12.4 N/s,
+        0.37 N a 30 ms sample); None without `servo` (the lag follows any step)."""
+        if self.servo is None:
+            return None
+        return self.tendon_stiffness * self.spool_radius * self.servo.max_speed_rpm * 2.0 * math.pi / 60.0
+
 
 @dataclass(frozen=True)
 class ArmConfig:

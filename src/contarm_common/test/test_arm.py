@@ -48,6 +48,14 @@ def test_the_dynamic_blocks_are_read_and_optional(roboarm):
     assert bare.backbone.damping.bending == 0.0 and bare.dynamics.time_step == 0.005 and not bare.warnings
 
 
+def test_the_fastest_tension_change_is_the_servo_speed_through_spool_and_spring():
+    # AX-12A no-load speed 59 rpm (e-Manual) = 6.18 rad/s at the spool; 10 mm spool, 200 N/m spring: 12.36 N/s
+    twin = load_config("roboarm_twin")
+    assert twin.actuation.tension_rate == pytest.approx(200.0 * 0.010 * 59.0 * 2 * math.pi / 60.0, rel=1e-12)
+    assert twin.actuation.tension_rate * 0.03 == pytest.approx(0.3707, abs=1e-4)
+    assert load_config("roboarm").actuation.tension_rate is None      # the first-order lag: no speed limit
+
+
 def test_alternative_keys(roboarm):
     data = copy.deepcopy(roboarm)
     data["backbone"] = {"area": 7.85e-7, "second_moment": 4.9e-14, "youngs_modulus": 200e9,

@@ -249,6 +249,38 @@ class IterativeLearning:
         ref = np.clip(self.references[k], self.low, self.high)
         return np.clip(ref + self._row_inputs(k, self.offsets[k] + np.asarray(extra, float)), self.low, self.high)
 
+    def command_within_rate(self, k: int, extra: np.ndarray, extra_before: np.ndarray, previous: np.ndarray,
+                            rate: float, iterations: int = 20) -> tuple[np.ndarray, np.ndarray]:
+        """(command (r,), extra delivered (3,) [m]): row k's inputs for `extra` as command_at, with `extra`
+        taken only as far from `extra_before` (the one delivered with the row before) as keeps every input
+        within `rate` [input unit a sample] of `previous` (the inputs sent with the row before): the
+        largest fraction s in [0, 1] of the way, by bisection (command_at is continuous in the extra). An
+        arm whose actuators slew at a limited speed (the AX-12: Actuation.tension_rate) delivers only
+        that much of a larger step within the sample; a model of the arm that assumes the whole step
+        would take the shortfall for a change of the load. Where the path's own change already exceeds
+        the rate, s = 0 (the extra before)."""
+        extra, before = np.asarray(extra, float), np.asarray(extra_before, float)
+        previous = np.asarray(previous, float)
+        if not (np.isfinite(rate) and rate > 0):
+            raise ValueError(f"rate must be > 0, got {rate}")
+
+        def within(s: float) -> tuple[bool, np.ndarray]:
+            command = self.command_at(k, before + s * (extra - before))
+            return bool(np.max(np.abs(command - previous)) <= rate * (1 + 1e-9)), command
+
+        ok, command = within(1.0)
+        if ok:
+            return command, extra.copy()
+        low, high = 0.0, 1.0
+        for _ in range(iterations):
+            middle = 0.5 * (low + high)
+            if within(middle)[0]:
+                low = middle
+            else:
+                high = middle
+        delivered = before + low * (extra - before)
+        return self.command_at(k, delivered), delivered
+
     def step_response(self) -> np.ndarray:
         """(n,) s(m): the tip's move m samples after a unit task-space correction is sent from a row on
         (the measurement of that row is m = 0): the mode's sampled step response after its delay, or a
@@ -361,6 +393,21 @@ CARRIED = -1    # the onset of a load carried over from the run before (LoadOnRe
 # takes the 1.31 Hz mode to 0.94 Hz (0.72)
 LOADED_FREQUENCY_FRACTIONS = tuple(np.round(np.arange(0.5, 1.0001, 0.05), 2))
 LOADED_MODE_MIN_ROWS = 4    # rows since a load's onset before its mode is told from the free arm's
+PENDULUM_MIN_RADIUS = 0.02  # [m] the least distance of the tip from the arm's axis that tells the loaded gain
+PLAN_DIVERGED = 4.0         # a load's planned correction over this many times its static one: rung up
+
+
+def hanging(gravity, base_rotation, within_deg: float = 18.0) -> bool:
+    """Whether an arm hangs: its axis from the clamp (`base_rotation` @ e_z) within `within_deg` of gravity
+    (m/s^2, contarm_base). A mass at its tip then draws the tip toward the axis and stiffens it
+    (LoadOnRepeatedRun's `pendulum`; an upright arm's load would soften it, not modelled). False without
+    gravity."""
+    gravity = np.asarray(gravity, float).reshape(3)
+    size = float(np.linalg.norm(gravity))
+    if size == 0:
+        return False
+    axis = np.asarray(base_rotation, float).reshape(3, 3) @ np.array([0.0, 0.0, 1.0])
+    return float(axis @ gravity) / (size * float(np.linalg.norm(axis))) >= np.cos(np.radians(within_deg))
 
 
 def causal_response(h: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -421,13 +468,26 @@ class LoadOnRepeatedRun:
     the least residual), and the steps' response and the corrections' (the arm they act on carries the
     load) are through it; a removed load takes the free arm's back.
 
+    A mass at the tip of a hanging arm (`pendulum`: the planner's `hanging` test) also
+    stiffens it: its weight's moment pulls the tip toward the axis by a fraction of its distance from it
+    and every tendon's move by the same fraction (the twin, 10 g: the tip 98 -> 53 mm from the axis,
+    dX/dT 0.53-0.55 of the free arm's at every pose tried). Its correction gain g = 1 + D_r / r (D_r the
+    radial displacement fitted, r the row's expected distance from the axis) scales the response to what
+    was sent; without it the corrections' shortfall read as more load (the twin: 74-87 mm fitted for a
+    45 mm sag). `deliver` records a compensation that went out smaller than asked (the actuators' speed,
+    IterativeLearning.command_within_rate).
+
     What it cannot do: the load is seen only after it has moved the tip (consecutive samples over
-    `allowed_error`), and a correction acts through the arm's mode: a step load rings at the mode
-    whatever follows (on the twin: 10 g moves the tip 55 mm and rings to 83 mm at 0.94 Hz; a step
-    of the right size sent n samples late leaves about 2 sin(pi f n dt) of it ringing). Known exactly,
-    the best plan still leaves what load_residual_bound works out: on the twin, detected on the row after
-    the load's first (the clock demo's "detected after 2 samples"), 0.39 of the sag at mu 1 (3.7 % L),
-    0.34 at 0.3 (3.1 % L), 0.12 (1.1 % L) only with corrections 5.3 times the sag.
+    `allowed_error`), and its size only as the fit of the first rows of its swing (d = D s(k), s small and
+    the onset uncertain by a row); a correction acts through the arm's mode and no faster than the servos
+    turn: a step load rings at the mode whatever follows (on the twin: 10 g moves the tip 45-55 mm and
+    rings to 83 mm at 0.94 Hz; a step of the right size sent n samples late leaves about 2 sin(pi f n dt)
+    of it ringing). Known exactly, the best plan through the model leaves what load_residual_bound works
+    out (on the twin, the mode's delay 0, detected 2 rows after the load's first row: 2.55 % L at mu 1,
+    1.14 at 0.1, 0.49 at 0.03, with corrections up to 3.2 times the sag), and the best compensation on the
+    twin's own rod within the servos' speed (scripts/load_oracle.py: the load known at the detection)
+    0.5-0.8 % L: the 1 % L is the twin's to reach, the load's size in the first rows is what this fit
+    lacks.
     """
 
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
@@ -435,7 +495,8 @@ class LoadOnRepeatedRun:
                  cancel_ringing: float = 1.0, expected_change=None, uncertainty: float = 1.0,
                  repeatability: float = 0.0, first_row: int = 0, reach: float = 2.0, carried=None,
                  mode: tuple[float, float, int, float] | None = None,
-                 loaded_frequencies=LOADED_FREQUENCY_FRACTIONS) -> None:
+                 loaded_frequencies=LOADED_FREQUENCY_FRACTIONS, correction_gains=(0.3, 1.0),
+                 pendulum: bool = False) -> None:
         self.expected = np.asarray(expected, float)
         self.points = np.asarray(points, float)
         n = len(self.points)
@@ -474,6 +535,19 @@ class LoadOnRepeatedRun:
                                                                             damping, int(delay))
         self.frequency_fraction = 1.0             # the mode the steps and corrections act through
         self.h, self._H, self._H_fraction = self._free_h, lower_toeplitz(self._free_h), 1.0
+        # the arm's response to the compensation relative to the learning's model of it (unit gain through
+        # its Jacobians of the free arm): a mass hanging at the tip stiffens the arm (on the twin 10 g about
+        # halves dX/dT: 277 -> 149 mm/N), so the corrections move it less than planned (_update_correction_gain)
+        self.correction_gain = 1.0
+        self.pendulum, self._axis_xy = bool(pendulum), np.asarray(axis_xy, float)
+        self.static_only = False                  # the plan rang up: the static correction until the load is removed
+        self._held = (np.zeros(3), 1.0)           # (D, g) of that static correction
+        self.static_from: int | None = None       # the row it took over
+        self._pending: list[tuple[str, str, tuple]] = []   # events raised between rows (compensation)
+        self.correction_gains = (float(correction_gains[0]), float(correction_gains[1]))
+        if not (0 < self.correction_gains[0] <= 1.0 and self.correction_gains[0] <= self.correction_gains[1]):
+            raise ValueError(f"correction_gains must be (low, high) with 0 < low <= 1 and low <= high, got "
+                             f"{correction_gains}")
         self._load_gone = False                   # removed: the free arm's mode again
         self.measured_offset = np.full((n, 3), np.nan)   # X_meas - X_expected per row [m]
         d = self.points[:, :2] - np.asarray(axis_xy, float)
@@ -509,12 +583,41 @@ class LoadOnRepeatedRun:
         return bool(np.linalg.norm(self.displacement) >= self.allowed_error)
 
     def compensation(self, k: int) -> np.ndarray:
-        """(3,) the task-space correction to send with row k [m] (recorded as sent)."""
-        if self.onsets and self.cancel_ringing > 0:
-            self.sent[k] = self._planned(k)
+        """(3,) the task-space correction to send with row k [m] (recorded as sent). A plan that asks more
+        than PLAN_DIVERGED times the static correction a period (`change_window`) after the load's onset,
+        while a load is on, has rung up (the twin's 10 g at mu 0.01: swinging to 86 times it; the stable plans of four runs asked
+        at most 2.6 times it; within the first period, while the fit is young, a plan may ask more): from
+        then on, until the load is removed, the static correction alone, -R D / g (g the correction gain),
+        D and g held as they were then, with an event (returned by that row's observe)."""
+        if self.static_only:     # held as it was when the plan rang up: the fit may be what rang
+            displacement, gain = self._held
         else:
-            self.sent[k] = -self._R[k] @ self.displacement
-        return self.sent[k].copy()
+            displacement, gain = self.displacement, self.correction_gain
+        static = -self._R[k] @ displacement / gain
+        if self.onsets and self.cancel_ringing > 0 and not self.static_only:
+            planned = self._planned(k)
+            settled = k - max(self.onsets[0], 0) >= self.change_window    # past the first swing's plans
+            if settled and self.loaded and np.linalg.norm(planned) > PLAN_DIVERGED * np.linalg.norm(static):
+                self.static_only, self._held = True, (self.displacement.copy(), self.correction_gain)
+                self.static_from = k
+                self._pending.append((LOAD_COMPENSATED, f"load compensation at point {k}: the plan asked "
+                                      f"{np.linalg.norm(planned) * 1000:.0f} mm, over {PLAN_DIVERGED:g} times the "
+                                      f"static correction ({np.linalg.norm(static) * 1000:.0f} mm): the static "
+                                      f"correction alone from here", tuple(static)))
+            else:
+                self.sent[k] = planned
+                return planned.copy()
+        self.sent[k] = static
+        return static.copy()
+
+    def deliver(self, k: int, delivered) -> None:
+        """What row k's command carried of its compensation (3,) [m], where less than `compensation`
+        asked (IterativeLearning.command_within_rate: the actuators' speed): the deviations and the plans
+        count the response to that."""
+        delivered = np.asarray(delivered, float).reshape(3)
+        if not np.all(np.isfinite(delivered)):
+            raise ValueError(f"deliver: row {k}'s compensation must be finite, got {delivered}")
+        self.sent[k] = delivered
 
     def _planned(self, k: int) -> np.ndarray:
         """Row k's correction from the corrections c(k..) that minimise the fitted load's predicted
@@ -524,7 +627,10 @@ class LoadOnRepeatedRun:
         static = -np.einsum("kij,j->ki", self._R[rows], self.displacement)
         sent = self.sent.copy()
         sent[k:] = 0.0
-        a = self._model(rows) + self._H[rows] @ sent    # the load and what was sent, nothing more
+        # what was sent acts at the correction gain; the plan's own corrections are planned at unit gain (as
+        # the learning's model): planned at the gain, 1/g larger, they overshot and rang up on the twin
+        # (13.6 % L once at mu 0.1), while at unit gain each sample's re-plan takes up what fell short
+        a = self._model(rows) + self.correction_gain * (self._H[rows] @ sent)
         H = self._H[np.ix_(rows, rows)]
         A = H.T @ H
         mu = self.cancel_ringing * float(np.max(np.diag(A))) + 1e-12
@@ -565,7 +671,7 @@ class LoadOnRepeatedRun:
         self.frequency_fraction, self.h = fraction, self._impulses[fraction]
         if matrix and self._H_fraction != fraction:
             self._H, self._H_fraction = lower_toeplitz(self.h), fraction
-        self.deviation = self.measured_offset - causal_response(self.h, self.sent)
+        self.deviation = self.measured_offset - self.correction_gain * causal_response(self.h, self.sent)
 
     def _refit(self, k: int) -> None:
         if not self.onsets:
@@ -597,6 +703,23 @@ class LoadOnRepeatedRun:
         size = float(np.linalg.norm(self.displacement))
         if size > bound:
             self.steps = self.steps * (bound / size)
+        self._update_correction_gain(k)
+
+    def _update_correction_gain(self, k: int) -> None:
+        """A mass at the tip of a hanging arm pulls the tip toward the axis by a fraction of
+        its distance from it (the pendulum's restoring moment m g x, as a stiffer arm) and the tendons'
+        moves by the same fraction: x_loaded = g x_free about the axis, so the fitted radial displacement
+        D_r (the azimuth frame's x) at the row's expected radius r gives g = 1 + D_r / r, within
+        `correction_gains` (on the twin 10 g: r 91-180 mm -> 0.53-0.56, dX/dT of the loaded arm 0.53-0.55 of
+        the free arm's at the same poses; a stiffer arm, so at most 1).
+        Only with `pendulum` and where r is at least PENDULUM_MIN_RADIUS (nearer the axis the ratio says
+        little); the deviations follow at the next row."""
+        if not self.pendulum or self.onsets[0] == CARRIED or self._load_gone:
+            return
+        radius = float(np.linalg.norm(self.expected[k, :2] - self._axis_xy))
+        if not np.isfinite(radius) or radius < PENDULUM_MIN_RADIUS:
+            return
+        self.correction_gain = float(np.clip(1.0 + self.displacement[0] / radius, *self.correction_gains))
 
     def _model(self, rows: np.ndarray) -> np.ndarray:
         """(len(rows), 3) the fitted steps' response at these rows [m]."""
@@ -627,15 +750,15 @@ class LoadOnRepeatedRun:
         # the corrections' own response counts at half: a removed load shows as the whole of it, and must
         # still be seen (at half, one of more than twice the allowed error is)
         return self.allowed_error + self.repeatability + self.uncertainty * self._change[k] + \
-            0.5 * float(np.linalg.norm(self._H[k] @ self.sent))
+            0.5 * self.correction_gain * float(np.linalg.norm(self._H[k] @ self.sent))
 
     def observe(self, k: int, measured) -> list[tuple[str, str, tuple]]:
         """Row k's measured tip position (3,) [m] (NaN: none came, no evidence); returns the events
         (kind, message, values) as contarm_planner.tracking's load kinds."""
         measured = np.asarray(measured, float).reshape(3)
         self.measured_offset[k] = measured - self.expected[k]
-        self.deviation[k] = self.measured_offset[k] - self._H[k] @ self.sent
-        events = []
+        self.deviation[k] = self.measured_offset[k] - self.correction_gain * (self._H[k] @ self.sent)
+        events, self._pending = self._pending, []
         self._refit(k)
         if self._reported and not self.loaded and k > self._choose_until:
             events.append(self._removed(k))
@@ -678,6 +801,7 @@ class LoadOnRepeatedRun:
     def _removed(self, k: int) -> tuple[str, str, tuple]:
         """The load-removed event at row k (the load no longer reported on; the free arm's mode again)."""
         self._reported, self._load_gone = False, True
+        self.correction_gain, self.static_only = 1.0, False
         self._use_mode(1.0)
         return (LOAD_REMOVED, f"load removed at point {k}: the displacement is back to "
                 f"{np.linalg.norm(self.displacement) * 1000:.1f} mm; the commands back to the learned ones",

@@ -41,7 +41,7 @@ from contarm_interfaces.msg import ArmEvent, TendonCommand
 from contarm_interfaces.srv import ForwardKinematics, InverseKinematics, PlanPath
 from contarm_planner.avoidance import Obstacle, UnreachableError, check_clear, clearance
 from contarm_planner.geometry import PathError
-from contarm_planner.learning import IterativeLearning, LoadOnRepeatedRun, smoothing_half_width
+from contarm_planner.learning import IterativeLearning, LoadOnRepeatedRun, hanging, smoothing_half_width
 from contarm_planner.planning import LINE, POLYLINE, PathSpec, discretise
 from contarm_planner.shaping import (SHAPERS, Shaper, identification_step, identify_mode, on_sample_clock,
                                      residual_amplitude, shape_path)
@@ -260,10 +260,18 @@ class PlannerNode(Node):
                                              "compensation's ringing cancellation, relative to its largest "
                                              "diagonal (0: the load's static offset only, no cancellation; "
                                              "smaller: faster cancellation with larger corrections, always within "
-                                             "the tension limits; the twin's 10 g load in clock pace, x / y: 3.4-3.7 "
-                                             "/ 0.75-0.99 % L at 0.03, 3.8 / 0.87 at 0.1, 4.2-4.4 / 1.35-1.42 at "
-                                             "0.3, 4.1 / 1.55 at 0.01; corrections up to about 4-5 times its sag "
+                                             "the tension limits; the twin's 10 g load in clock pace, x / y: 2.8-3.1 "
+                                             "/ 0.64-0.76 % L at 0.03 in three runs, 2.7 / 0.87 at 0.1, 3.9 / 1.1 "
+                                             "at 0.3; at 0.01 its plan rang up (24 % L, before the static fallback); "
+                                             "corrections up to about 3 times its sag "
                                              "at 0.03 by scripts/load_bound.py)", (0.0, 100.0)),
+            "load_tension_rate": (-1.0, "iterative learning with compensate_load: the fastest a tendon's "
+                                  "tension may change under the load's compensation [N/s]; a larger step "
+                                  "is spread over samples and the watch counts what was sent (the AX-12 turns "
+                                  "no faster: asked more, the arm got less than the compensation's model of it "
+                                  "assumed, and the shortfall was read as more load). -1: the arm file's "
+                                  "servo speed through spool and spring (none without actuation.servo); 0: "
+                                  "no limit", (-1.0, 1000.0)),
             "jacobian_step": (0.01, "input step of the finite-difference Jacobians [input unit]", (1e-6, 10.0)),
             "load_allowed_error": (0.004, "|X_real - X_est| above which a load is suspected [m] (settable at run "
                                    "time: read when a goal starts)", (1e-5, 1.0), DYNAMIC),
@@ -871,6 +879,7 @@ class PlannerNode(Node):
         and the next starts compensating the load it ended with."""
         pace, n, run_up = self.p["pace"], len(plan.points), int(self.p["learning_run_up"])
         lead = int(self.p["learning_lead"])
+        rate = self._load_tension_rate(dt)
         points = np.vstack([np.repeat(plan.points[:1], run_up, axis=0), plan.points])
         learner = IterativeLearning(
             points, np.vstack([np.repeat(plan.commands[:1], run_up, axis=0), plan.commands]),
@@ -911,7 +920,13 @@ class PlannerNode(Node):
                                                  max(0, k - run_up), late=0)
                 command = commands[k]
                 if watch is not None and watch.onsets:   # a load seen in this run: compensated from now on
-                    command = learner.command_at(k, watch.compensation(k))
+                    wanted = watch.compensation(k)
+                    if rate is None:
+                        command = learner.command_at(k, wanted)
+                    else:   # no faster than the servos turn: the watch counts what the arm gets
+                        command, delivered = learner.command_within_rate(
+                            k, wanted, watch.sent[k - 1] if k > 0 else np.zeros(3), self.last_command, rate)
+                        watch.deliver(k, delivered)
                 if pace == "clock":
                     t0 = self._on_schedule(t0, k, dt)
                 sent_ns = self._send(command, scheduled=t0 + k * dt)
@@ -1050,7 +1065,16 @@ class PlannerNode(Node):
                                  cancel_ringing=self.p["learning_load_regularisation"],
                                  expected_change=change, repeatability=repeatability, carried=carried,
                                  first_row=learner.lead_in,
+                                 pendulum=hanging(self.config.gravity, self.config.base_rotation),
                                  mode=(*learner.mode, learner.delay or 0, dt) if learner.mode is not None else None)
+
+    def _load_tension_rate(self, dt: float) -> float | None:
+        """[N a sample] the load compensation's largest tension change (parameter load_tension_rate), None
+        for no limit."""
+        value = float(self.p["load_tension_rate"])
+        if value < 0:
+            value = self.config.actuation.tension_rate or 0.0
+        return value * dt if value > 0 else None
 
     def _aligned_start(self, dt: float) -> float:
         """The monotonic time within half a sample of now that lies half a sample after the arm's ticks

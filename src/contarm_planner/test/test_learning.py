@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from contarm_planner.detection import rotate_about_z
-from contarm_planner.learning import (IterativeLearning, LoadOnRepeatedRun, estimate_lead, load_residual_bound,
-                                      zero_phase_average)
+from contarm_planner.learning import (IterativeLearning, LoadOnRepeatedRun, estimate_lead, hanging,
+                                      load_residual_bound, zero_phase_average)
 from contarm_planner.tracking import LOAD_COMPENSATED, LOAD_DETECTED, LOAD_REMOVED
 
 N = 100
@@ -115,11 +115,13 @@ def test_the_filter_width_for_a_bandwidth_passes_half_the_power_there():
 class ResonantArm:
     """A lightly damped mode behind a first-order actuator lag, integrated finely here (not the
     learning's ZOH response): x'' + 2 zeta w x' + w^2 (x - X_true(T_lagged) - load) = 0, measured after
-    each sample, from rest at the first command; `load` a displacement of the equilibrium (a carried mass)."""
+    each sample, from rest at the first command; `load` a displacement of the equilibrium (a carried mass);
+    `slew` [input unit/s]: the actuators turn no faster (a servo at its top speed toward its goal)."""
 
     def __init__(self, first_command, frequency=1.3, damping=0.05, dt=0.03, lag=0.02, substeps=20,
-                 loaded_frequency=None):
+                 loaded_frequency=None, slew=np.inf):
         self.w, self.damping, self.h, self.lag, self.substeps = 2 * np.pi * frequency, damping, dt / substeps, lag, substeps
+        self.slew = float(slew)
         self.x, self.v, self.tau = self.steady(np.asarray(first_command, float)), np.zeros(3), np.array(first_command, float)
         # a carried mass: the same spring and damper, more mass (m w^2 = k, c = 2 zeta w m of the free arm)
         self.w_loaded = self.w if loaded_frequency is None else 2 * np.pi * loaded_frequency
@@ -128,12 +130,17 @@ class ResonantArm:
     def steady(u):
         return ORIGIN + TRUE @ (u - 1.0) + OFFSET
 
-    def step(self, u, load=np.zeros(3)) -> np.ndarray:
-        w = self.w_loaded if np.any(load) else self.w
+    def step(self, u, load=np.zeros(3), scale=None) -> np.ndarray:
+        """`scale`: a mass hanging at the tip of the arm along gravity (the pendulum's restoring moment):
+        the equilibrium's distance from the arm's axis scaled by it, the inputs' moves with it."""
+        w = self.w_loaded if np.any(load) or scale is not None else self.w
         mass_ratio = (w / self.w) ** 2     # m_free / m_loaded
         for _ in range(self.substeps):
-            self.tau = self.tau + (u - self.tau) * self.h / self.lag
-            a = -2 * self.damping * self.w * mass_ratio * self.v - w ** 2 * (self.x - self.steady(self.tau) - load)
+            self.tau = self.tau + np.clip((u - self.tau) * self.h / self.lag, -self.slew * self.h, self.slew * self.h)
+            target = self.steady(self.tau) + load
+            if scale is not None:
+                target[:2] = ORIGIN[:2] + scale * (target[:2] - ORIGIN[:2])
+            a = -2 * self.damping * self.w * mass_ratio * self.v - w ** 2 * (self.x - target)
             self.v = self.v + a * self.h
             self.x = self.x + self.v * self.h
         return self.x.copy()
@@ -185,20 +192,25 @@ def learned(runs: int = 4) -> IterativeLearning:
 
 
 def loaded_run(learning: IterativeLearning, compensate: bool, off: int | None = None, cancel_ringing: float = 1.0,
-               drop_every: int = 0, on: int = LOAD_ON, carried=None, loaded_frequency=None, fit_mode=False):
+               drop_every: int = 0, on: int = LOAD_ON, carried=None, loaded_frequency=None, fit_mode=False,
+               slew=np.inf, rate=None, hanging=None, pendulum=False):
     """One run with the load put on at row `on` (-1: on the arm at rest before the run, the watch told of
     it as `carried`), taken off at `off`: (measured, events, watch, commands). `loaded_frequency` [Hz]:
     the arm's mode while it carries the load; `fit_mode`: the watch told the learning's mode, to fit the
-    loaded one."""
+    loaded one; `slew` the arm's actuators' speed [input unit/s]; `rate` [input unit a sample]: the
+    compensation sent within it (command_within_rate, the watch told what went out); `hanging`: the load
+    a mass that scales the tip's distance from the axis by this (ResonantArm's scale) instead of LOAD;
+    `pendulum`: the watch's."""
     points = learning.points
     azimuth = np.arctan2(points[:, 1] - ORIGIN[1], points[:, 0] - ORIGIN[0])
     watch = LoadOnRepeatedRun(learning.expected_positions(), points, learning.step_response(), 0.004, 3,
                               axis_xy=ORIGIN[:2], change_window=int(round(1 / (MODE[0] * DT))),
                               cancel_ringing=cancel_ringing, expected_change=learning.expected_change(),
                               first_row=RUN_UP_MODE, carried=carried,
-                              mode=(*learning.mode, learning.delay or 0, DT) if fit_mode else None)
+                              mode=(*learning.mode, learning.delay or 0, DT) if fit_mode else None,
+                              pendulum=pendulum)
     planned = learning.commands()
-    arm = ResonantArm(planned[0], dt=DT, loaded_frequency=loaded_frequency)
+    arm = ResonantArm(planned[0], dt=DT, loaded_frequency=loaded_frequency, slew=slew)
     if on < 0:
         arm.x = arm.x + rotate_about_z(LOAD, azimuth[0])      # settled under the load before the run
     measured, events, sent = np.zeros((len(points), 3)), [], np.zeros_like(planned)
@@ -206,8 +218,16 @@ def loaded_run(learning: IterativeLearning, compensate: bool, off: int | None = 
     start = on
     for k in range(len(points)):
         on = start <= k < (off if off is not None else len(points))
-        sent[k] = learning.command_at(k, watch.compensation(k)) if compensate and watch.onsets else planned[k]
-        measured[k] = arm.step(sent[k], rotate_about_z(LOAD, azimuth[k]) if on else np.zeros(3))
+        if compensate and watch.onsets and rate is not None:
+            sent[k], delivered = learning.command_within_rate(k, watch.compensation(k), watch.sent[k - 1],
+                                                              sent[k - 1], rate)
+            watch.deliver(k, delivered)
+        else:
+            sent[k] = learning.command_at(k, watch.compensation(k)) if compensate and watch.onsets else planned[k]
+        if hanging is not None:
+            measured[k] = arm.step(sent[k], scale=hanging if on else None)
+        else:
+            measured[k] = arm.step(sent[k], rotate_about_z(LOAD, azimuth[k]) if on else np.zeros(3))
         seen = measured[k] + rng.normal(0, 2e-4, 3)
         if drop_every and k % drop_every == 0:
             seen[:] = np.nan                           # a dropped camera frame
@@ -290,6 +310,87 @@ def test_a_load_that_lowers_the_mode_is_compensated_through_the_loaded_mode():
     assert same.frequency_fraction >= 0.9, same.frequency_fraction
 
 
+def test_a_compensation_sent_no_faster_than_the_actuators_turn_is_modelled_as_the_arm_gets_it():
+    """Actuators that slew at a limited speed (the AX-12 at its top speed: 0.37 N a sample on the twin)
+    deliver only part of a large step within a sample. Asked for the whole step, the arm lags the watch's
+    model of it and the shortfall reads as more load; sent within the rate and the watch told what went
+    out (command_within_rate, deliver), the fit stays on the load. Every compensated command within the
+    rate of the one before (the path's own steps are within it here)."""
+    learning = learned()
+    slew = 2.0        # [input unit/s]: 0.06 a sample (the path's own steps up to 0.053; the load's inputs ~0.25)
+    _, events, asked_watch, _ = loaded_run(learning, compensate=True, slew=slew, cancel_ringing=0.1)
+    _, within_events, watch, sent = loaded_run(learning, compensate=True, slew=slew, cancel_ringing=0.1,
+                                               rate=slew * DT)
+    detected = within_events[0][0]
+    assert within_events[0][1] == LOAD_DETECTED and detected == events[0][0]
+    steps = np.abs(np.diff(sent[detected:], axis=0))
+    assert steps.max() <= slew * DT * (1 + 1e-6), steps.max()
+    # the fitted load: within 25 % of the true one sent within the rate; asked beyond it, further off
+    off_within = np.linalg.norm(watch.displacement - LOAD)
+    off_asked = np.linalg.norm(asked_watch.displacement - LOAD)
+    assert off_within < 0.25 * np.linalg.norm(LOAD) and off_within < 0.5 * off_asked, (off_within, off_asked)
+    with pytest.raises(ValueError, match="rate"):
+        learning.command_within_rate(detected, np.zeros(3), np.zeros(3), sent[detected], 0.0)
+    with pytest.raises(ValueError, match="finite"):
+        watch.deliver(detected, [np.nan, 0.0, 0.0])
+
+
+def test_a_mass_hanging_at_the_tip_is_fitted_as_the_stiffer_arm_it_makes():
+    """A mass at the tip of an arm hanging along gravity pulls the tip toward the axis by a fraction of its
+    distance from it and makes every input's move that much smaller (the pendulum's restoring moment;
+    ResonantArm's scale 0.55, the twin's 10 g: 0.53-0.56). With `pendulum` the watch takes the gain from
+    the fitted radial displacement and the circle's 50 mm radius: the gain within 0.05, the displacement
+    within 10 % of the -22.5 mm the scale makes; taken as a displacement alone (unit gain) the fit reads the
+    shortfall of its corrections as more load (over 1.5 times it) and the tip stays further off (a second
+    on; the first swing is what the detection leaves, about the same either way)."""
+    learning = learned()
+    clean, _, _, _ = loaded_run(learning, compensate=True, off=0)
+    plain, events, plain_watch, _ = loaded_run(learning, compensate=True, hanging=0.55, cancel_ringing=0.1)
+    fitted, fitted_events, watch, sent = loaded_run(learning, compensate=True, hanging=0.55, cancel_ringing=0.1,
+                                                    pendulum=True)
+    assert [kind for _, kind in fitted_events] == [LOAD_DETECTED, LOAD_COMPENSATED], fitted_events
+    detected = fitted_events[0][0]
+    assert detected == events[0][0]
+    true = -(1 - 0.55) * 0.05                     # [m] radial: the circle's radius about the axis, scaled
+    assert abs(watch.correction_gain - 0.55) < 0.05, watch.correction_gain
+    assert abs(watch.displacement[0] - true) < 0.1 * abs(true), watch.displacement
+    assert plain_watch.correction_gain == 1.0 and plain_watch.displacement[0] < 1.5 * true, plain_watch.displacement
+    error = np.linalg.norm(fitted - clean, axis=1)[detected + 5:]
+    error_plain = np.linalg.norm(plain - clean, axis=1)[detected + 5:]
+    assert error.max() <= error_plain.max(), (error.max(), error_plain.max())      # 17.7 against 18.8 mm
+    assert error[25:].max() < 0.85 * error_plain[25:].max()      # a second on: 12.5 against 15.9 mm
+    assert np.all(sent >= LOW) and np.all(sent <= HIGH)
+
+
+def test_a_compensation_plan_that_rings_up_falls_back_to_the_held_static_correction():
+    """With almost no regularisation (mu 1e-4) the plan's corrections grow from sample to sample; once it
+    asks more than PLAN_DIVERGED times the static correction a period after the onset, the static one alone,
+    its displacement and gain held, is sent for the rest of the load (an event says so), not a plan that
+    keeps growing."""
+    learning = learned()
+    _, events, watch, _ = loaded_run(learning, compensate=True, hanging=0.55, cancel_ringing=1e-4, pendulum=True)
+    tripped = watch.static_from
+    assert watch.static_only and (tripped, LOAD_COMPENSATED) in events, (tripped, events)
+    assert tripped - events[0][0] >= watch.change_window
+    held, gain = watch._held
+    in_frame = np.einsum("kji,kj->ki", watch._R[tripped:], watch.sent[tripped:])   # R^T sent: the azimuth frame
+    assert np.allclose(in_frame, -held / gain, atol=1e-12), in_frame[:3]
+    _, _, stable, _ = loaded_run(learning, compensate=True, hanging=0.55, cancel_ringing=0.03, pendulum=True)
+    assert not stable.static_only
+
+
+def test_an_arm_hangs_with_its_axis_within_18_degrees_of_gravity():
+    def turned(deg):    # the clamp turned about x
+        a = np.radians(deg)
+        return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+    down = [0.0, 0.0, 9.81]                     # the twin's: z runs down the hanging arm
+    assert hanging(down, np.eye(3)) and not hanging([0, 0, -9.81], np.eye(3))      # upright: not hanging
+    assert hanging(down, turned(17.0)) and not hanging(down, turned(19.0))
+    assert not hanging(down, turned(90.0)) and not hanging([0, 0, 0], np.eye(3))
+    assert hanging([0, 0, -9.81], turned(180.0))            # a clamp turned over, gravity along -z
+
+
 def test_the_load_residual_bound_meets_the_closed_form_of_a_late_static_step():
     """On an undamped mode a step load answered by the static step n samples late leaves the load's swing
     ringing at 2 sin(pi f n dt) of its size (the two steps' responses, phasors n dt apart); a plan that
@@ -336,6 +437,10 @@ def test_a_load_watch_refuses_shapes_and_settings_it_cannot_use():
     with pytest.raises(ValueError, match="mode needs"):
         LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), mode=(1.3, 0.1, 0, 0.03),
                           loaded_frequencies=(0.5, 1.2))
+    with pytest.raises(ValueError, match="correction_gains"):
+        LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), correction_gains=(1.2, 1.5))
+    with pytest.raises(ValueError, match="correction_gains"):
+        LoadOnRepeatedRun(np.zeros((6, 3)), np.zeros((6, 3)), np.ones(6), correction_gains=(0.5, 0.4))
 
 
 def test_a_load_the_run_before_ended_with_is_compensated_from_the_first_row_of_the_next():
