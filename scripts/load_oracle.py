@@ -164,7 +164,8 @@ def main(argv=None) -> int:
         parser.error("--mass > 0, --latency >= 0, --horizon > 5 and --iterations >= 0")
     twin = Twin(config, args.tensions, args.dt, args.substeps)
     L = config.length
-    print(f"{config.name}: {args.mass * 1000:g} g hung on the tip at rest (tip {np.linalg.norm(twin.rest[:2]) * 1000:.0f} "
+    radius = np.linalg.norm(twin.rest[:2]) * 1000
+    print(f"{config.name}: {args.mass * 1000:g} g hung on the tip at rest (tip {radius:.0f} "
           f"mm from the axis); the servos {config.actuation.tension_rate * args.dt:.3f} N a sample; corrections "
           f"{args.latency} rows after the next")
     print("| detected after [rows] | uncompensated from 5 after [% L] | best compensation [% L] | largest "

@@ -585,10 +585,11 @@ class LoadOnRepeatedRun:
     def compensation(self, k: int) -> np.ndarray:
         """(3,) the task-space correction to send with row k [m] (recorded as sent). A plan that asks more
         than PLAN_DIVERGED times the static correction a period (`change_window`) after the load's onset,
-        while a load is on, has rung up (the twin's 10 g at mu 0.01: swinging to 86 times it; the stable plans of four runs asked
-        at most 2.6 times it; within the first period, while the fit is young, a plan may ask more): from
-        then on, until the load is removed, the static correction alone, -R D / g (g the correction gain),
-        D and g held as they were then, with an event (returned by that row's observe)."""
+        while a load is on, has rung up (the twin's 10 g at mu 0.01: swinging to 86 times it; the stable
+        plans of four runs asked at most 2.6 times it; within the first period, while the fit is young, a
+        plan may ask more): from then on, until the load is removed, the static correction alone, -R D / g
+        (g the correction gain), D and g held as they were then, with an event (returned by that row's
+        observe)."""
         if self.static_only:     # held as it was when the plan rang up: the fit may be what rang
             displacement, gain = self._held
         else:

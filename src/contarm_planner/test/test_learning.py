@@ -136,7 +136,8 @@ class ResonantArm:
         w = self.w_loaded if np.any(load) or scale is not None else self.w
         mass_ratio = (w / self.w) ** 2     # m_free / m_loaded
         for _ in range(self.substeps):
-            self.tau = self.tau + np.clip((u - self.tau) * self.h / self.lag, -self.slew * self.h, self.slew * self.h)
+            slewed = np.clip((u - self.tau) * self.h / self.lag, -self.slew * self.h, self.slew * self.h)
+            self.tau = self.tau + slewed
             target = self.steady(self.tau) + load
             if scale is not None:
                 target[:2] = ORIGIN[:2] + scale * (target[:2] - ORIGIN[:2])
