@@ -194,12 +194,12 @@ def learned(runs: int = 4) -> IterativeLearning:
 
 def loaded_run(learning: IterativeLearning, compensate: bool, off: int | None = None, cancel_ringing: float = 1.0,
                drop_every: int = 0, on: int = LOAD_ON, carried=None, loaded_frequency=None, fit_mode=False,
-               slew=np.inf, rate=None, hanging=None, pendulum=False):
+               slew=np.inf, rate=None, hanging_scale=None, pendulum=False):
     """One run with the load put on at row `on` (-1: on the arm at rest before the run, the watch told of
     it as `carried`), taken off at `off`: (measured, events, watch, commands). `loaded_frequency` [Hz]:
     the arm's mode while it carries the load; `fit_mode`: the watch told the learning's mode, to fit the
     loaded one; `slew` the arm's actuators' speed [input unit/s]; `rate` [input unit a sample]: the
-    compensation sent within it (command_within_rate, the watch told what went out); `hanging`: the load
+    compensation sent within it (command_within_rate, the watch told what went out); `hanging_scale`: the load
     a mass that scales the tip's distance from the axis by this (ResonantArm's scale) instead of LOAD;
     `pendulum`: the watch's."""
     points = learning.points
@@ -225,8 +225,8 @@ def loaded_run(learning: IterativeLearning, compensate: bool, off: int | None = 
             watch.deliver(k, delivered)
         else:
             sent[k] = learning.command_at(k, watch.compensation(k)) if compensate and watch.onsets else planned[k]
-        if hanging is not None:
-            measured[k] = arm.step(sent[k], scale=hanging if on else None)
+        if hanging_scale is not None:
+            measured[k] = arm.step(sent[k], scale=hanging_scale if on else None)
         else:
             measured[k] = arm.step(sent[k], rotate_about_z(LOAD, azimuth[k]) if on else np.zeros(3))
         seen = measured[k] + rng.normal(0, 2e-4, 3)
@@ -346,8 +346,8 @@ def test_a_mass_hanging_at_the_tip_is_fitted_as_the_stiffer_arm_it_makes():
     on; the first swing is what the detection leaves, about the same either way)."""
     learning = learned()
     clean, _, _, _ = loaded_run(learning, compensate=True, off=0)
-    plain, events, plain_watch, _ = loaded_run(learning, compensate=True, hanging=0.55, cancel_ringing=0.1)
-    fitted, fitted_events, watch, sent = loaded_run(learning, compensate=True, hanging=0.55, cancel_ringing=0.1,
+    plain, events, plain_watch, _ = loaded_run(learning, compensate=True, hanging_scale=0.55, cancel_ringing=0.1)
+    fitted, fitted_events, watch, sent = loaded_run(learning, compensate=True, hanging_scale=0.55, cancel_ringing=0.1,
                                                     pendulum=True)
     assert [kind for _, kind in fitted_events] == [LOAD_DETECTED, LOAD_COMPENSATED], fitted_events
     detected = fitted_events[0][0]
@@ -369,14 +369,14 @@ def test_a_compensation_plan_that_rings_up_falls_back_to_the_held_static_correct
     its displacement and gain held, is sent for the rest of the load (an event says so), not a plan that
     keeps growing."""
     learning = learned()
-    _, events, watch, _ = loaded_run(learning, compensate=True, hanging=0.55, cancel_ringing=1e-4, pendulum=True)
+    _, events, watch, _ = loaded_run(learning, compensate=True, hanging_scale=0.55, cancel_ringing=1e-4, pendulum=True)
     tripped = watch.static_from
     assert watch.static_only and (tripped, LOAD_COMPENSATED) in events, (tripped, events)
     assert tripped - events[0][0] >= watch.change_window
     held, gain = watch._held
     in_frame = np.einsum("kji,kj->ki", watch._R[tripped:], watch.sent[tripped:])   # R^T sent: the azimuth frame
     assert np.allclose(in_frame, -held / gain, atol=1e-12), in_frame[:3]
-    _, _, stable, _ = loaded_run(learning, compensate=True, hanging=0.55, cancel_ringing=0.03, pendulum=True)
+    _, _, stable, _ = loaded_run(learning, compensate=True, hanging_scale=0.55, cancel_ringing=0.03, pendulum=True)
     assert not stable.static_only
 
 
