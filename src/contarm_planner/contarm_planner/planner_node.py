@@ -261,10 +261,9 @@ class PlannerNode(Node):
                                              "diagonal (0: the load's static offset only, no cancellation; "
                                              "smaller: faster cancellation with larger corrections, always within "
                                              "the tension limits; the twin's 10 g load in clock pace, x / y: 2.8-3.1 "
-                                             "/ 0.64-0.76 % L at 0.03 in three runs, 2.7 / 0.87 at 0.1, 3.9 / 1.1 "
-                                             "at 0.3; at 0.01 its plan rang up (24 % L, before the static fallback); "
-                                             "corrections up to about 3 times its sag "
-                                             "at 0.03 by scripts/load_bound.py)", (0.0, 100.0)),
+                                             "/ 0.64-0.76 % L at 0.03 in three runs; at 0.01 its plan rang up (24 % "
+                                             "L, before the static fallback); corrections up to about 3 times its "
+                                             "sag at 0.03 by scripts/load_bound.py)", (0.0, 100.0)),
             "load_tension_rate": (-1.0, "iterative learning with compensate_load: the fastest a tendon's "
                                   "tension may change under the load's compensation [N/s]; a larger step "
                                   "is spread over samples and the watch counts what was sent (the AX-12 turns "
