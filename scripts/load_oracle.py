@@ -71,12 +71,9 @@ def best_compensation(twin: Twin, tensions, mass: float, detected: int, latency:
     tensions = np.asarray(tensions, float)
     # rows 0.. after the load is hung on (row 0 shows it first); the first correction acts from row `first`
     first = detected + 1 + latency
-    rows = first + horizon
-    held = np.repeat(tensions[None], rows, axis=0)
-    loaded = twin.run(twin.rod, held, mass)
     # the rod at the row before the first correction, to re-simulate only the horizon from there
     rod = copy.deepcopy(twin.rod)
-    for row in held[:first]:
+    for row in np.repeat(tensions[None], first, axis=0):
         for _ in range(twin.substeps):
             rod.step(Loads(row, np.zeros(3), np.zeros(3), mass, True))
     judged = np.arange(detected + JUDGED_FROM - first, horizon)     # horizon rows judged (row first + j)
@@ -89,9 +86,8 @@ def best_compensation(twin: Twin, tensions, mass: float, detected: int, latency:
     def worst(err):
         return float(np.abs(err[judged]).max())
 
-    uncompensated = loaded[first:] - twin.rest
     extra = np.zeros((horizon, n))
-    err = error_of(extra)
+    err = uncompensated = error_of(extra)
     best, radius, delta = worst(err), 1.0, 0.1
     lo, hi = pre - tensions, top - tensions
     # dw[j] = sum_{m <= j} v[m]: v the change each row, |v| <= step (the servo's speed), w within the range

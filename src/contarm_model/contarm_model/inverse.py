@@ -191,6 +191,10 @@ class InverseKinematics:
                 break
         return out
 
+    def _path_coupling(self, inputs: torch.Tensor, scale: float) -> torch.Tensor:
+        """continuity * sum_k |(T_k - T_k-1) / T_max|^2 over a path's inputs in time order."""
+        return self.continuity * torch.sum((torch.diff(inputs, dim=0) / scale) ** 2)
+
     def _refine_batch(self, targets, guesses, tolerance, priors, max_iterations, near=None,
                       path=None) -> np.ndarray:
         """path: (all the path's inputs, the rows solved here): with `continuity` > 0 the solved rows are
@@ -215,7 +219,7 @@ class InverseKinematics:
                 value = value + self.prior_weight * torch.sum(((t - prior_t) / scale) ** 2)
             if coupled is not None:
                 inputs = coupled[0].index_put((coupled[1],), t)
-                value = value + self.continuity * torch.sum((torch.diff(inputs, dim=0) / scale) ** 2)
+                value = value + self._path_coupling(inputs, scale)
             return value
 
         return self._minimise(objective, guesses, max_iterations)
@@ -256,7 +260,7 @@ class InverseKinematics:
             miss = torch.sum((positions[1:] - target_t[1:]) ** 2) / tolerance ** 2
             value = torch.sum(rest) / (shape[1] * scale) + weight * miss
             if self.continuity > 0:    # the same coupling along the path as `refine`'s
-                value = value + self.continuity * torch.sum((torch.diff(inputs, dim=0) / scale) ** 2)
+                value = value + self._path_coupling(inputs, scale)
             return value
 
         out = commands.copy()
