@@ -486,8 +486,10 @@ class LoadOnRepeatedRun:
     out (on the twin, the mode's delay 0, detected 2 rows after the load's first row: 2.55 % L at mu 1,
     1.14 at 0.1, 0.49 at 0.03, with corrections up to 3.2 times the sag), and the best compensation on the
     twin's own rod within the servos' speed (scripts/load_oracle.py: the load known at the detection)
-    0.5-0.8 % L: the 1 % L is the twin's to reach, the load's size in the first rows is what this fit
-    lacks.
+    0.5-0.8 % L: the 1 % L is the twin's to reach. In closed loop on the twin's rod (scripts/load_loop.py,
+    the arm held at the demo's half-way pose, detected after 3 samples, mu 0.03) this watch leaves 2.9 % L,
+    and 2.0 with the load handed to it exactly at the detection: the plan (one mode, task space, unit gain)
+    as much as the fit of the first rows is what falls short.
     """
 
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
