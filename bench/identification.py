@@ -20,7 +20,9 @@ A diagnostic beside them on the twin (not a peer: no planner can use it): contar
 the tensions acting at the spools (the dataset's u_applied, what the load cells measure) as its inputs
 instead of the commanded ones. The gap between the two is what the servos add between command and
 tendon: their compliance margin's dead band and the gear backlash (about one tick each; the tension then
-sits up to ~15 mN off the command, history-dependent, and the tip moves ~0.3 m/N).
+sits up to ~15 mN off the command, history-dependent, and the tip moves ~0.3 m/N). Two more on the same twin
+without its tendon friction (the arm file's sections' friction set to 0, the same excitation), from the
+commanded and from the acting tensions: what the friction's hysteresis costs beside what the servos cost.
 """
 from __future__ import annotations
 
@@ -224,15 +226,50 @@ def datasets(work: Path) -> dict:
     from contarm_model.data import load_npz
     from contarm_model.oscillator import DuffingOscillator, simulate
 
-    twin = work / "twin.npz"
-    print(f"[identification] twin data: datagen --dynamics, {TWIN_SAMPLES} samples (minutes)", file=sys.stderr,
-          flush=True)
-    subprocess.run([_exe("contarm_sim", "datagen"), "--config", "roboarm_twin", "--samples", str(TWIN_SAMPLES),
-                    "--seed", str(SEED), "--dynamics", "--out", str(twin), "--quiet"], check=True)
-    with np.load(twin) as arrays:
-        applied = arrays["u_applied"]    # the tensions acting at the spools (the diagnostic's inputs)
+    def twin_data(config: str, out: Path, label: str):
+        print(f"[identification] {label} data: datagen --dynamics, {TWIN_SAMPLES} samples (minutes)",
+              file=sys.stderr, flush=True)
+        subprocess.run([_exe("contarm_sim", "datagen"), "--config", config, "--samples", str(TWIN_SAMPLES),
+                        "--seed", str(SEED), "--dynamics", "--out", str(out), "--quiet"], check=True)
+        with np.load(out) as arrays:
+            applied = arrays["u_applied"]    # the tensions acting at the spools (the diagnostics' inputs)
+        return load_npz(out), applied
+
     return {"duffing": (simulate(DuffingOscillator(noise_rms=DUFFING_NOISE), DUFFING_SAMPLES, seed=SEED), None),
-            "twin": (load_npz(twin), applied)}
+            "twin": twin_data("roboarm_twin", work / "twin.npz", "twin"),
+            "twin_without_friction": twin_data(str(frictionless_twin(work)), work / "twin_without_friction.npz",
+                                               "the twin without tendon friction")}
+
+
+def frictionless_twin(work: Path) -> Path:
+    """The twin's arm file with its sections' tendon friction set to 0 (everything else as shipped)."""
+    import yaml
+    from contarm_common.arm import resolve_config_path
+
+    arm = yaml.safe_load(Path(resolve_config_path("roboarm_twin")).read_text())
+    arm["name"] = "roboarm_twin_without_friction"
+    for section in arm["sections"]:
+        section["friction"] = 0.0
+    path = work / "roboarm_twin_without_friction.yaml"
+    path.write_text(yaml.safe_dump(arm, sort_keys=False))
+    return path
+
+
+def diagnostics_without_friction(data, applied_inputs) -> dict:
+    """contarm's default twin recipe on the twin without tendon friction, from the commanded and from the
+    acting tensions (module doc), judged as the others on that run's own test block."""
+    from contarm_model.data import contiguous_split
+    from contarm_model.identify import DirectionData, direction_data
+
+    split, recipe, methods = contiguous_split(len(data)), RECIPES["twin"], {}
+    for key, dd in (("diagnostic_contarm_default_without_tendon_friction", direction_data(data, "forward")),
+                    ("diagnostic_contarm_default_on_applied_tensions_without_tendon_friction",
+                     DirectionData("forward", applied_inputs, data.y, data.input_names, data.output_names, 1))):
+        print(f"[identification] twin: {key}", file=sys.stderr, flush=True)
+        result = contarm_fit(dd, split, recipe["na"], recipe["nb"], recipe["hidden"], recipe["per_output"],
+                             recipe["weight_decay"], "auto")
+        methods[key] = contarm_test(result, dd, split, data.arm_length)
+    return methods
 
 
 def compare(name: str, data, applied_inputs=None) -> dict:
@@ -299,8 +336,14 @@ def table(results: dict) -> str:
 
 
 def run() -> dict:
+    from contarm_model.narx import limit_threads
+
     work = Path(tempfile.mkdtemp(prefix="contarm_identification_bench_"))
-    results = {name: compare(name, data, applied) for name, (data, applied) in datasets(work).items()}
+    data = datasets(work)
+    frictionless = data.pop("twin_without_friction")
+    results = {name: compare(name, d, applied) for name, (d, applied) in data.items()}
+    limit_threads(1)
+    results["twin"]["methods"].update(diagnostics_without_friction(*frictionless))
     duffing, twin = results["duffing"]["methods"], results["twin"]["methods"]
 
     def rmse(entry):
