@@ -131,7 +131,7 @@ def test_faults_are_reported_and_publishing_goes_on(processes, probe):
 def test_a_missing_servo_stops_the_node_at_start(processes):
     _, port = start_emulator(processes, "--silent", "3")
     node = processes.start_node("contarm_hw", "roboarm_node", label="roboarm",
-                                params={"port": port, "timeout": 0.01, "retries": 0})
+                                params={"port": port, "timeout": 0.05, "retries": 0})
     assert node.wait(20.0) == 2
     assert "no answer from ids [3]" in node.log()
 

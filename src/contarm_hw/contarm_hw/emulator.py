@@ -13,7 +13,10 @@ What it models, from the AX-12/AX-12A e-Manual (not from the driver):
   factory table (id 1, 1 Mbps): two servos with one id then collide on the bus;
 - motion toward GOAL_POSITION at MOVING_SPEED, never faster than the AX-12A's
   no-load 59 rpm (MOVING_SPEED 0 means that maximum), stopping within the
-  compliance margin (contarm_common.servo.ServoMotion, the simulator's servo model too); PRESENT_SPEED and PRESENT_LOAD with their direction bit;
+  compliance margin (contarm_common.servo.ServoMotion, the simulator's servo model too), where the
+  servo's own controller stops it whatever the host's polling: a horn moved on by the time since the
+  last packet stops within one controller period (CONTROL_PERIOD_S) of the margin's edge, not at the goal
+  a long gap would otherwise carry it to; PRESENT_SPEED and PRESENT_LOAD with their direction bit;
   MOVING = 1 while the goal is not reached;
 - a stalled servo (blocked horn) keeps MOVING = 1, its load rises to its torque
   limit, and after `overload_time` at that limit it raises the overload error; the
@@ -45,7 +48,7 @@ import tty
 from dataclasses import dataclass, field
 
 import numpy as np
-from contarm_common.servo import SERVO_HOME_TICKS, ServoMotion
+from contarm_common.servo import SERVO_HOME_TICKS
 
 from contarm_hw import control_table as ct
 from contarm_hw import protocol as p
@@ -53,6 +56,20 @@ from contarm_hw import protocol as p
 MAX_SPEED_TICKS_S = ct.MAX_SPEED_RPM / ct.SPEED_UNIT_RPM * ct.TICKS_PER_S_PER_SPEED_UNIT
 BAUD_TOLERANCE = 0.03          # a UART frame still decodes within about 3 % of the rate
 STALL_RISE_S = 0.2             # [s] a blocked servo's load climbs to its torque limit (assumed)
+# [s] the servo's position loop (assumed: the e-Manual gives none; the horn moves at most 1.2 ticks in it at
+# 59 rpm): the horn stops in the period it comes within the margin, however long since the host's last packet
+CONTROL_PERIOD_S = 0.001
+
+
+def travel_until_stopped(distance: float, margin: float, rate: float, dt: float) -> float:
+    """[ticks] how far a horn `distance` ticks from its goal (beyond `margin`) moves in dt [s] at `rate`
+    [ticks/s]: toward the goal, one controller period (CONTROL_PERIOD_S) at a time, until the period that
+    brings it within the margin (ServoMotion.move, stepped at the servo's own rate), never past the goal."""
+    per_period = rate * CONTROL_PERIOD_S
+    if distance <= margin or per_period <= 0 or dt <= 0:
+        return 0.0
+    to_stop = math.ceil((distance - margin) / per_period - 1e-9) * per_period
+    return min(rate * dt, to_stop, distance)
 
 
 @dataclass
@@ -130,7 +147,7 @@ class EmulatedServo:
             speed_word = self.word(ct.MOVING_SPEED)
             rate = MAX_SPEED_TICKS_S if speed_word == 0 else min(MAX_SPEED_TICKS_S,
                                                                  speed_word * ct.TICKS_PER_S_PER_SPEED_UNIT)
-            self.position = float(ServoMotion.move(np.array([self.position]), np.array([goal]), dt, rate, margin)[0])
+            self.position += math.copysign(travel_until_stopped(abs(error), max(margin, 0.5), rate, dt), error)
         self.speed = (self.position - previous) / dt if dt > 0 else 0.0
         limit = self.word(ct.TORQUE_LIMIT) / 1023.0
         if driving and stalled:

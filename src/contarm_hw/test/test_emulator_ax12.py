@@ -136,6 +136,31 @@ def test_no_load_speed_is_the_ax12a_59_rpm_and_moving_speed_0_means_it():
     assert slow.position == pytest.approx(0.2 * 11.1 * 6.0 * 1023.0 / 300.0, rel=1e-3)
 
 
+@pytest.mark.parametrize("margin", [0, 1, 3])
+def test_where_a_horn_stops_does_not_depend_on_how_often_the_host_polls(margin):
+    """The compliance margin (e-Manual: no torque within it of the goal) stops the horn at its edge on the side
+    it came from, whether the host's packets come every millisecond or one comes after half a second (the
+    servo's own controller stops it): within one controller period's travel, and never past the goal."""
+    def stop(polls: int, goal: int, start: float) -> float:
+        servo = EmulatedServo(1, start)
+        servo.table[ct.TORQUE_ENABLE] = 1
+        servo.table[ct.CW_COMPLIANCE_MARGIN] = servo.table[ct.CCW_COMPLIANCE_MARGIN] = margin
+        servo.table[ct.GOAL_POSITION:ct.GOAL_POSITION + 2] = bytes([goal & 0xFF, goal >> 8])
+        servo.table[ct.MOVING_SPEED:ct.MOVING_SPEED + 2] = bytes([100, 0])   # 11.1 rpm
+        for _ in range(polls):
+            servo.step(0.5 / polls, stalled=False, overload=False, load=0.0)
+        return servo.position
+
+    per_ms = 100 * 0.111 * 360.0 / 60.0 * 1023.0 / 300.0 * 1e-3   # 0.23 ticks (e-Manual: 0.111 rpm a unit)
+    edge = max(margin, 0.5)      # margin 0: within half an encoder tick, where PRESENT_POSITION reads the goal
+    for start, side in ((480.0, -1.0), (640.0, 1.0)):      # 80 ticks: 0.35 s at 11.1 rpm
+        often, once = stop(500, 560, start), stop(1, 560, start)
+        for position in (often, once):
+            offset = (position - 560) * side              # how far short of the goal, on the side it came from
+            assert edge - per_ms < offset <= edge and offset >= 0.0, (margin, start, position)
+        assert once == pytest.approx(often, abs=per_ms)
+
+
 def test_the_return_delay_is_applied_before_each_reply(bus):
     link = SerialLink(bus.port, 1_000_000, timeout=0.05, retries=0)
     ping = frame([0x06, 0x02, 0x01])
