@@ -41,7 +41,6 @@ from contarm_sim.solver import Loads
 
 from load_oracle import HALF_WAY, JUDGED_FROM, Twin
 
-DAMPING = 1e-2          # IterativeLearning's default damped least squares, as the planner runs it
 PROBE = 0.01            # [m] the task-space correction whose step response the modes are fitted to
 PROBE_ROWS = 90        # 2.7 s: the loaded mode's (0.9 Hz) three half periods and more
 
@@ -61,22 +60,25 @@ def static_jacobian(config, tensions: np.ndarray, dt: float, substeps: int, step
     return np.array(columns).T
 
 
-def damped_inputs(jacobian: np.ndarray, correction: np.ndarray) -> np.ndarray:
-    """du for the task-space correction by IterativeLearning's damped least squares (no limit active)."""
-    lam = DAMPING * float(np.trace(jacobian @ jacobian.T))
-    return jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + lam * np.eye(3), correction)
+def learning(config, tensions, jacobian: np.ndarray, points: np.ndarray, dt: float, mode=None) -> IterativeLearning:
+    """The planner's learning (its default damped least squares) on the points (rows, 3), held at `tensions`."""
+    rows = len(points)
+    low, high = np.full(config.n_tendons, config.actuation.pretension), np.full(config.n_tendons,
+                                                                                config.actuation.tension_max)
+    return IterativeLearning(points, np.repeat(np.asarray(tensions, float)[None], rows, axis=0),
+                             np.repeat(jacobian[None], rows, axis=0), low, high, dt=dt, mode=mode)
+
+
+def learner_inputs(config, tensions, jacobian: np.ndarray, correction: np.ndarray) -> np.ndarray:
+    """du the planner's learning sends for a task-space correction at the pose (IterativeLearning.command_at)."""
+    return learning(config, tensions, jacobian, np.zeros((2, 3)), 0.03).command_at(0, correction) - np.asarray(tensions, float)
 
 
 def step_response(twin: Twin, tensions, du, mass: float, rows: int) -> np.ndarray:
     """(rows, 3) the tip's move after the acting tensions step by du [m], the arm at rest with `mass`."""
     rod = copy.deepcopy(twin.rod)
     rest = rod.rest(_loads(tensions, mass)).tip_position
-    tips = []
-    for _ in range(rows):
-        for _ in range(twin.substeps):
-            state = rod.step(_loads(np.asarray(tensions) + du, mass))
-        tips.append(state.tip_position - rest)
-    return np.array(tips)
+    return twin.run(rod, np.repeat((np.asarray(tensions, float) + du)[None], rows, axis=0), mass) - rest
 
 
 def arm_at_pose(config, tensions, mass: float, dt: float, substeps: int) -> dict:
@@ -89,7 +91,7 @@ def arm_at_pose(config, tensions, mass: float, dt: float, substeps: int) -> dict
     c, s = np.cos(azimuth), np.sin(azimuth)
     to_azimuth = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
     probe = to_azimuth.T @ np.array([PROBE, 0.0, 0.0])       # a radial correction
-    du = damped_inputs(jacobian, probe)
+    du = learner_inputs(config, tensions, jacobian, probe)
     free = step_response(twin, tensions, du, 0.0, PROBE_ROWS) @ to_azimuth.T
     loaded = step_response(twin, tensions, du, mass, PROBE_ROWS) @ to_azimuth.T
     rod = copy.deepcopy(twin.rod)
@@ -116,10 +118,7 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
     twin = arm["twin"]
     n = rows
     points = np.repeat(twin.rest[None], n, axis=0)
-    low, high = np.full(6, config.actuation.pretension), np.full(6, config.actuation.tension_max)
-    learner = IterativeLearning(points, np.repeat(np.asarray(tensions, float)[None], n, axis=0),
-                                np.repeat(arm["jacobian"][None], n, axis=0), low, high, dt=dt,
-                                mode=arm["free_mode"], damping=DAMPING)
+    learner = learning(config, tensions, arm["jacobian"], points, dt, mode=arm["free_mode"])
     learner.delay = 0                        # estimate_delay's answer on the twin (README, planning)
     frequency, damping = arm["free_mode"]
     watch = LoadOnRepeatedRun(points, points, learner.step_response(), allowed_error, consecutive,

@@ -37,7 +37,7 @@ def test_the_arm_at_the_pose_agrees_with_the_static_solver(twin):
     np.testing.assert_allclose(arm["displacement_m"], sag, atol=1.5e-3)
     assert arm["displacement_m"][0] < -0.03             # toward the axis: the hanging mass's pull
     # the gain: the loaded arm's move for the same tensions against the free arm's, by the static solver
-    du = load_loop.damped_inputs(arm["jacobian"], np.array([c, s, 0.0]) * 0.01)
+    du = load_loop.learner_inputs(twin, np.array(HALF_WAY), arm["jacobian"], np.array([c, s, 0.0]) * 0.01)
     free_move = solver.solve(Loads(np.array(HALF_WAY) + du, tip_mass=0.0, gravity=True)).tip_position - free
     loaded_move = solver.solve(Loads(np.array(HALF_WAY) + du, tip_mass=MASS, gravity=True)).tip_position - loaded
     ratio = float(np.dot(loaded_move[:2], [c, s]) / np.dot(free_move[:2], [c, s]))
