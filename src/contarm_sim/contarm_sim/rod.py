@@ -119,6 +119,8 @@ def solve_strains(mb, nb, rs, taus, active, kbt, kse, inextensible, x, J, g, ale
             a2 = v2 + u0 * r1 - u1 * r0
             na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
             alen[k] = na
+            if not na > 0.0:     # the tendon's tangent undefined (a trial strain folds it onto itself): fail
+                return -1
             t0, t1, t2 = a0 / na, a1 / na, a2 / na
             if tau == 0.0:
                 continue
@@ -174,6 +176,8 @@ def solve_strains(mb, nb, rs, taus, active, kbt, kse, inextensible, x, J, g, ale
 def _derivative(s, y, dy, seg_start, N0, qg, rs, taus, active, kbt, kse, inextensible,
                 x, J, g, alen, R, nt, scratch, P, A):
     """dy/ds for y = [p(3), q(4), M(3), lengths(nt), int p(3)]. Returns False on failure."""
+    if not y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6] > 0.0:    # no rotation: a failed trial
+        return False
     quat_to_matrix(y[3:7], R)
     ds = s - seg_start
     N = scratch[0]

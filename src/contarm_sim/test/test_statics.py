@@ -253,3 +253,18 @@ def test_quaternion_from_matrix_agrees_with_scipy_on_every_branch():
         q = quaternion_from_matrix(rotation.as_matrix())
         assert np.isclose(np.linalg.norm(q), 1.0)
         assert min(np.abs(q - [w, x, y, z]).max(), np.abs(q + [w, x, y, z]).max()) < 1e-12  # q and -q: one rotation
+
+
+def test_a_trial_strain_that_folds_a_tendon_onto_itself_fails_cleanly():
+    """The constitutive solve at strains where a tendon's tangent v + u x r vanishes (u1 = 1/r0 for a tendon
+    at r = (r0, 0, 0) on the inextensible rod, v = e3): a failure the solvers reject (-1: the trial step is
+    halved), not a division by zero inside the compiled kernel (it raised ZeroDivisionError from the dynamic
+    rod's quasi-Newton iterations under a large trial step)."""
+    from contarm_sim.rod import solve_strains
+
+    r0 = 0.01
+    x = np.array([0.0, 1.0 / r0, 0.0, 0.0, 0.0, 1.0])
+    status = solve_strains(np.zeros(3), np.zeros(3), np.array([[r0, 0.0, 0.0]]), np.array([1.0]),
+                           np.array([True]), np.array([0.05, 0.05, 0.02]), np.array([1e4, 1e4, 1e5]), True, x,
+                           np.zeros((6, 6)), np.zeros(6), np.zeros(1), np.zeros((3, 3)), np.zeros((3, 3)))
+    assert status == -1
