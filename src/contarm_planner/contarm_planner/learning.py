@@ -485,11 +485,15 @@ class LoadOnRepeatedRun:
     of it ringing). Known exactly, the best plan through the model leaves what load_residual_bound works
     out (on the twin, the mode's delay 0, detected 2 rows after the load's first row: 2.55 % L at mu 1,
     1.14 at 0.1, 0.49 at 0.03, with corrections up to 3.2 times the sag), and the best compensation on the
-    twin's own rod within the servos' speed (scripts/load_oracle.py: the load known at the detection)
-    0.5-0.8 % L: the 1 % L is the twin's to reach. In closed loop on the twin's rod (scripts/load_loop.py,
-    the arm held at the demo's half-way pose, detected after 3 samples, mu 0.03) this watch leaves 2.9 % L,
-    and 2.0 with the load handed to it exactly at the detection: the plan (one mode, task space, unit gain)
-    as much as the fit of the first rows is what falls short.
+    twin's own rod within the servos' speed (scripts/load_oracle.py: the load known at the detection, the
+    arm at rest at the demo's half-way pose) 0.32 % L, and 0.46 where the compensation cannot tell 7.5, 10
+    and 15 g apart for 3 rows (the first rows of a swing say little of the size; it costs little): the 1 %
+    L is the twin's to reach. In closed loop on the twin's rod (scripts/load_loop.py, the same pose, detected
+    after 3 samples, mu 0.03) this watch leaves 2.9 % L, and 2.0 with the load handed to it exactly at the
+    detection (1.1 planned at the correction gain): its one-mode model follows the rod's own responses to
+    the load and to a correction within about 10 % and the servos' dead band and backlash cost nothing
+    there, so what falls short is the plan (least squares with mu, cut to the servos' speed afterwards,
+    where the rod's bound is a plan within that speed) before the fit.
     """
 
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
