@@ -22,11 +22,11 @@ long costs at least.
 
     scripts/with_env.sh python scripts/load_oracle.py [--config roboarm_twin] [--mass 0.01]
         [--masses 0.0075,0.01,0.015 --common-rows 3] [--tensions T1 .. T6] [--detections 1,2,3] [--latency 0]
-        [--horizon 40] [--iterations 10] [--json out.json]
+        [--horizon 40] [--iterations 30] [--json out.json]
 
 The default pose: the twin's IK answer for the clock demo's 100 mm circle half way round, where the demo
-puts the load on (tip 98 mm from the axis). 30 s a detection and 10 iterations on one core; a tree of three
-loads about 4 times that, after the three loads alone.
+puts the load on (tip 98 mm from the axis). About 2 min a detection at the default 30 iterations on one
+core (10: 30 s, and not converged); a tree of three loads about 4 times that, after the three loads alone.
 """
 from __future__ import annotations
 
@@ -206,7 +206,7 @@ def main(argv=None) -> int:
     parser.add_argument("--latency", type=int, default=0, help="rows between the detection and the first command "
                                                                "that answers it, beyond the next")
     parser.add_argument("--horizon", type=int, default=40, help="rows from the first correction")
-    parser.add_argument("--iterations", type=int, default=10)
+    parser.add_argument("--iterations", type=int, default=30, help="SLP iterations (each can only lower the figure)")
     parser.add_argument("--dt", type=float, default=0.03, help="sample time [s]")
     parser.add_argument("--substeps", type=int, default=6, help="rod steps a sample")
     parser.add_argument("--json", help="write the table here")
