@@ -78,9 +78,8 @@ def _rhs(y, dy, slot, c0, hist, g_vec, rho_a, rho_j, drag, rs, taus, active, kbt
     With friction (nf = number of tendons, else 0) y[16 + i] is tendon i's capstan exponent
     E_i(s) = int mu |u_perp| ds (mu |u_perp|: how fast its tangent turns), and the tension at s is
     tau_i(0) exp(-sigma_i E_i(s)), sigma_i the smoothed sign of its sliding (+1: pulled in)."""
-    if not y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6] > 0.0:    # no rotation: a failed trial
+    if not rod.quat_to_matrix(y[3:7], R):
         return False
-    rod.quat_to_matrix(y[3:7], R)
     for k in range(rs.shape[0]):
         tau_local[k] = taus[k] * math.exp(-sigma[k] * y[16 + k]) if nf > 0 else taus[k]
     for i in range(3):

@@ -38,8 +38,12 @@ STRAIN_MAXIT = 30
 
 @njit(cache=True, fastmath=False)
 def quat_to_matrix(q, R):
+    """R from the (not necessarily unit) quaternion q = (w, x, y, z), in place; False for q = 0 (no rotation:
+    a failed trial step's state, which the callers reject rather than divide by zero in compiled code)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     n = w * w + x * x + y * y + z * z
+    if not n > 0.0:
+        return False
     s = 2.0 / n
     R[0, 0] = 1.0 - s * (y * y + z * z)
     R[0, 1] = s * (x * y - z * w)
@@ -50,6 +54,7 @@ def quat_to_matrix(q, R):
     R[2, 0] = s * (x * z - y * w)
     R[2, 1] = s * (y * z + x * w)
     R[2, 2] = 1.0 - s * (x * x + y * y)
+    return True
 
 
 @njit(cache=True)
@@ -176,9 +181,8 @@ def solve_strains(mb, nb, rs, taus, active, kbt, kse, inextensible, x, J, g, ale
 def _derivative(s, y, dy, seg_start, N0, qg, rs, taus, active, kbt, kse, inextensible,
                 x, J, g, alen, R, nt, scratch, P, A):
     """dy/ds for y = [p(3), q(4), M(3), lengths(nt), int p(3)]. Returns False on failure."""
-    if not y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6] > 0.0:    # no rotation: a failed trial
+    if not quat_to_matrix(y[3:7], R):
         return False
-    quat_to_matrix(y[3:7], R)
     ds = s - seg_start
     N = scratch[0]
     mb = scratch[1]
