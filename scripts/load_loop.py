@@ -17,7 +17,7 @@ is the bound on any compensation (the rod's own response, the servos' speed); th
 
     scripts/with_env.sh python scripts/load_loop.py [--config roboarm_twin] [--mass 0.01] [--tensions T1 .. T6]
         [--rows 60] [--put 10] [--consecutive 1] [--allowed-error 0.004] [--repeatability 0.001] [--mu 0.03]
-        [--reach 2] [--mode HZ ZETA] [--known] [--json out.json] [--trace]
+        [--reach 2] [--mode HZ ZETA] [--known] [--free-fit] [--scaled-rate] [--json out.json] [--trace]
 
 The default pose: the clock demo's circle half way round, where the demo puts the load on (load_oracle's).
 The largest error per axis from 5 rows after the detection, as issue 17's goal [% L]. The arm holds still here;
@@ -34,7 +34,7 @@ import time
 import numpy as np
 
 from contarm_common.arm import load_config, resolve_config_path
-from contarm_planner.learning import IterativeLearning, LoadOnRepeatedRun, hanging, mode_impulse_response
+from contarm_planner.learning import IterativeLearning, learned_run_watch, mode_impulse_response
 from contarm_planner.shaping import identify_mode
 from contarm_sim.actuation import ServoActuator
 from contarm_sim.solver import Loads
@@ -108,9 +108,14 @@ def arm_at_pose(config, tensions, mass: float, dt: float, substeps: int) -> dict
 
 def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, allowed_error: float,
         repeatability: float, mu: float, reach: float, known: bool, dt: float = 0.03, trace=None,
-        mode: tuple[float, float] | None = None) -> dict:
+        mode: tuple[float, float] | None = None, free_fit: bool = False, scaled_rate: bool = False,
+        latency: int = 0) -> dict:
     """One case (module doc); `mode` (frequency [Hz], damping ratio) in place of the free arm's as measured here
-    (e.g. the one the planner logged from its ring-down)."""
+    (e.g. the one the planner logged from its ring-down); `latency`: the rows a measurement reaches the watch
+    after the one it was taken on (0: before the next command, as the clock-pace planner aligns it). As planner_node by default; `free_fit`: the load's
+    displacement, mode and gain fitted apart (no pendulum_length: the planner before 2026-12-24's
+    eighteenth session), `scaled_rate`: a compensation over the servos' speed scaled back along its
+    direction (command_within_rate without allocate)."""
     substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
     arm = arm_at_pose(config, tensions, mass, dt, substeps)
     if mode is not None:
@@ -120,12 +125,10 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
     points = np.repeat(twin.rest[None], n, axis=0)
     learner = learning(config, tensions, arm["jacobian"], points, dt, mode=arm["free_mode"])
     learner.delay = 0                        # estimate_delay's answer on the twin (README, planning)
-    frequency, damping = arm["free_mode"]
-    watch = LoadOnRepeatedRun(points, points, learner.step_response(), allowed_error, consecutive,
-                              config.base_position[:2], change_window=int(round(1.0 / (frequency * dt))),
-                              cancel_ringing=mu, expected_change=np.zeros((n, 3)), repeatability=repeatability,
-                              reach=reach, pendulum=hanging(config.gravity, config.base_rotation),
-                              mode=(frequency, damping, 0, dt))
+    frequency = arm["free_mode"][0]
+    watch = learned_run_watch(learner, points, np.zeros((n, 3)), allowed_error, consecutive, mu, repeatability,
+                              config, free_fit=free_fit)
+    watch.reach = float(reach)
     if known:
         fraction = arm["loaded_mode"][0] / frequency
         watch._impulses[fraction] = mode_impulse_response(n, dt, arm["loaded_mode"][0], arm["loaded_mode"][1])
@@ -138,6 +141,7 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
                 watch._use_mode(fraction)
                 watch.steps = arm["displacement_m"][None].copy()
                 watch.correction_gain = arm["correction_gain"]
+                watch._tied_fit = False            # the steps as given, not the pendulum's per-row pull
 
         watch._refit = told
     servo = ServoActuator(config, np.asarray(tensions, float))
@@ -152,22 +156,24 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
                 command = learner.command_at(k, wanted)
             else:
                 command, delivered = learner.command_within_rate(k, wanted, watch.sent[k - 1] if k else np.zeros(3),
-                                                                 last, rate)
+                                                                 last, rate, allocate=not scaled_rate)
                 watch.deliver(k, delivered)
         last = command
         acting = servo.step(command, dt)
         for _ in range(substeps):
             state = rod.step(_loads(acting, mass if k >= put else 0.0))
         tips[k] = state.tip_position
-        for kind, _, _ in watch.observe(k, tips[k]):
-            if detected is None and kind == "load_detected":
-                detected = k
+        if k >= latency:     # the measurement of row k - latency reaches the watch now
+            for kind, _, _ in watch.observe(k - latency, tips[k - latency]):
+                if detected is None and kind == "load_detected":
+                    detected = k - latency
         if trace:
             trace(k, tips[k] - twin.rest, watch)
     error = np.abs(tips - twin.rest) / config.length * 100
     held = twin.run(twin.rod, np.repeat(np.asarray(tensions, float)[None], n - put, axis=0), mass)
     uncompensated = np.abs(np.vstack([np.repeat(twin.rest[None], put, axis=0), held]) - twin.rest) / config.length * 100
     out = {"mass_kg": mass, "put_row": put, "known": known, "mu": mu, "consecutive": consecutive, "reach": reach,
+           "free_fit": free_fit, "scaled_rate": scaled_rate, "latency": latency,
            "free_mode": arm["free_mode"], "loaded_mode": arm["loaded_mode"],
            "displacement_mm": (arm["displacement_m"] * 1000).tolist(), "correction_gain": arm["correction_gain"],
            "detected_after_samples": None if detected is None else detected - put + 1,
@@ -195,6 +201,11 @@ def main(argv=None) -> int:
     p.add_argument("--mode", type=float, nargs=2, metavar=("HZ", "ZETA"),
                    help="the free arm's mode the learning uses (default: identify_mode on the rod's step response)")
     p.add_argument("--known", action="store_true", help="the load given exactly from the detection on")
+    p.add_argument("--latency", type=int, default=0, help="[samples] a measurement reaches the watch this late")
+    p.add_argument("--free-fit", action="store_true",
+                   help="the load's displacement, mode and gain fitted apart (no pendulum: the fit before)")
+    p.add_argument("--scaled-rate", action="store_true",
+                   help="a compensation over the servos' speed scaled back along its direction (before)")
     p.add_argument("--trace", action="store_true", help="print each row after the load: error, fit, sent [mm]")
     p.add_argument("--json", help="write the result here")
     args = p.parse_args(argv)
@@ -210,7 +221,8 @@ def main(argv=None) -> int:
 
     started = time.perf_counter()
     out = run(config, args.tensions, args.mass, args.rows, args.put, args.consecutive, args.allowed_error,
-              args.repeatability, args.mu, args.reach, args.known, trace=trace, mode=args.mode)
+              args.repeatability, args.mu, args.reach, args.known, trace=trace, mode=args.mode,
+              free_fit=args.free_fit, scaled_rate=args.scaled_rate, latency=args.latency)
     out["seconds"] = round(time.perf_counter() - started, 1)
     print(json.dumps(out, indent=1))
     if args.json:

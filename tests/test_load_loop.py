@@ -49,12 +49,54 @@ def test_the_arm_at_the_pose_agrees_with_the_static_solver(twin):
 
 
 def test_the_watch_detects_and_compensates_in_the_loop(twin):
+    """The planner's watch as planner_node builds it (the hanging mass fitted as a pendulum for the swing's
+    first half period, the compensation planned at the correction gain and allocated within the servos'
+    speed tendon by tendon) against the same watch fitting displacement, mode and gain apart with the
+    compensation scaled back to the speed (the planner before): detected within 3 samples, and from 5 samples
+    after it within 2 % L where the free fit leaves over 2.5 (1.60 against 2.83 % L, 2026-12-24); on the
+    load's 4th row (the pendulum fit's first) the displacement within 20 % of the rod's static sag, where the
+    free fit, held to twice the deviation seen, has under 60 % of it."""
+    from contarm_planner.learning import LOADED_MODE_MIN_ROWS
+
+    fourth = 10 + LOADED_MODE_MIN_ROWS - 1
+    seen = {}
+
+    def tracer(name):
+        def trace(k, error, watch):
+            if k == fourth:
+                seen[name] = watch.displacement.copy() * 1000
+        return trace
+
     out = load_loop.run(twin, np.array(HALF_WAY), MASS, rows=40, put=10, consecutive=1, allowed_error=0.004,
-                        repeatability=0.001, mu=0.03, reach=2.0, known=False)
-    assert out["detected_after_samples"] is not None and out["detected_after_samples"] <= 3
+                        repeatability=0.001, mu=0.03, reach=2.0, known=False, trace=tracer("now"))
+    before = load_loop.run(twin, np.array(HALF_WAY), MASS, rows=40, put=10, consecutive=1, allowed_error=0.004,
+                           repeatability=0.001, mu=0.03, reach=2.0, known=False, free_fit=True, scaled_rate=True,
+                           trace=tracer("before"))
+    for case in (out, before):
+        assert case["detected_after_samples"] is not None and case["detected_after_samples"] <= 3
     uncompensated = np.array(out["uncompensated_max_pct_L_from_5_after_detection"])
     compensated = np.array(out["max_pct_L_from_5_after_detection"])
     # a step load on a lightly damped arm swings to nearly twice its static sag (about 7.7 % L here)
     assert uncompensated[0] > 10.0
-    assert compensated[0] < uncompensated[0] / 3
-    assert np.linalg.norm(np.array(out["fitted_displacement_mm"]) - out["displacement_mm"]) < 10.0
+    assert compensated.max() < 2.0 and compensated[0] < 0.7 * before["max_pct_L_from_5_after_detection"][0]
+    sag = np.array(out["displacement_mm"])
+    assert np.linalg.norm(seen["now"] - sag) < 0.2 * np.linalg.norm(sag), (seen, sag)
+    assert np.linalg.norm(seen["before"]) < 0.6 * np.linalg.norm(sag), (seen, sag)
+    assert np.linalg.norm(np.array(out["fitted_displacement_mm"]) - sag) < 10.0
+    assert out["fitted_gain"] == pytest.approx(out["correction_gain"], abs=0.05)
+
+
+def test_the_pendulum_ties_the_loaded_mode_to_the_gain_as_the_rod_does(twin):
+    """The tied fit's physics against the twin's rod: a tip mass on a hanging arm adds the stiffness m g / L_e
+    toward the axis (L_e = 5/6 L, a cantilever's geometric stiffness for a tip tension) and its mass, so the
+    loaded mode's fraction of the free one is 1 / sqrt(g + (1 - g) beta), beta = L_e (2 pi f)^2 / g0. With the
+    rod's own correction gain and free mode that fraction is within 5 % of the rod's own loaded mode (each
+    measured by a ring-down, load_loop.arm_at_pose), for 5 and 10 g."""
+    from contarm_planner.learning import PENDULUM_LENGTH
+
+    for mass in (0.005, 0.01):
+        arm = load_loop.arm_at_pose(twin, np.array(HALF_WAY), mass, 0.03, 6)
+        g, f = arm["correction_gain"], arm["free_mode"][0]
+        beta = PENDULUM_LENGTH * twin.length * (2 * np.pi * f) ** 2 / float(np.linalg.norm(twin.gravity))
+        predicted = 1.0 / np.sqrt(g + (1.0 - g) * beta)
+        assert predicted == pytest.approx(arm["loaded_mode"][0] / f, rel=0.05), (mass, predicted, arm["loaded_mode"], f)

@@ -482,7 +482,8 @@ def test_input_shaping_leaves_less_vibration_after_a_fast_move_on_the_dynamic_ro
 
 
 def test_iterative_learning_in_clock_pace_lowers_the_error_and_compensates_a_load_put_on_in_a_run(processes, probe,
-                                                                                                 forward_model):
+                                                                                                 forward_model,
+                                                                                                 tmp_path):
     """learning_runs on the dynamic rod (cosserat_node's default) on its own 33 Hz clock, the planner
     in clock pace: the quasi-static model's circle lags and rings on the dynamic arm; over five runs
     the learning (through the mode it measures on the arm) halves the largest error of the run on
@@ -493,7 +494,7 @@ def test_iterative_learning_in_clock_pace_lowers_the_error_and_compensates_a_loa
     (check_a_load_put_on_in_a_learned_run)."""
     forward, workspace = forward_model
     # the one-section arm rings at about 4 Hz (zeta ~0.14): 1 s of rest between runs lets it settle
-    track, _ = start_clock_graph(processes, probe, forward, learning_rest=1.0)
+    track, _ = start_clock_graph(processes, probe, forward, learning_rest=1.0, learning_record=str(tmp_path))
     commands = probe.collector(TendonCommand, "tendon_command", reliable(5000))
     positions = probe.collector(PointStamped, "ee_position", reliable(5000))
     refused, _ = run_goal(probe, track, TrackPath.Goal(spec=circle_spec(workspace, n=30), learning_runs=3,
@@ -543,17 +544,19 @@ def test_iterative_learning_in_clock_pace_lowers_the_error_and_compensates_a_loa
     assert np.all(own[moving] < first[moving] / 2 + 0.05), (own, per_run)   # the same, as heard here
     print(f"learning, max error per run [% L]: {np.round(per_run, 3).tolist()}; heard here, last run "
           f"{np.round(own, 3).tolist()}; lead {result.learning_lead} samples; largest gap {gaps.max() * 1000:.1f} ms")
-    check_a_load_put_on_in_a_learned_run(probe, track, workspace)   # on the same graph (its start: 10 s)
+    check_a_load_put_on_in_a_learned_run(probe, track, workspace, tmp_path)   # on the same graph (its start: 10 s)
 
 
-def check_a_load_put_on_in_a_learned_run(probe, track, workspace):
+def check_a_load_put_on_in_a_learned_run(probe, track, workspace, record_dir):
     """compensate_load with learning_runs on the dynamic rod on its clock, the planner in clock pace: the
     quasi-static model is millimetres off on the dynamic arm (a detector against it would fire with no
     load), so a load is judged against where the run before put the tip. Three runs, a 30 g tip mass
     put on a sixth of the way into the last: no load event before it, detected within a few samples of
     the simulator's answer, compensated (events), and the last third of the path's error under three
     quarters of what the mass does to the arm at rest (the statics solver's, at the last command). The
-    commands stream every sample throughout."""
+    commands stream every sample throughout. The run with the load is written to `learning_record`
+    (the planner's parameter): a record that loads, whose commands are the last run's as this test heard
+    them on tendon_command."""
     from contarm_common.arm import load_config, resolve_config_path
     from contarm_sim.solver import Loads, StaticSolver
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -622,6 +625,19 @@ def check_a_load_put_on_in_a_learned_run(probe, track, workspace):
     assert np.nanmax(tail) < 0.75 * sag, (np.round(tail * 1000, 2), sag * 1000, messages)
     gaps = np.diff(np.array(sorted(ns(c.header.stamp) for c in commands))) * 1e-9
     assert gaps.max() <= 1.5 * 0.03 or result.schedule_slips >= 1, (gaps.max(), result.schedule_slips)
+    from contarm_planner.learning import load_learning_record
+
+    records = sorted(record_dir.glob("learning_record_*.npz"))
+    assert len(records) == 1, records
+    record = load_learning_record(records[0])
+    heard = np.array([c.values for c in sorted(commands, key=lambda c: ns(c.header.stamp))])
+    rows = len(record["commands"])
+    # the last run's rows: the record's commands among the last ones heard, in order (its final hold after)
+    tail_heard = heard[-(rows + 200):]
+    first = int(np.argmin([np.abs(tail_heard[i:i + rows] - record["commands"]).max()
+                           for i in range(len(tail_heard) - rows + 1)]))
+    np.testing.assert_allclose(tail_heard[first:first + rows], record["commands"], atol=1e-9)
+    assert record["onsets"].size >= 1 and record["config"] == load_config(resolve_config_path(CONFIG)).name
     print(f"load in a learned run: detected {delay * 1000:.0f} ms after the mass was set, {len(load_events)} load "
           f"events; the path's last third within {np.nanmax(tail) * 1000:.2f} mm (the mass sags the arm at rest "
           f"{sag * 1000:.2f} mm); largest gap {gaps.max() * 1000:.1f} ms")

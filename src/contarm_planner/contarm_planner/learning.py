@@ -38,6 +38,7 @@ previous run, non-causally: latency in the measurements (a camera's frames) shif
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import lsq_linear
 
 from contarm_planner.tracking import LOAD_COMPENSATED, LOAD_DETECTED, LOAD_REMOVED
 
@@ -250,7 +251,7 @@ class IterativeLearning:
         return np.clip(ref + self._row_inputs(k, self.offsets[k] + np.asarray(extra, float)), self.low, self.high)
 
     def command_within_rate(self, k: int, extra: np.ndarray, extra_before: np.ndarray, previous: np.ndarray,
-                            rate: float, iterations: int = 20) -> tuple[np.ndarray, np.ndarray]:
+                            rate: float, iterations: int = 20, allocate: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(command (r,), extra delivered (3,) [m]): row k's inputs for `extra` as command_at, with `extra`
         taken only as far from `extra_before` (the one delivered with the row before) as keeps every input
         within `rate` [input unit a sample] of `previous` (the inputs sent with the row before): the
@@ -271,6 +272,8 @@ class IterativeLearning:
         ok, command = within(1.0)
         if ok:
             return command, extra.copy()
+        if allocate:
+            return self._allocated_within_rate(k, command, extra, previous, rate)
         low, high = 0.0, 1.0
         for _ in range(iterations):
             middle = 0.5 * (low + high)
@@ -280,6 +283,24 @@ class IterativeLearning:
                 high = middle
         delivered = before + low * (extra - before)
         return self.command_at(k, delivered), delivered
+
+    def _allocated_within_rate(self, k: int, wanted: np.ndarray, extra: np.ndarray, previous: np.ndarray,
+                               rate: float) -> tuple[np.ndarray, np.ndarray]:
+        """The inputs within `rate` of `previous` and within the limits whose move through row k's Jacobian
+        comes nearest the wanted command's, |J (u - wanted)|^2 + lam |u - wanted|^2 (lam the damped least
+        squares' own): every input at its own rate where that helps, where scaling the whole step along one
+        direction stops at the first input to reach its rate. Returns (u, extra delivered = extra + J (u -
+        wanted))."""
+        J = self.jacobians[k]
+        lam = self.damping * float(np.trace(J @ J.T)) / J.shape[1] + 1e-18
+        lower = np.maximum(self.low, previous - rate)
+        upper = np.minimum(self.high, previous + rate)
+        lower, upper = np.minimum(lower, upper), np.maximum(lower, upper)
+        A = np.vstack([J, np.sqrt(lam) * np.eye(J.shape[1])])
+        b = np.concatenate([J @ wanted, np.sqrt(lam) * wanted])
+        u = lsq_linear(A, b, bounds=(lower, upper), method="bvls").x
+        u = np.clip(u, lower, upper)
+        return u, extra + J @ (u - wanted)
 
     def step_response(self) -> np.ndarray:
         """(n,) s(m): the tip's move m samples after a unit task-space correction is sent from a row on
@@ -394,6 +415,11 @@ CARRIED = -1    # the onset of a load carried over from the run before (LoadOnRe
 LOADED_FREQUENCY_FRACTIONS = tuple(np.round(np.arange(0.5, 1.0001, 0.05), 2))
 LOADED_MODE_MIN_ROWS = 4    # rows since a load's onset before its mode is told from the free arm's
 PENDULUM_MIN_RADIUS = 0.02  # [m] the least distance of the tip from the arm's axis that tells the loaded gain
+# a tip mass m on a hanging cantilever of length L: its weight's tension m g0 adds the geometric stiffness
+# m g0 integral(w'^2) / w(L)^2 = 6 m g0 / (5 L) toward the axis over the static deflection shape
+# w = x^2 (3L - x) / (2 L^3): a pendulum of 5/6 the arm's length (LoadOnRepeatedRun's pendulum_length)
+PENDULUM_LENGTH = 5.0 / 6.0
+TIED_GAINS = 36           # the correction gains the tied fit tries, from the lowest to 1 (0.02 apart)
 PLAN_DIVERGED = 4.0         # a load's planned correction over this many times its static one: rung up
 
 
@@ -502,7 +528,7 @@ class LoadOnRepeatedRun:
                  repeatability: float = 0.0, first_row: int = 0, reach: float = 2.0, carried=None,
                  mode: tuple[float, float, int, float] | None = None,
                  loaded_frequencies=LOADED_FREQUENCY_FRACTIONS, correction_gains=(0.3, 1.0),
-                 pendulum: bool = False) -> None:
+                 pendulum: bool = False, pendulum_length: float | None = None, gravity: float = 9.81) -> None:
         self.expected = np.asarray(expected, float)
         self.points = np.asarray(points, float)
         n = len(self.points)
@@ -539,6 +565,28 @@ class LoadOnRepeatedRun:
                 if fraction != 1.0:
                     self._impulses[float(fraction)] = mode_impulse_response(n, dt, frequency * fraction,
                                                                             damping, int(delay))
+        # the hanging tip mass as a pendulum on the arm's spring (_refit): its loaded mode and correction gain
+        # follow from its radial displacement, so the load is one size to fit, not three
+        self.pendulum_length = None if pendulum_length is None else float(pendulum_length)
+        self.plan_at_gain = self.pendulum_length is not None
+        self._tied_fit = False                   # the steps are the tied fit's (radial part per row)
+        self._tied: dict[float, float] = {}      # fraction of the free arm's frequency -> correction gain
+        self._inertia: dict[float, float] = {}   # fraction -> the mass's m / (K + a) [s^2] (_fit_tied)
+        if self.pendulum_length is not None:
+            if mode is None or not (np.isfinite(self.pendulum_length) and self.pendulum_length > 0
+                                    and np.isfinite(gravity) and gravity > 0):
+                raise ValueError(f"pendulum_length needs a mode, a length > 0 m and gravity > 0 m/s^2, got "
+                                 f"{pendulum_length}, {gravity}")
+            frequency, damping, delay, dt = mode
+            beta = self.pendulum_length * (2 * np.pi * frequency) ** 2 / float(gravity)
+            for gain in np.linspace(correction_gains[0], 1.0, TIED_GAINS):
+                fraction = float(1.0 / np.sqrt(gain + (1.0 - gain) * beta))
+                self._tied[fraction] = float(gain)
+                # the mass's inertia: m / (K + a) = (m / (M + m)) / w_l^2, m / M = (1 / g - 1) beta [s^2]
+                ratio = (1.0 / gain - 1.0) * beta
+                self._inertia[fraction] = ratio / (1.0 + ratio) / (2 * np.pi * frequency * fraction) ** 2
+                if fraction not in self._impulses:
+                    self._impulses[fraction] = mode_impulse_response(n, dt, frequency * fraction, damping, int(delay))
         self.frequency_fraction = 1.0             # the mode the steps and corrections act through
         self.h, self._H, self._H_fraction = self._free_h, lower_toeplitz(self._free_h), 1.0
         # the arm's response to the compensation relative to the learning's model of it (unit gain through
@@ -558,6 +606,14 @@ class LoadOnRepeatedRun:
         self.measured_offset = np.full((n, 3), np.nan)   # X_meas - X_expected per row [m]
         d = self.points[:, :2] - np.asarray(axis_xy, float)
         self.azimuth = np.arctan2(d[:, 1], d[:, 0])
+        # the path's acceleration per row [m/s^2] (second differences of the planned points; the tied fit's
+        # inertia of the mass the arm carries along it)
+        self._acceleration = np.zeros((n, 3))
+        if n >= 3 and mode is not None:
+            self._acceleration[1:-1] = np.diff(self.points, 2, axis=0) / float(mode[3]) ** 2
+        # the unloaded tip's distance from the axis per row [m] (where the run is expected; the path where not)
+        reach_xy = np.where(np.isfinite(self.expected[:, :2]), self.expected[:, :2], self.points[:, :2])
+        self._radius = np.linalg.norm(reach_xy - np.asarray(axis_xy, float), axis=1)
         c, si = np.cos(self.azimuth), np.sin(self.azimuth)
         self._R = np.zeros((n, 3, 3))
         self._R[:, 0, 0], self._R[:, 0, 1], self._R[:, 1, 0], self._R[:, 1, 1], self._R[:, 2, 2] = c, -si, si, c, 1.0
@@ -599,7 +655,7 @@ class LoadOnRepeatedRun:
         if self.static_only:     # held as it was when the plan rang up: the fit may be what rang
             displacement, gain = self._held
         else:
-            displacement, gain = self.displacement, self.correction_gain
+            displacement, gain = self._displacement_at(np.array([k]))[0], self.correction_gain
         static = -self._R[k] @ displacement / gain
         if self.onsets and self.cancel_ringing > 0 and not self.static_only:
             planned = self._planned(k)
@@ -631,14 +687,14 @@ class LoadOnRepeatedRun:
         deviation over the rest of the run through the arm's response, |a + H c|^2 + mu |c - c_static|^2."""
         n = len(self.sent)
         rows = np.arange(k, n)
-        static = -np.einsum("kij,j->ki", self._R[rows], self.displacement)
+        static = -np.einsum("kij,kj->ki", self._R[rows], self._displacement_at(rows))
         sent = self.sent.copy()
         sent[k:] = 0.0
-        # what was sent acts at the correction gain; the plan's own corrections are planned at unit gain (as
-        # the learning's model): planned at the gain, 1/g larger, they overshot and rang up on the twin
-        # (13.6 % L once at mu 0.1), while at unit gain each sample's re-plan takes up what fell short
+        # what was sent and what is planned act at the correction gain
+        gain = self.correction_gain if self.plan_at_gain else 1.0
+        static = static / gain
         a = self._model(rows) + self.correction_gain * (self._H[rows] @ sent)
-        H = self._H[np.ix_(rows, rows)]
+        H = gain * self._H[np.ix_(rows, rows)]
         A = H.T @ H
         mu = self.cancel_ringing * float(np.max(np.diag(A))) + 1e-12
         c = np.linalg.solve(A + mu * np.eye(len(rows)), -H.T @ a + mu * static)
@@ -659,9 +715,10 @@ class LoadOnRepeatedRun:
             self._regressors[key] = M.reshape(n, 3, 3)
         return self._regressors[key][rows]
 
-    def _fit(self, onsets: list[int], upto: int):
-        """The steps D (m, 3) for these onsets over rows onsets[0]..upto, and the residual's sum of squares."""
-        rows = np.arange(max(onsets[0], 0), upto + 1)
+    def _fit(self, onsets: list[int], upto: int, start: int | None = None):
+        """The steps D (m, 3) for these onsets over rows onsets[0]..upto (from `start` where given: the
+        rows before an onset count with the step's response 0), and the residual's sum of squares."""
+        rows = np.arange(max(onsets[0] if start is None else min(start, onsets[0]), 0), upto + 1)
         rows = rows[np.all(np.isfinite(self.deviation[rows]), axis=1)]
         if len(rows) == 0:
             return np.zeros((len(onsets), 3)), 0.0
@@ -683,6 +740,13 @@ class LoadOnRepeatedRun:
     def _refit(self, k: int) -> None:
         if not self.onsets:
             return
+        # the tied fit for the swing's first half period (of the free arm's mode), where a free fit cannot tell
+        # the load's size; the free fit after, which takes up what the pendulum leaves out
+        if self._tied and len(self.onsets) == 1 and self.onsets[0] != CARRIED and not self._load_gone \
+                and LOADED_MODE_MIN_ROWS <= k - max(self.onsets[0], 0) + 1 <= self.change_window // 2:
+            self._fit_tied(k)
+            return
+        self._tied_fit = False
         loaded_rows = k - max(self.onsets[0], 0) + 1
         if len(self._impulses) > 1 and self.onsets[0] != CARRIED and not self._load_gone \
                 and loaded_rows >= LOADED_MODE_MIN_ROWS:
@@ -694,9 +758,56 @@ class LoadOnRepeatedRun:
             self._use_mode(min(residuals, key=residuals.get))
         self._fit_steps(k)
 
+    def _fit_tied(self, k: int) -> None:
+        """One load on a hanging arm (`pendulum_length` L_e): a tip mass m adds the stiffness m g / L_e to
+        the arm's own K toward the axis, and its mass to the arm's effective M, so its correction gain
+        g = K / (K + m g / L_e) and its mode (f_l / f)^2 = (K + m g / L_e) / (K + ...) (M / (M + m)) =
+        1 / (g + (1 - g) beta), beta = L_e (2 pi f)^2 / g0 (f the free arm's mode, g0 gravity); its radial
+        displacement D_r = (g - 1) r (r the row's expected distance from the axis). For each gain on a
+        grid, the deviations, the steps' response and D_r follow; the tangential and axial steps are
+        fitted by least squares; the gain whose fit leaves the least residual is kept (the onset chosen
+        as _fit_steps does). The first rows of a swing show its acceleration, D_r (2 pi f_l)^2 =
+        -(g0 r / L_e) m / (M + m): nearly the same for every mass much heavier than the arm's M, which
+        this fit cannot then tell apart sooner than a free fit, but it never reads the swing's start as
+        a load of another mode's size (a free fit through the free arm's mode read the twin's 10 g as 23
+        mm where it is 45)."""
+        onsets = self._candidates if (self._candidates and k <= self._choose_until) else [self.onsets[-1]]
+        start = onsets[0]
+        best = None
+        for fraction, gain in self._tied.items():
+            self.correction_gain = gain
+            self._use_mode(fraction, matrix=False)
+            for onset in onsets:
+                rows = np.arange(max(start, 0), k + 1)
+                rows = rows[np.all(np.isfinite(self.deviation[rows]), axis=1)]
+                if len(rows) == 0:
+                    continue
+                M = self._regressor(onset, rows)                     # (rows, 3, 3)
+                radial = self._pendulum_response(onset, rows, gain)
+                y = (self.deviation[rows] - radial).reshape(-1)
+                A = M[:, :, 1:].reshape(-1, 2)
+                rest = np.linalg.lstsq(A, y, rcond=None)[0] if np.any(A) else np.zeros(2)
+                sse = float(np.sum((y - A @ rest) ** 2))
+                if best is None or sse < best[0]:
+                    best = (sse, fraction, gain, onset, rest)
+        self._tied_fit = best is not None
+        if best is None:
+            self.correction_gain = 1.0
+            self._use_mode(1.0)
+            return
+        _, fraction, gain, onset, rest = best
+        self.correction_gain = gain
+        self._use_mode(fraction)
+        # the steps as the displacement at this row (its radial part (g - 1) r here; _displacement_at per row)
+        self.onsets[-1] = onset
+        self.steps = np.array([[(gain - 1.0) * self._radius[k], *rest]])
+
     def _fit_steps(self, k: int) -> None:
         if self._candidates and k <= self._choose_until:   # the latest change's onset chosen again
-            fits = [(self._fit(self.onsets[:-1] + [c], k), c) for c in self._candidates]
+            # every candidate judged over the same rows, from the earliest on: a later onset fitted over
+            # fewer rows would leave a smaller residual for that alone (and, on one row, any size)
+            start = self._candidates[0] if len(self.onsets) == 1 else None
+            fits = [(self._fit(self.onsets[:-1] + [c], k, start), c) for c in self._candidates]
             (steps, _), onset = min(fits, key=lambda item: item[0][1])
             self.onsets[-1], self.steps = onset, steps
         else:
@@ -728,8 +839,41 @@ class LoadOnRepeatedRun:
             return
         self.correction_gain = float(np.clip(1.0 + self.displacement[0] / radius, *self.correction_gains))
 
+    def _displacement_at(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), 3) the load's settled displacement at these rows, in the frame of the azimuth [m]: the
+        fitted steps' sum; with the tied fit its radial part (g - 1) r per row (r the row's distance from
+        the axis: a pendulum's pull grows with it)."""
+        out = np.repeat(self.displacement[None], len(rows), axis=0)
+        if self._tied_fit:
+            out[:, 0] = (self.correction_gain - 1.0) * self._radius[rows]
+        return out
+
+    def _pendulum_response(self, onset: int, rows: np.ndarray, gain: float) -> np.ndarray:
+        """(len(rows), 3) the tied fit's response at these rows to the mass hung on from `onset` on, through
+        the mode at the current fraction: the arm, K, carries the mass's pull toward the axis, a = m g0 / L_e,
+        and its inertia along the path, (K + a) d = -a x - m x'' about the axis (d the deviation from the
+        unloaded arm, x its path), as a displacement input through the loaded mode:
+        d = h * ((g - 1) r R e_r - m / (K + a) x''), g = K / (K + a). On a circle about the axis at Omega
+        the inertia takes Omega^2 L_e / g0 off the pull (the twin's 100 mm circle in 3 s: 22 %): left out,
+        the fit read the twin's 10 g as a lighter load (g 0.66 where it is 0.54-0.58) for its first rows."""
+        key = (self.frequency_fraction, onset, "pendulum")
+        if key not in self._regressors:
+            n = len(self.h)
+            M = np.zeros((n, 2, 3))
+            pull = self._R[onset:, :, 0] * self._radius[onset:, None]
+            for e in range(3):
+                M[onset:, 0, e] = np.convolve(self.h[:n - onset], pull[:, e])[:n - onset]
+                M[onset:, 1, e] = np.convolve(self.h[:n - onset], self._acceleration[onset:, e])[:n - onset]
+            self._regressors[key] = M
+        M = self._regressors[key][rows]
+        return M[:, 0] * (gain - 1.0) - self._inertia.get(self.frequency_fraction, 0.0) * M[:, 1]
+
     def _model(self, rows: np.ndarray) -> np.ndarray:
         """(len(rows), 3) the fitted steps' response at these rows [m]."""
+        if self._tied_fit:
+            onset, step = self.onsets[0], self.steps[0]
+            return (self._pendulum_response(onset, rows, self.correction_gain)
+                    + self._regressor(onset, rows)[:, :, 1:] @ step[1:])
         out = np.zeros((len(rows), 3))
         for onset, step in zip(self.onsets, self.steps):
             out += self._regressor(onset, rows) @ step
@@ -783,7 +927,7 @@ class LoadOnRepeatedRun:
         # after, the window's mean rises over up to a window after the change
         back = self.search if not self.onsets else self.change_window
         earliest = max(self.onsets[-1] + 1 if self.onsets else 0, first - back)
-        self._candidates, self._choose_until = list(range(earliest, first + 1)), k + 2 * self.search
+        self._candidates, self._choose_until = list(range(earliest, first + 1)), k + self.search
         self.onsets.append(first)
         self.steps = np.vstack([self.steps, np.zeros((1, 3))])
         if not self._reported:
@@ -808,8 +952,97 @@ class LoadOnRepeatedRun:
     def _removed(self, k: int) -> tuple[str, str, tuple]:
         """The load-removed event at row k (the load no longer reported on; the free arm's mode again)."""
         self._reported, self._load_gone = False, True
-        self.correction_gain, self.static_only = 1.0, False
+        self.correction_gain, self.static_only, self._tied_fit = 1.0, False, False
         self._use_mode(1.0)
         return (LOAD_REMOVED, f"load removed at point {k}: the displacement is back to "
                 f"{np.linalg.norm(self.displacement) * 1000:.1f} mm; the commands back to the learned ones",
                 tuple(self.displacement))
+
+
+def learned_run_watch(learner: IterativeLearning, expected, change, allowed_error: float, consecutive: int,
+                      cancel_ringing: float, repeatability: float, config, carried=None,
+                      free_fit: bool = False) -> LoadOnRepeatedRun:
+    """The load watch of a learned run as planner_node builds it (LoadOnRepeatedRun): the tip expected
+    where the last run put it (`expected`), moved by what the learning changed (`change`: its
+    expected_change), within the `repeatability` the runs showed; a change judged over a period of the
+    learned mode (without one: the consecutive samples), the loaded mode fitted; on an arm that hangs
+    (`config`'s gravity and base rotation: `hanging`) with a learned mode, the mass fitted as a pendulum
+    of PENDULUM_LENGTH times the arm's length for its first half period (`free_fit`: not, the watch
+    before 2026-12-24's eighteenth session) and its compensation planned at the correction gain."""
+    mode, dt = learner.mode, learner.dt
+    window = int(round(1.0 / (mode[0] * dt))) if mode is not None else None
+    hangs = hanging(config.gravity, config.base_rotation)
+    return LoadOnRepeatedRun(expected, learner.points, learner.step_response(), allowed_error, consecutive,
+                             config.base_position[:2], change_window=window, cancel_ringing=cancel_ringing,
+                             expected_change=change, repeatability=repeatability, carried=carried,
+                             first_row=learner.lead_in, pendulum=hangs,
+                             pendulum_length=PENDULUM_LENGTH * config.length
+                             if mode is not None and hangs and not free_fit else None,
+                             gravity=float(np.linalg.norm(config.gravity)) or 9.81,
+                             mode=(*mode, learner.delay or 0, dt) if mode is not None else None)
+
+
+# -- a learned run with a load, recorded for replay (scripts/load_replay.py) ------------------------------
+RECORD_VERSION = 1
+RECORD_ARRAYS = {"points": 2, "references": 2, "jacobians": 3, "offsets": 2, "low": 1, "high": 1,
+                 "expected": 2, "measured": 2, "commands": 2, "sent": 2}
+RECORD_SCALARS = ("dt", "gain", "regularisation", "damping", "lead_in", "delay", "mode_frequency", "mode_damping",
+                  "allowed_error", "consecutive", "cancel_ringing", "repeatability", "correction_gain",
+                  "frequency_fraction")
+
+
+def save_learning_record(path, learner: IterativeLearning, watch: LoadOnRepeatedRun, commands, measured,
+                         config_name: str) -> None:
+    """Write what a learned run with a load watch had (the learner's path, references, Jacobians and
+    corrections, the run's commands and measured tip, the watch's settings and what it fitted and sent) to
+    an .npz file, so that its compensation can be replayed on a simulated arm (scripts/load_replay.py)."""
+    if learner.mode is None or learner.dt is None:
+        raise ValueError("a learning record needs the learner's mode and sample time")
+    commands, measured = np.asarray(commands, float), np.asarray(measured, float)
+    n = len(learner.points)
+    if commands.shape != learner.references.shape or measured.shape != (n, 3):
+        raise ValueError(f"commands {learner.references.shape} and measured ({n}, 3) expected, got "
+                         f"{commands.shape} and {measured.shape}")
+    np.savez(path, version=RECORD_VERSION, config=str(config_name), points=learner.points,
+             references=learner.references, jacobians=learner.jacobians, offsets=learner.offsets,
+             low=learner.low, high=learner.high, expected=watch.expected, measured=measured, commands=commands,
+             sent=watch.sent, onsets=np.asarray(watch.onsets, int), steps=watch.steps, dt=float(learner.dt),
+             gain=learner.gain, regularisation=learner.regularisation, damping=learner.damping,
+             lead_in=learner.lead_in,
+             delay=int(learner.delay or 0), mode_frequency=learner.mode[0], mode_damping=learner.mode[1],
+             allowed_error=watch.allowed_error, consecutive=watch.consecutive,
+             cancel_ringing=watch.cancel_ringing, repeatability=watch.repeatability,
+             correction_gain=watch.correction_gain, frequency_fraction=watch.frequency_fraction)
+
+
+def load_learning_record(path) -> dict:
+    """A record written by save_learning_record, checked: arrays of consistent shapes, finite where they
+    must be, the scalars present. Raises ValueError naming what is wrong."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            record = {key: data[key] for key in data.files}
+    except (OSError, ValueError) as error:
+        raise ValueError(f"{path}: not a learning record ({error})") from None
+    if int(record.get("version", -1)) != RECORD_VERSION:
+        raise ValueError(f"{path}: learning record version {record.get('version')} (this code reads "
+                         f"{RECORD_VERSION})")
+    missing = [key for key in (*RECORD_ARRAYS, *RECORD_SCALARS, "config", "onsets", "steps") if key not in record]
+    if missing:
+        raise ValueError(f"{path}: learning record without {', '.join(missing)}")
+    for key, ndim in RECORD_ARRAYS.items():
+        if record[key].ndim != ndim:
+            raise ValueError(f"{path}: {key} has {record[key].ndim} dimensions, not {ndim}")
+    n, r = record["references"].shape
+    shapes = {"points": (n, 3), "jacobians": (n, 3, r), "offsets": (n, 3), "low": (r,), "high": (r,),
+              "expected": (n, 3), "measured": (n, 3), "commands": (n, r), "sent": (n, 3)}
+    for key, shape in shapes.items():
+        if record[key].shape != shape:
+            raise ValueError(f"{path}: {key} has shape {record[key].shape}, not {shape}")
+    for key in ("points", "references", "jacobians", "offsets", "low", "high", "commands", "sent"):
+        if not np.all(np.isfinite(record[key])):
+            raise ValueError(f"{path}: {key} is not finite")
+    out = {key: record[key] for key in (*RECORD_ARRAYS, "onsets", "steps")}
+    out.update({key: float(record[key]) for key in RECORD_SCALARS})
+    out["lead_in"], out["delay"], out["consecutive"] = int(out["lead_in"]), int(out["delay"]), int(out["consecutive"])
+    out["config"] = str(record["config"])
+    return out

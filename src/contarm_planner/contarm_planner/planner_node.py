@@ -14,6 +14,7 @@ the last command. One goal at a time: the arm has one end effector.
 from __future__ import annotations
 
 import math
+import os
 import re
 import sys
 import threading
@@ -41,7 +42,8 @@ from contarm_interfaces.msg import ArmEvent, TendonCommand
 from contarm_interfaces.srv import ForwardKinematics, InverseKinematics, PlanPath
 from contarm_planner.avoidance import Obstacle, UnreachableError, check_clear, clearance
 from contarm_planner.geometry import PathError
-from contarm_planner.learning import IterativeLearning, LoadOnRepeatedRun, hanging, smoothing_half_width
+from contarm_planner.learning import (IterativeLearning, LoadOnRepeatedRun, learned_run_watch, save_learning_record,
+                                     smoothing_half_width)
 from contarm_planner.planning import LINE, POLYLINE, PathSpec, discretise
 from contarm_planner.shaping import (SHAPERS, Shaper, identification_step, identify_mode, on_sample_clock,
                                      residual_amplitude, shape_path)
@@ -271,6 +273,11 @@ class PlannerNode(Node):
                                   "assumed, and the shortfall was read as more load). -1: the arm file's "
                                   "servo speed through spool and spring (none without actuation.servo); 0: "
                                   "no limit", (-1.0, 1000.0)),
+            "learning_record": ("", "iterative learning with compensate_load: a directory where each run in "
+                                "which a load was seen is written (learning_record_<ns>.npz: the learner's path, "
+                                "Jacobians and corrections, the commands sent, the measured tip, what the load "
+                                "watch fitted and sent) for scripts/load_replay.py; empty: none",
+                                lambda v: v == "" or os.path.isdir(v) or "must be empty or an existing directory"),
             "jacobian_step": (0.01, "input step of the finite-difference Jacobians [input unit]", (1e-6, 10.0)),
             "load_allowed_error": (0.004, "|X_real - X_est| above which a load is suspected [m] (settable at run "
                                    "time: read when a goal starts)", (1e-5, 1.0), DYNAMIC),
@@ -911,6 +918,7 @@ class PlannerNode(Node):
             watch = self._load_watch(learner, points, expected, change, dt, repeatability, carried) \
                 if compensate_load and repeatability is not None else None
             observed, filled_late = 0, set()   # the rows the watch has seen, and those it had filled late
+            run_commands = []   # what went out, row by row (a learning record's)
             t0 = due if settle > 0 else time.monotonic()
             for k in range(len(points)):
                 if goal_handle.is_cancel_requested:
@@ -924,10 +932,12 @@ class PlannerNode(Node):
                         command = learner.command_at(k, wanted)
                     else:   # no faster than the servos turn: the watch counts what the arm gets
                         command, delivered = learner.command_within_rate(
-                            k, wanted, watch.sent[k - 1] if k > 0 else np.zeros(3), self.last_command, rate)
+                            k, wanted, watch.sent[k - 1] if k > 0 else np.zeros(3), self.last_command, rate,
+                            allocate=True)
                         watch.deliver(k, delivered)
                 if pace == "clock":
                     t0 = self._on_schedule(t0, k, dt)
+                run_commands.append(np.array(command, float))
                 sent_ns = self._send(command, scheduled=t0 + k * dt)
                 self._point_stamps.append(sent_ns)
                 deadline = t0 + (k + 1) * dt if pace == "clock" else time.monotonic() + self.p["measurement_timeout"]
@@ -950,14 +960,14 @@ class PlannerNode(Node):
             learned: dict = {}
 
             def learn(run=run, measured=measured, rest_from=rest_from, learned=learned, watch=watch,
-                      expected=expected, change=change, filled_late=filled_late):
+                      expected=expected, change=change, filled_late=filled_late, run_commands=run_commands):
                 started = time.perf_counter()
                 try:
-                    learn_now(run, measured, rest_from, learned, watch, expected, change, filled_late)
+                    learn_now(run, measured, rest_from, learned, watch, expected, change, filled_late, run_commands)
                 finally:
                     learned["seconds"] = time.perf_counter() - started
 
-            def learn_now(run, measured, rest_from, learned, watch, expected, change, filled_late):
+            def learn_now(run, measured, rest_from, learned, watch, expected, change, filled_late, run_commands):
                 if run == 0 and runs > 1 and self.p["learning_mode"] == "measured":
                     with self._position_cv:
                         ring = [(stamp, xyz) for stamp, xyz in (self._measurement_log or []) if stamp >= rest_from]
@@ -967,6 +977,8 @@ class PlannerNode(Node):
                     self._learning_mode(learner, ring, dt, result)
                 missing = ~np.all(np.isfinite(measured), axis=1)
                 self._late_measurements(measured, len(points))
+                if self.p["learning_record"] and watch is not None and watch.onsets and learner.mode is not None:
+                    self._record_learning(learner, watch, run_commands, measured)
                 filled = np.zeros(len(points), bool)
                 filled[list(filled_late)] = True       # matched late already, for the load watch
                 learned["late"] = int(np.sum(((missing & np.all(np.isfinite(measured), axis=1)) | filled)[run_up:]))
@@ -1058,14 +1070,19 @@ class PlannerNode(Node):
         learner's expected_positions and expected_change for this run."""
         if not np.any(np.isfinite(expected)):
             return None
-        window = int(round(1.0 / (learner.mode[0] * dt))) if learner.mode is not None else None
-        return LoadOnRepeatedRun(expected, points, learner.step_response(), self.p["load_allowed_error"],
-                                 self.p["load_consecutive"], self.config.base_position[:2], change_window=window,
-                                 cancel_ringing=self.p["learning_load_regularisation"],
-                                 expected_change=change, repeatability=repeatability, carried=carried,
-                                 first_row=learner.lead_in,
-                                 pendulum=hanging(self.config.gravity, self.config.base_rotation),
-                                 mode=(*learner.mode, learner.delay or 0, dt) if learner.mode is not None else None)
+        return learned_run_watch(learner, expected, change, self.p["load_allowed_error"], self.p["load_consecutive"],
+                                 self.p["learning_load_regularisation"], repeatability, self.config, carried=carried)
+
+    def _record_learning(self, learner: IterativeLearning, watch: LoadOnRepeatedRun, commands, measured) -> None:
+        """A learned run with a load, written to the `learning_record` directory for replay
+        (scripts/load_replay.py); in the worker beside the hold, never in the command stream."""
+        path = os.path.join(self.p["learning_record"], f"learning_record_{time.time_ns()}.npz")
+        try:
+            save_learning_record(path, learner, watch, commands, measured, self.config.name)
+        except (OSError, ValueError) as error:
+            self.get_logger().error(f"learning_record: {path} not written: {error}")
+            return
+        self.get_logger().info(f"learning_record: the run with its load written to {path}")
 
     def _load_tension_rate(self, dt: float) -> float | None:
         """[N a sample] the load compensation's largest tension change (parameter load_tension_rate), None

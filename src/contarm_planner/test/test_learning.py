@@ -342,7 +342,7 @@ def test_a_mass_hanging_at_the_tip_is_fitted_as_the_stiffer_arm_it_makes():
     ResonantArm's scale 0.55, the twin's 10 g: 0.53-0.56). With `pendulum` the watch takes the gain from
     the fitted radial displacement and the circle's 50 mm radius: the gain within 0.05, the displacement
     within 10 % of the -22.5 mm the scale makes; taken as a displacement alone (unit gain) the fit reads the
-    shortfall of its corrections as more load (over 1.5 times it) and the tip stays further off (a second
+    shortfall of its corrections as more load (over 1.5 times it) and the tip stays no nearer (a second
     on; the first swing is what the detection leaves, about the same either way)."""
     learning = learned()
     clean, _, _, _ = loaded_run(learning, compensate=True, off=0)
@@ -359,7 +359,8 @@ def test_a_mass_hanging_at_the_tip_is_fitted_as_the_stiffer_arm_it_makes():
     error = np.linalg.norm(fitted - clean, axis=1)[detected + 5:]
     error_plain = np.linalg.norm(plain - clean, axis=1)[detected + 5:]
     assert error.max() <= error_plain.max(), (error.max(), error_plain.max())      # 17.7 against 18.8 mm
-    assert error[25:].max() < 0.85 * error_plain[25:].max()      # a second on: 12.5 against 15.9 mm
+    # a second on: 12.4 against 12.7 mm (15.9 before the onsets were compared over the same rows)
+    assert error[25:].max() <= error_plain[25:].max()
     assert np.all(sent >= LOW) and np.all(sent <= HIGH)
 
 
@@ -459,3 +460,103 @@ def test_a_load_the_run_before_ended_with_is_compensated_from_the_first_row_of_t
     # taken off in that run: seen as a change, the compensation back
     _, events, gone, _ = loaded_run(learning, compensate=True, on=-1, off=RUN_UP_MODE + 20, carried=watch.displacement)
     assert [kind for _, kind in events][-1] == LOAD_REMOVED and not gone.loaded, events
+
+
+def test_a_change_is_dated_by_comparing_every_onset_over_the_same_rows():
+    """At the detection the watch chooses the load's onset among the rows before the first exceedance. Each
+    candidate must be judged over the same rows (a later onset's rows before it count with the step's
+    response 0): judged from itself on, the latest onset fitted its one row exactly, whatever the size (on
+    the twin's rod a 45 mm sag read as 185 mm at the detection). The onset chosen at the detection row is
+    within a row of where the mass went on, and the displacement then within 30 % of the load."""
+    learning = learned()
+    points = learning.points
+    azimuth = np.arctan2(points[:, 1] - ORIGIN[1], points[:, 0] - ORIGIN[0])
+    watch = LoadOnRepeatedRun(learning.expected_positions(), points, learning.step_response(), 0.004, 1,
+                              axis_xy=ORIGIN[:2], change_window=int(round(1 / (MODE[0] * DT))), cancel_ringing=1.0,
+                              expected_change=learning.expected_change(), first_row=RUN_UP_MODE)
+    planned = learning.commands()
+    arm = ResonantArm(planned[0], dt=DT)
+    at_detection = None
+    for k in range(len(points)):
+        command = learning.command_at(k, watch.compensation(k)) if watch.onsets else planned[k]
+        load = rotate_about_z(LOAD, azimuth[k]) if k >= LOAD_ON else np.zeros(3)
+        events = watch.observe(k, arm.step(command, load))
+        if any(kind == LOAD_DETECTED for kind, _, _ in events):
+            at_detection = (k, list(watch.onsets), watch.displacement.copy())
+            break
+    assert at_detection is not None
+    k, onsets, displacement = at_detection
+    assert k > LOAD_ON + 1                                  # a few rows of the swing before it is seen
+    assert abs(onsets[0] - LOAD_ON) <= 1, (onsets, LOAD_ON)
+    assert np.linalg.norm(displacement - LOAD) < 0.3 * np.linalg.norm(LOAD), displacement
+
+
+def test_a_compensation_beyond_the_actuators_rate_is_allocated_input_by_input():
+    """command_within_rate(allocate=True): every input within the rate of the command before and within the
+    limits, and the tip's move through the Jacobian nearer the one asked than scaling the whole step back
+    along its direction (which stops where the first input reaches its rate); a step within the rate is
+    command_at's own."""
+    learning = IterativeLearning(POINTS, REFERENCES, np.repeat(MODEL[None], N, axis=0), LOW, HIGH)
+    k, previous = 10, learning.command_at(10, np.zeros(3))
+    rate = 0.05
+    asked = np.array([0.02, -0.03, 0.01])        # [m]: inputs of up to about 0.5 N, ten times the rate
+    scaled, scaled_delivered = learning.command_within_rate(k, asked, np.zeros(3), previous, rate)
+    allocated, delivered = learning.command_within_rate(k, asked, np.zeros(3), previous, rate, allocate=True)
+    for command in (scaled, allocated):
+        assert np.all(np.abs(command - previous) <= rate * (1 + 1e-9)) and np.all(command >= LOW) and np.all(command <= HIGH)
+    wanted = learning.command_at(k, asked)       # the command without the rate, and its move through the map
+    shortfall = MODEL @ (allocated - wanted)
+    # what it says went out: the asked less the allocated command's shortfall from the wanted one's move
+    np.testing.assert_allclose(delivered, asked + shortfall, atol=1e-12)
+    assert np.linalg.norm(shortfall) < np.linalg.norm(MODEL @ (scaled - wanted)) - 1e-4
+    small = np.array([1e-4, 0.0, 0.0])
+    within, said = learning.command_within_rate(k, small, np.zeros(3), previous, rate, allocate=True)
+    assert np.all(np.abs(within - previous) <= rate)
+    np.testing.assert_allclose(within, learning.command_at(k, small))
+    np.testing.assert_allclose(said, small)
+
+
+def test_a_learning_record_round_trips_and_a_damaged_one_is_refused(tmp_path):
+    """save_learning_record / load_learning_record: what the planner writes of a learned run with a load
+    (the learner's path, Jacobians and corrections, the commands sent, the measured tip, the watch's settings
+    and fit) comes back as written; a record with a missing key, a wrong shape, a non-finite command or
+    another version is refused with the reason."""
+    from contarm_planner.learning import load_learning_record, save_learning_record
+
+    learning = learned()
+    measured, events, watch, sent = loaded_run(learning, compensate=True, fit_mode=True)
+    path = tmp_path / "record.npz"
+    save_learning_record(path, learning, watch, sent, measured, "test_arm")
+    record = load_learning_record(path)
+    np.testing.assert_array_equal(record["commands"], sent)
+    np.testing.assert_array_equal(record["jacobians"], learning.jacobians)
+    np.testing.assert_array_equal(record["offsets"], learning.offsets)
+    np.testing.assert_array_equal(record["onsets"], watch.onsets)
+    assert record["config"] == "test_arm" and record["lead_in"] == learning.lead_in
+    assert record["mode_frequency"] == learning.mode[0] and record["allowed_error"] == watch.allowed_error
+    with pytest.raises(ValueError, match="commands"):
+        save_learning_record(tmp_path / "short.npz", learning, watch, sent[:-1], measured, "test_arm")
+
+    def damaged(name, **changes):
+        with np.load(path) as data:
+            values = {key: data[key] for key in data.files}
+        values.update(changes)
+        for key in [k for k, v in changes.items() if v is None]:
+            del values[key]
+        out = tmp_path / name
+        np.savez(out, **values)
+        return out
+
+    with pytest.raises(ValueError, match="without jacobians"):
+        load_learning_record(damaged("a.npz", jacobians=None))
+    with pytest.raises(ValueError, match="points has shape"):
+        load_learning_record(damaged("b.npz", points=record["points"][:-1]))
+    bad = sent.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="commands is not finite"):
+        load_learning_record(damaged("c.npz", commands=bad))
+    with pytest.raises(ValueError, match="version"):
+        load_learning_record(damaged("d.npz", version=99))
+    (tmp_path / "e.npz").write_bytes(b"not a record")
+    with pytest.raises(ValueError, match="not a learning record"):
+        load_learning_record(tmp_path / "e.npz")
