@@ -503,6 +503,11 @@ class LoadOnRepeatedRun:
     45 mm sag). `deliver` records a compensation that went out smaller than asked (the actuators' speed,
     IterativeLearning.command_within_rate).
 
+    With `pendulum_length` L_e (and `mode`), one load on a hanging arm is fitted as the pendulum it is,
+    from its LOADED_MODE_MIN_ROWS-th row to half a period of the free mode (_fit_tied: its gain, its mode
+    and its inertia along the path follow from one size; the free fit before and after), and the
+    compensation is planned at the correction gain (`plan_at_gain`; at unit gain otherwise).
+
     What it cannot do: the load is seen only after it has moved the tip (consecutive samples over
     `allowed_error`), and its size only as the fit of the first rows of its swing (d = D s(k), s small and
     the onset uncertain by a row); a correction acts through the arm's mode and no faster than the servos
@@ -514,12 +519,13 @@ class LoadOnRepeatedRun:
     twin's own rod within the servos' speed (scripts/load_oracle.py: the load known at the detection, the
     arm at rest at the demo's half-way pose) 0.32 % L, and 0.46 where the compensation cannot tell 7.5, 10
     and 15 g apart for 3 rows (the first rows of a swing say little of the size; it costs little): the 1 %
-    L is the twin's to reach. In closed loop on the twin's rod (scripts/load_loop.py, the same pose, detected
-    after 3 samples, mu 0.03) this watch leaves 2.9 % L, and 2.0 with the load handed to it exactly at the
-    detection (1.1 planned at the correction gain): its one-mode model follows the rod's own responses to
-    the load and to a correction within about 10 % and the servos' dead band and backlash cost nothing
-    there, so what falls short is the plan (least squares with mu, cut to the servos' speed afterwards,
-    where the rod's bound is a plan within that speed) before the fit.
+    L is the twin's to reach. In closed loop on the twin's rod, detected after 3 samples, mu 0.03, from 5
+    samples after the detection (2026-12-24): held at that pose (scripts/load_loop.py) this watch as the
+    planner builds it (learned_run_watch) leaves 1.60 % L (0.82 with the load handed to it at the
+    detection), and on the demo's moving circle replayed from a planner record (scripts/load_replay.py)
+    1.61 / 0.95 / 0.35 (1.39 / 0.60 through the rod's own Jacobians), where fitting displacement, mode
+    and gain apart left 2.83 and 2.71 / 0.75. What is left is the first swing, before the fit can tell
+    the size, and the forward model's Jacobian errors.
     """
 
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,

@@ -262,10 +262,11 @@ class PlannerNode(Node):
                                              "compensation's ringing cancellation, relative to its largest "
                                              "diagonal (0: the load's static offset only, no cancellation; "
                                              "smaller: faster cancellation with larger corrections, always within "
-                                             "the tension limits; the twin's 10 g load in clock pace, x / y: 2.8-3.1 "
-                                             "/ 0.64-0.76 % L at 0.03 in three runs; at 0.01 its plan rang up (24 % "
-                                             "L, before the static fallback); corrections up to about 3 times its "
-                                             "sag at 0.03 by scripts/load_bound.py)", (0.0, 100.0)),
+                                             "the tension limits; the twin's 10 g load in clock pace, x / y: 1.42-1.55 "
+                                             "/ 0.92-0.96 % L at 0.03 in two runs; 0.01 rang up on the graph with the "
+                                             "watch before (24 % L) and in a replay with an earlier form of its "
+                                             "pendulum fit (12 % L); corrections up to about 3 times its sag at "
+                                             "0.03 by scripts/load_bound.py)", (0.0, 100.0)),
             "load_tension_rate": (-1.0, "iterative learning with compensate_load: the fastest a tendon's "
                                   "tension may change under the load's compensation [N/s]; a larger step "
                                   "is spread over samples and the watch counts what was sent (the AX-12 turns "
