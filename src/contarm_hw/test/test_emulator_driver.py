@@ -45,22 +45,25 @@ def test_start_reads_positions_and_sets_them_as_goals(bus):
 
 def test_start_sets_the_return_delay_once_and_replies_come_sooner(bus):
     """Return Delay Time (address 5, 2 us per unit, factory 250 = 500 us, e-Manual): written where it
-    differs, left where it is already right; a read's round trip shortens by about the 500 us saved
-    (the median of 30: a stall of the machine in one of them says nothing about the servo)."""
+    differs, left where it is already right; a read's round trip shortens by much of the 500 us saved
+    (the 10th percentile of 40 round trips: the machine's stalls only ever add time). Not all of it: the
+    link polls an empty port every 0.2 ms (plus the sleep's own overshoot), so a reply that comes sooner
+    is seen up to a poll later; measured idle 0.24-0.28 ms saved (the 0.3 asked until 2026-12-24 failed
+    once in CI): more than 0.15 ms asked, where an unchanged delay saves nothing."""
     def round_trip(link):
         times = []
-        for _ in range(30):
+        for _ in range(40):
             started = time.perf_counter()
             link.transact(p.read(1, ct.PRESENT_POSITION, 2))
             times.append(time.perf_counter() - started)
-        return float(np.median(times))
+        return float(np.percentile(times, 10))
 
     driver = driver_for(bus)
     assert all(servo.table[ct.RETURN_DELAY_TIME] == 250 for servo in bus.emulator.servos.values())
     slow = round_trip(driver.link)
     driver.start(2.0, return_delay_us=0)
     assert all(servo.table[ct.RETURN_DELAY_TIME] == 0 for servo in bus.emulator.servos.values())
-    assert slow - round_trip(driver.link) > 0.0003
+    assert slow - round_trip(driver.link) > 0.00015
     packets = bus.emulator.parser.stats.packets
     driver.set_return_delay(0)                                   # already right: read, not written
     assert bus.emulator.parser.stats.packets - packets == len(IDS)

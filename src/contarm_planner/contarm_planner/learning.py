@@ -420,6 +420,7 @@ PENDULUM_MIN_RADIUS = 0.02  # [m] the least distance of the tip from the arm's a
 # w = x^2 (3L - x) / (2 L^3): a pendulum of 5/6 the arm's length (LoadOnRepeatedRun's pendulum_length)
 PENDULUM_LENGTH = 5.0 / 6.0
 TIED_GAINS = 36           # the correction gains the tied fit tries, from the lowest to 1 (0.02 apart)
+TIED_COARSE = 4           # ... every 4th first, then the ones about the best of those
 PLAN_DIVERGED = 4.0         # a load's planned correction over this many times its static one: rung up
 
 
@@ -765,37 +766,54 @@ class LoadOnRepeatedRun:
         self._fit_steps(k)
 
     def _fit_tied(self, k: int) -> None:
-        """One load on a hanging arm (`pendulum_length` L_e): a tip mass m adds the stiffness m g / L_e to
-        the arm's own K toward the axis, and its mass to the arm's effective M, so its correction gain
-        g = K / (K + m g / L_e) and its mode (f_l / f)^2 = (K + m g / L_e) / (K + ...) (M / (M + m)) =
-        1 / (g + (1 - g) beta), beta = L_e (2 pi f)^2 / g0 (f the free arm's mode, g0 gravity); its radial
-        displacement D_r = (g - 1) r (r the row's expected distance from the axis). For each gain on a
-        grid, the deviations, the steps' response and D_r follow; the tangential and axial steps are
-        fitted by least squares; the gain whose fit leaves the least residual is kept (the onset chosen
-        as _fit_steps does). The first rows of a swing show its acceleration, D_r (2 pi f_l)^2 =
-        -(g0 r / L_e) m / (M + m): nearly the same for every mass much heavier than the arm's M, which
-        this fit cannot then tell apart sooner than a free fit, but it never reads the swing's start as
-        a load of another mode's size (a free fit through the free arm's mode read the twin's 10 g as 23
-        mm where it is 45)."""
+        """One load on a hanging arm (`pendulum_length` L_e), fitted as the pendulum it is: a tip mass m adds
+        the stiffness a = m g0 / L_e toward the axis to the arm's own K (g0 gravity) and its mass to the
+        arm's M, so its correction gain g = K / (K + a), its mode (f_l / f)^2 = ((K + a) / K) (M / (M + m))
+        = 1 / (g + (1 - g) beta), beta = L_e (2 pi f)^2 / g0 (f the free arm's mode; m / M = (1 / g - 1)
+        beta), its pull (g - 1) r toward the axis per row (r the row's expected distance from it) and its
+        inertia along the path (_pendulum_response): one size, the gain, sets them all. For each gain on
+        a grid (TIED_GAINS, from the lowest correction gain to 1) the deviations and the pull follow, the
+        tangential and axial steps are fitted by least squares, and the gain whose fit leaves the least
+        residual is kept, the onset chosen among the candidates as _fit_steps does. The first rows of a
+        swing show its acceleration, (g - 1) r (2 pi f_l)^2 = -(g0 r / L_e) m / (M + m): nearly the same
+        for every mass much heavier than M, so it tells the size no sooner than a free fit, but it reads
+        the swing through the mode that size gives (a free fit, through the free arm's mode, read the
+        twin's 10 g as 23 mm where it is 45), and a sample a tick late in the first rows can read as a
+        heavy load: it starts on the load's LOADED_MODE_MIN_ROWS-th row (_refit)."""
         onsets = self._candidates if (self._candidates and k <= self._choose_until) else [self.onsets[-1]]
         start = onsets[0]
         best = None
-        for fraction, gain in self._tied.items():
+        rows = np.arange(max(start, 0), k + 1)
+        grid = list(self._tied.items())
+
+        def fit(index: int):     # the best onset's (residual, fraction, gain, onset, steps) at a grid gain
+            fraction, gain = grid[index]
             self.correction_gain = gain
-            self._use_mode(fraction, matrix=False)
-            for onset in onsets:
-                rows = np.arange(max(start, 0), k + 1)
-                rows = rows[np.all(np.isfinite(self.deviation[rows]), axis=1)]
-                if len(rows) == 0:
-                    continue
-                M = self._regressor(onset, rows)                     # (rows, 3, 3)
-                radial = self._pendulum_response(onset, rows, gain)
-                y = (self.deviation[rows] - radial).reshape(-1)
-                A = M[:, :, 1:].reshape(-1, 2)
-                rest = np.linalg.lstsq(A, y, rcond=None)[0] if np.any(A) else np.zeros(2)
-                sse = float(np.sum((y - A @ rest) ** 2))
-                if best is None or sse < best[0]:
-                    best = (sse, fraction, gain, onset, rest)
+            self._use_mode(fraction, matrix=False)      # the deviations through this gain's mode
+            seen = rows[np.all(np.isfinite(self.deviation[rows]), axis=1)]
+            out = None
+            for onset in onsets if len(seen) else ():
+                M = self._regressor(onset, seen)[:, :, 1:].reshape(-1, 2)      # the tangential and axial steps
+                y = (self.deviation[seen] - self._pendulum_response(onset, seen, gain)).reshape(-1)
+                normal = M.T @ M
+                rest = np.linalg.solve(normal, M.T @ y) if np.linalg.cond(normal) < 1e12 else \
+                    np.linalg.lstsq(M, y, rcond=None)[0]
+                sse = float(np.sum((y - M @ rest) ** 2))
+                if out is None or sse < out[0]:
+                    out = (sse, fraction, gain, onset, rest)
+            return out
+
+        # coarse to fine: every TIED_COARSE-th gain, then the gains between the best one's neighbours
+        fits = {i: fit(i) for i in range(0, len(grid), TIED_COARSE)}
+        fits = {i: f for i, f in fits.items() if f is not None}
+        if fits:
+            centre = min(fits, key=lambda i: fits[i][0])
+            for i in range(max(0, centre - TIED_COARSE + 1), min(len(grid), centre + TIED_COARSE)):
+                if i not in fits:
+                    f = fit(i)
+                    if f is not None:
+                        fits[i] = f
+            best = min(fits.values(), key=lambda f: f[0])
         self._tied_fit = best is not None
         if best is None:
             self.correction_gain = 1.0
