@@ -263,11 +263,14 @@ def test_commands_older_than_max_command_age_are_dropped_with_an_event(processes
                          "COMMAND_STALE events")
         probe.spin_for(0.3)
         stale = [e for e in events if e.kind == ArmEvent.KIND_COMMAND_STALE]
-        # by stamp the age is the 250 ms (+ delivery); by arrival it is measured against the fastest
-        # delivery seen so far, which may itself have been slow: above the limit either way
+        # by stamp the age is the 600 ms (+ delivery); by arrival it is measured against the fastest
+        # delivery seen so far, which may itself have been slow: above the limit either way. Every event is
+        # a command over the limit; a fresh one delivered over 100 ms late on a loaded machine is one too
+        # (2026-12-24 CI: 306 ms by stamp), so the old ones are looked for among them, not alone
         low = 0.55 if judged_by == "stamp" else 0.1
-        assert all(low < e.values[0] < 1.0 and e.values[1] == pytest.approx(0.1) for e in stale), \
+        assert all(e.values[0] > 0.1 and e.values[1] == pytest.approx(0.1) for e in stale), \
             [e.values[0] for e in stale]
+        assert any(low < e.values[0] < 1.0 for e in stale), [e.values[0] for e in stale]
         assert all(goal != 560 for _, goal in _goal_writes(server.emulator))   # never written
         pub.publish(_stamped(probe, [540.0] * 6, 0.0))
         probe.spin_until(lambda: server.emulator.servos[1].word(ct.GOAL_POSITION) == 540, 5.0, "fresh again")
