@@ -916,7 +916,7 @@ class PlannerNode(Node):
                 self._measurement_log, self._point_stamps = [], []
             measured = np.full((len(points), 3), np.nan)
             expected, change = learner.expected_positions(), learner.expected_change()
-            watch = self._load_watch(learner, points, expected, change, dt, repeatability, carried) \
+            watch = self._load_watch(learner, expected, change, repeatability, carried) \
                 if compensate_load and repeatability is not None else None
             observed, filled_late = 0, set()   # the rows the watch has seen, and those it had filled late
             run_commands = []   # what went out, row by row (a learning record's)
@@ -1061,8 +1061,8 @@ class PlannerNode(Node):
             observed += 1
         return observed
 
-    def _load_watch(self, learner: IterativeLearning, points: np.ndarray, expected: np.ndarray, change: np.ndarray,
-                    dt: float, repeatability: float, carried=None) -> LoadOnRepeatedRun | None:
+    def _load_watch(self, learner: IterativeLearning, expected: np.ndarray, change: np.ndarray,
+                    repeatability: float, carried=None) -> LoadOnRepeatedRun | None:
         """The load detector and compensator of a learning run (LoadOnRepeatedRun), from the third on:
         the tip expected where the last run put it, moved by what the learning changed, within the
         `repeatability` the runs before showed (the second run is the first with an expectation to
