@@ -361,14 +361,26 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
     heard = sorted(((p.header.stamp.sec * 10 ** 9 + p.header.stamp.nanosec, vector(p.point)) for p in positions),
                    key=lambda item: item[0])
     sent = sorted(c.header.stamp.sec * 10 ** 9 + c.header.stamp.nanosec for c in commands)[-40:]
+    # cosserat_node's writer keeps 10 samples (KEEP_LAST, reliable): a reader stalled longer than that on a
+    # loaded machine loses samples, this test's as well as the planner's, so a measurement this test did not
+    # hear is judged by the gap in the simulator's 30 ms sample train around its interval
+    heard_stamps = np.array([stamp for stamp, _ in heard])
+    missed = []
     for k, (start, end) in enumerate(zip(sent, sent[1:] + [2 * sent[-1] - sent[-2]])):
         inside = [xyz for stamp, xyz in heard if start <= stamp < end]
         if np.isnan(measured[k, 0]):
             assert not inside or k >= 37, k   # the last points' samples may come after the result
-        else:   # one of them (the planner took the newest at its deadline; another may follow before the next send)
-            assert any(np.abs(measured[k] - xyz).max() < 1e-12 for xyz in inside), (k, measured[k], inside)
+        elif not any(np.abs(measured[k] - xyz).max() < 1e-12 for xyz in inside):
+            # one of them (the planner took the newest at its deadline; another may follow before the next
+            # send), unless this test lost the window's sample: then the train has a hole beside it
+            near = heard_stamps[(heard_stamps >= start - 0.03e9) & (heard_stamps < end + 0.03e9)]
+            lost = len(near) < 2 or np.diff(np.concatenate(([start - 0.03e9], near, [end + 0.03e9]))).max() > 0.045e9
+            assert lost, (k, measured[k], inside)
+            missed.append(k)
+    assert len(missed) <= 5, missed
     print(f"circle: largest gap {result.max_command_gap * 1000:.1f} ms, {result.schedule_slips} slips, "
-          f"{result.points_unmeasured} of 40 points unmeasured, {result.points_measured_late} measured late")
+          f"{result.points_unmeasured} of 40 points unmeasured, {result.points_measured_late} measured late, "
+          f"{len(missed)} samples this test lost")
 
     parameters = probe.node.create_client(SetParameters, "cosserat/set_parameters")
     probe.wait_for_service(parameters)
