@@ -99,9 +99,10 @@ def one_step_rmse(model: NarxModel, inputs: np.ndarray, outputs: np.ndarray) -> 
 
 def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ...], form: str = "lagged",
         activation: str = "tanh", options: TrainOptions | None = None, progress=None,
-        per_output: bool = False, output_map=None) -> FitResult:
+        per_output: bool = False, output_map=None, input_play: float = 0.0) -> FitResult:
     """Train one model on the split's training block (validation block for early stopping). With an
-    `output_map` the network predicts the mapped outputs (contarm_model.outputmap)."""
+    `output_map` the network predicts the mapped outputs (contarm_model.outputmap); `input_play` the
+    half-width of the inputs' play operator (contarm_model.narx, [input unit])."""
     options = options or TrainOptions()
     limit_threads(options.threads)
     (tu, ty), (vu, vy), _ = _blocks(dd, split)
@@ -109,7 +110,8 @@ def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ..
         output_map.check_data(dd.outputs)
     n_modelled = output_map.n_encoded if output_map is not None else dd.outputs.shape[1]
     spec = NarxSpec(dd.inputs.shape[1], n_modelled, na=na, nb=nb, input_delay=dd.input_delay,
-                    form=form, hidden=tuple(hidden), activation=activation, per_output=per_output)
+                    form=form, hidden=tuple(hidden), activation=activation, per_output=per_output,
+                    input_play=float(input_play))
     model = NarxModel.for_data(spec, tu, ty, seed=options.seed, output_map=output_map)
     features, targets = model.training_arrays(tu, ty)
     val_features, val_targets = model.training_arrays(vu, vy)
@@ -196,19 +198,29 @@ def evaluate(model: NarxModel, inputs: np.ndarray, outputs: np.ndarray, arm_leng
     }
 
 
+GRID_KEYS = ("hidden", "na", "nb", "form", "activation", "input_play")
+
+
 def parse_grid(items: list[str]) -> dict[str, list]:
     """['hidden=10,20', 'na=1,2'] -> {'hidden': [10, 20], 'na': [1, 2]}."""
     grid: dict[str, list] = {}
     for item in items:
         key, _, values = item.partition("=")
-        if key not in ("hidden", "na", "nb", "form", "activation") or not values:
-            raise ValueError(f"bad grid item {item!r}: use hidden=.., na=.., nb=.., form=.., activation=..")
+        if key not in GRID_KEYS or not values:
+            raise ValueError(f"bad grid item {item!r}: use " + ", ".join(f"{k}=.." for k in GRID_KEYS))
         parsed = [v.strip() for v in values.split(",") if v.strip()]
         if key in ("hidden", "na", "nb"):
             try:
                 parsed = [int(v) for v in parsed]
             except ValueError:
                 raise ValueError(f"grid {key} needs integers: {values}") from None
+        if key == "input_play":
+            try:
+                parsed = [float(v) for v in parsed]
+            except ValueError:
+                raise ValueError(f"grid {key} needs numbers: {values}") from None
+            if not all(math.isfinite(v) and v >= 0 for v in parsed):
+                raise ValueError(f"grid {key} needs half-widths >= 0: {values}")
         grid[key] = parsed
     return grid
 
@@ -218,18 +230,19 @@ def grid_search(dd: DirectionData, split: Split, grid: dict[str, list], base: di
     """Train every combination and choose by validation error: a forward model by its free run (a
     free run that saturated ranks last), an inverse model by its one-step prediction (its free run
     says nothing: positions do not tell redundant tensions apart). Returns (best, table)."""
-    keys = ["hidden", "na", "nb", "form", "activation"]
-    values = [grid.get(k, [base[k]]) for k in keys]
+    keys = list(GRID_KEYS)
+    values = [grid.get(k, [base.get(k, 0.0) if k == "input_play" else base[k]]) for k in keys]
     rows, best, best_score = [], None, math.inf
     _, _, (eu, ey) = _blocks(dd, split)
     for combo in itertools.product(*values):
         cfg = dict(zip(keys, combo))
         hidden = (cfg["hidden"],) if isinstance(cfg["hidden"], int) else tuple(cfg["hidden"])
         result = fit(dd, split, cfg["na"], cfg["nb"], hidden, cfg["form"], cfg["activation"], options,
-                     per_output=bool(base.get("per_output", False)), output_map=base.get("output_map"))
+                     per_output=bool(base.get("per_output", False)), output_map=base.get("output_map"),
+                     input_play=cfg["input_play"])
         test_rmse = free_run_rmse(result.model, eu, ey)
         row = {"hidden": list(hidden), "na": cfg["na"], "nb": cfg["nb"], "form": cfg["form"],
-               "activation": cfg["activation"], "parameters": result.model.n_parameters,
+               "activation": cfg["activation"], "input_play": cfg["input_play"], "parameters": result.model.n_parameters,
                "validation_one_step_rmse": result.record["validation_one_step_rmse"],
                "validation_free_run_rmse": result.record["validation_free_run_rmse"],
                "validation_free_run_failed": result.record["validation_free_run_failed"],
@@ -255,10 +268,11 @@ def grid_search(dd: DirectionData, split: Split, grid: dict[str, list], base: di
 
 
 def table_markdown(rows: list[dict], unit_scale: float = 1000.0, unit: str = "mm") -> str:
-    head = (f"| hidden | na | nb | form | activation | parameters | val one-step RMSE [{unit}] | "
+    head = (f"| hidden | na | nb | form | activation | input play | parameters | val one-step RMSE [{unit}] | "
             f"val free-run RMSE [{unit}] | test free-run RMSE [{unit}] | training [s] | chosen |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|\n")
-    lines = [f"| {r['hidden']} | {r['na']} | {r['nb']} | {r['form']} | {r['activation']} | {r['parameters']} | "
+            "|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+    lines = [f"| {r['hidden']} | {r['na']} | {r['nb']} | {r['form']} | {r['activation']} | "
+             f"{r.get('input_play', 0.0):g} | {r['parameters']} | "
              f"{r['validation_one_step_rmse'] * unit_scale:.4f} | {r['validation_free_run_rmse'] * unit_scale:.4f}"
              f"{' (saturated: failed)' if r.get('validation_free_run_failed') else ''} | "
              f"{r['test_free_run_rmse'] * unit_scale:.4f} | {r['seconds']} | {'yes' if r['chosen'] else ''} |"

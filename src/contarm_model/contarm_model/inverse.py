@@ -233,9 +233,7 @@ class InverseKinematics:
     def _sequence_after_torch(self, commands: torch.Tensor) -> torch.Tensor:
         model = self.forward
         lag = model.spec.max_lag
-        mean = torch.as_tensor(model.u_norm.mean, dtype=DTYPE)
-        std = torch.as_tensor(model.u_norm.std, dtype=DTYPE)
-        un = (commands - mean) / std
+        un = model.normalised_inputs_torch(commands)   # through the play, at rest at commands[0]
         start = self.steady_state_torch(commands[:1])  # (1, m) physical
         y0 = (start - torch.as_tensor(model.y_norm.mean, dtype=DTYPE)) / torch.as_tensor(model.y_norm.std,
                                                                                          dtype=DTYPE)

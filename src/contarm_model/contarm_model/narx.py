@@ -9,6 +9,17 @@ the same windows through difference operators, d = 1 - q^-1:
 usually conditions training better. Data are standardised with statistics of
 the training block (saved with the model); regressors are standardised again
 after the transform. f is an MLP (one hidden layer by default) in float64.
+
+With `input_play` r > 0 the inputs pass a play (backlash) operator before the regressors,
+
+    p(k) = min(max(p(k-1), u(k) - r), u(k) + r),        p(-1) = u(0) unless given,
+
+per channel (Krasnosel'skii & Pokrovskii's play hysteron, the elementary operator of the
+Prandtl-Ishlinskii model): what a servo's gear backlash and its position dead band do between a
+commanded and an acting tension, a hidden state that lags of u alone cannot tell (the twin's
+servos hold a tension up to about half a tick, ~5-10 mN, off the command depending on the way they
+came, and its tip moves ~0.3 m/N). The operator's state is carried through every free run; a held
+input gives p = u, so steady states are unchanged.
 """
 from __future__ import annotations
 
@@ -64,6 +75,7 @@ class NarxSpec:
     hidden: tuple[int, ...] = (10,)
     activation: str = "tanh"
     per_output: bool = False    # one sub-network per output (MISO per axis) instead of one shared
+    input_play: float = 0.0     # half-width r of the inputs' play operator [input unit] (module doc); 0: none
 
     def __post_init__(self) -> None:
         if self.n_inputs < 1 or self.n_outputs < 1:
@@ -78,6 +90,8 @@ class NarxSpec:
             raise SpecError(f"hidden sizes must be >= 1, got {self.hidden}")
         if self.activation not in ACTIVATIONS:
             raise SpecError(f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+        if not (math.isfinite(self.input_play) and self.input_play >= 0):
+            raise SpecError(f"input_play must be a finite half-width >= 0, got {self.input_play}")
 
     @property
     def n_features(self) -> int:
@@ -98,7 +112,36 @@ class NarxSpec:
         data = dict(data)
         data["hidden"] = tuple(data["hidden"])
         data["per_output"] = bool(data.get("per_output", False))
+        data["input_play"] = float(data.get("input_play", 0.0))   # models saved before it had none
         return cls(**data)
+
+
+def play_operator(u: np.ndarray, half_width: float, initial=None) -> np.ndarray:
+    """The play (backlash) operator along axis 0 of u (N, channels), module doc: each row moves the
+    output only as far as keeps it within `half_width` of the input. `initial` (channels,): the output
+    before row 0 (None: u[0], the input at rest there)."""
+    u = np.asarray(u, float)
+    out = np.empty_like(u)
+    if not len(u):
+        return out
+    state = u[0] if initial is None else np.asarray(initial, float)
+    for k in range(len(u)):
+        state = np.minimum(np.maximum(state, u[k] - half_width), u[k] + half_width)
+        out[k] = state
+    return out
+
+
+def play_operator_torch(u: torch.Tensor, half_width: float) -> torch.Tensor:
+    """play_operator (initial u[0]) on a tensor (N, r) or (B, N, r), differentiable: d p(k) / d u(k) is 1
+    while the input pushes the output and 0 inside the play."""
+    batched = u.dim() == 3
+    x = u if batched else u[None]
+    rows, state = [], x[:, 0]
+    for k in range(x.shape[1]):
+        state = torch.minimum(torch.maximum(state, x[:, k] - half_width), x[:, k] + half_width)
+        rows.append(state)
+    out = torch.stack(rows, dim=1)
+    return out if batched else out[0]
 
 
 def difference_matrix(n: int) -> np.ndarray:
@@ -197,6 +240,8 @@ class NarxModel:
         """Normalisers fitted on the training block only (y_train physical)."""
         if output_map is not None:
             y_train = output_map.encode(y_train)
+        if spec.input_play > 0:
+            u_train = play_operator(u_train, spec.input_play)
         u_norm, y_norm = Normaliser.fit(u_train), Normaliser.fit(y_train)
         ks = np.arange(spec.max_lag, len(u_train))
         f_norm = Normaliser.fit(raw_regressors(spec, u_norm.apply(u_train), y_norm.apply(y_train), ks))
@@ -230,8 +275,23 @@ class NarxModel:
         y = self.y_norm.invert(yn)
         return self.output_map.decode(y) if self.output_map is not None else y
 
+    def normalised_inputs(self, u: np.ndarray, input_initial=None) -> np.ndarray:
+        """A physical input sequence (N, r) as the network sees it: through the play operator (when
+        the spec has one; `input_initial` its output before row 0, default u[0]) and normalised."""
+        u = np.asarray(u, float)
+        if self.spec.input_play > 0:
+            u = play_operator(u, self.spec.input_play, input_initial)
+        return self.u_norm.apply(u)
+
+    def normalised_inputs_torch(self, u: torch.Tensor) -> torch.Tensor:
+        """normalised_inputs on a tensor (N, r) or (B, N, r) of physical inputs, differentiable (the
+        play starting at rest at the first row)."""
+        if self.spec.input_play > 0:
+            u = play_operator_torch(u, self.spec.input_play)
+        return (u - torch.as_tensor(self.u_norm.mean, dtype=DTYPE)) / torch.as_tensor(self.u_norm.std, dtype=DTYPE)
+
     def features(self, u: np.ndarray, y: np.ndarray, ks: np.ndarray) -> torch.Tensor:
-        raw = raw_regressors(self.spec, self.u_norm.apply(u), self.normalised_outputs(y), ks)
+        raw = raw_regressors(self.spec, self.normalised_inputs(u), self.normalised_outputs(y), ks)
         return torch.as_tensor(self.f_norm.apply(raw), dtype=DTYPE)
 
     def training_arrays(self, u: np.ndarray, y: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -250,10 +310,11 @@ class NarxModel:
         out[ks] = self.physical_outputs(z)
         return out
 
-    def free_run(self, u: np.ndarray, y_initial: np.ndarray) -> np.ndarray:
-        """Parallel: the model's own past outputs fed back; y_initial gives the first max_lag outputs."""
+    def free_run(self, u: np.ndarray, y_initial: np.ndarray, input_initial=None) -> np.ndarray:
+        """Parallel: the model's own past outputs fed back; y_initial gives the first max_lag outputs;
+        input_initial the play operator's output before row 0 (normalised_inputs)."""
         with torch.no_grad():
-            yn = self.free_run_torch(torch.as_tensor(self.u_norm.apply(np.asarray(u, float)), dtype=DTYPE),
+            yn = self.free_run_torch(torch.as_tensor(self.normalised_inputs(u, input_initial), dtype=DTYPE),
                                      torch.as_tensor(self.normalised_outputs(y_initial), dtype=DTYPE),
                                      physical=False).numpy()
         return self.physical_outputs(yn)
