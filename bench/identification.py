@@ -10,9 +10,13 @@ end of the first 90 %, test = the last 10 %; no method sees the test block):
 Methods, every one judged by its free run (simulation from the inputs alone; the NARX ones start
 from the measured outputs before the test block):
 - contarm, default training: the recipe below with output feedback, so series-parallel LM and then
-  simulation-error LM on the free run (the default for forward models with nb > 0);
+  simulation-error LM on the free run (the default for forward models with nb > 0); on the twin the
+  recipe's inputs pass a play (backlash) operator of three quarters of a servo tick's tension
+  (`train --input-play`, contarm_model.narx: the servos' backlash and dead band, a hidden state of the
+  commands; the width chosen by validation free run among 0.5-2 ticks), and the same recipe without
+  it is a row beside;
 - contarm, series-parallel only (the paper's mode), the same recipe;
-- contarm --grid over na = nb and hidden, ranked by validation free run;
+- contarm --grid over na = nb, hidden and (the twin) the input play, ranked by validation free run;
 - sysidentpy 0.9: FROLS polynomial NARX (one MISO model per output) and NARXNN (torch, Adam);
 - a GRU in torch trained on the simulation error (windows with a burn-in), the recurrent baseline.
 
@@ -40,13 +44,25 @@ SEED = 1
 DUFFING_SAMPLES, DUFFING_NOISE = 8000, 0.005
 TWIN_SAMPLES = 6000
 # contarm recipes for systems with output feedback (README, "Identification")
+
+
+def servo_play(config: str = "roboarm_twin") -> float:
+    """The input play of the twin's recipe [N]: three quarters of an AX-12 tick's tension through the arm
+    file's spool and spring (contarm_common.servo.input_play_tensions; 7.7 mN for roboarm_twin)."""
+    from contarm_common.arm import load_config
+    from contarm_common.servo import input_play_tensions
+
+    return input_play_tensions(load_config(config))
+
+
 RECIPES = {
-    "duffing": {"na": 4, "nb": 4, "hidden": (15,), "per_output": False, "weight_decay": 0.0},
-    "twin": {"na": 2, "nb": 2, "hidden": (20,), "per_output": False, "weight_decay": 1e-3},
+    "duffing": {"na": 4, "nb": 4, "hidden": (15,), "per_output": False, "weight_decay": 0.0, "input_play": 0.0},
+    "twin": {"na": 2, "nb": 2, "hidden": (20,), "per_output": False, "weight_decay": 1e-3,
+             "input_play": servo_play()},
 }
 GRIDS = {
-    "duffing": {"na=nb": [2, 4, 8], "hidden": [10, 20]},
-    "twin": {"na=nb": [1, 2, 3], "hidden": [20]},
+    "duffing": {"na=nb": [2, 4, 8], "hidden": [10, 20], "input_play": [0.0]},
+    "twin": {"na=nb": [1, 2, 3], "hidden": [20], "input_play": [0.0, servo_play()]},
 }
 # sysidentpy structures: lags, FROLS polynomial degree (the Duffing spring is cubic), NARXNN width
 PEERS = {"duffing": {"lags": 4, "degree": 3, "hidden": 15}, "twin": {"lags": 2, "degree": 2, "hidden": 40}}
@@ -70,11 +86,11 @@ def errors(estimate: np.ndarray, measured: np.ndarray, scale: float) -> dict:
 
 
 # -- contarm -------------------------------------------------------------------------------------------------
-def contarm_fit(dd, split, na, nb, hidden, per_output, weight_decay, training):
+def contarm_fit(dd, split, na, nb, hidden, per_output, weight_decay, training, input_play=0.0):
     from contarm_model.identify import TrainOptions, fit
 
     options = TrainOptions(training=training, max_fail=10, weight_decay=weight_decay, time_limit=TIME_LIMIT_S)
-    return fit(dd, split, na, nb, tuple(hidden), per_output=per_output, options=options)
+    return fit(dd, split, na, nb, tuple(hidden), per_output=per_output, options=options, input_play=input_play)
 
 
 def contarm_test(result, dd, split, scale) -> dict:
@@ -94,14 +110,15 @@ def contarm_grid(dd, split, name, scale) -> dict:
     rows, best, best_score, started = [], None, math.inf, time.perf_counter()
     for lags in grid["na=nb"]:
         for hidden in grid["hidden"]:
-            result = contarm_fit(dd, split, lags, lags, (hidden,), recipe["per_output"], recipe["weight_decay"],
-                                 "auto")
-            score = result.record["validation_free_run_rmse"]
-            failed = result.record["validation_free_run_failed"]
-            rows.append({"na": lags, "nb": lags, "hidden": hidden, "validation_free_run_rmse": score,
-                         "failed": failed, "seconds": round(result.seconds, 2)})
-            if not failed and score < best_score:
-                best, best_score = result, score
+            for play in grid["input_play"]:
+                result = contarm_fit(dd, split, lags, lags, (hidden,), recipe["per_output"], recipe["weight_decay"],
+                                     "auto", play)
+                score = result.record["validation_free_run_rmse"]
+                failed = result.record["validation_free_run_failed"]
+                rows.append({"na": lags, "nb": lags, "hidden": hidden, "input_play": play,
+                             "validation_free_run_rmse": score, "failed": failed, "seconds": round(result.seconds, 2)})
+                if not failed and score < best_score:
+                    best, best_score = result, score
     out = contarm_test(best, dd, split, scale)
     out.update(seconds=round(time.perf_counter() - started, 2), grid=rows)
     return out
@@ -262,12 +279,14 @@ def diagnostics_without_friction(data, applied_inputs) -> dict:
     from contarm_model.identify import DirectionData, direction_data
 
     split, recipe, methods = contiguous_split(len(data)), RECIPES["twin"], {}
-    for key, dd in (("diagnostic_contarm_default_without_tendon_friction", direction_data(data, "forward")),
-                    ("diagnostic_contarm_default_on_applied_tensions_without_tendon_friction",
-                     DirectionData("forward", applied_inputs, data.y, data.input_names, data.output_names, 1))):
+    for key, dd, play in (("diagnostic_contarm_default_without_tendon_friction", direction_data(data, "forward"),
+                           recipe["input_play"]),
+                          ("diagnostic_contarm_default_on_applied_tensions_without_tendon_friction",
+                           DirectionData("forward", applied_inputs, data.y, data.input_names, data.output_names, 1),
+                           0.0)):
         print(f"[identification] twin: {key}", file=sys.stderr, flush=True)
         result = contarm_fit(dd, split, recipe["na"], recipe["nb"], recipe["hidden"], recipe["per_output"],
-                             recipe["weight_decay"], "auto")
+                             recipe["weight_decay"], "auto", play)
         methods[key] = contarm_test(result, dd, split, data.arm_length)
     return methods
 
@@ -287,10 +306,14 @@ def compare(name: str, data, applied_inputs=None) -> dict:
            "unit": data.meta.get("units", {}).get("x", "m"), "scale_for_pct": scale,
            "recipe": {k: list(v) if isinstance(v, tuple) else v for k, v in recipe.items()}, "methods": {}}
     methods = out["methods"]
-    for training, key in (("auto", "contarm_default"), ("series-parallel", "contarm_series_parallel")):
+    runs = [("auto", "contarm_default", recipe["input_play"]),
+            ("series-parallel", "contarm_series_parallel", recipe["input_play"])]
+    if recipe["input_play"] > 0:
+        runs.append(("auto", "contarm_default_without_input_play", 0.0))
+    for training, key, play in runs:
         say(key)
         result = contarm_fit(dd, split, recipe["na"], recipe["nb"], recipe["hidden"], recipe["per_output"],
-                             recipe["weight_decay"], training)
+                             recipe["weight_decay"], training, play)
         methods[key] = contarm_test(result, dd, split, scale)
     if applied_inputs is not None:
         say("diagnostic: contarm default on the applied tensions")

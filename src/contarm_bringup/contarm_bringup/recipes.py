@@ -47,7 +47,8 @@ class TrainingRecipe:
     for both directions). hidden: layer sizes. per_output: one network per output. restarts:
     initialisations per output network. max_fail: validation checks without improvement before
     stopping. weight_decay: LM ridge term. output_space: 'moments' for an inverse model predicting
-    each section's moment. input_disturbance: +-fraction of input noise trained on."""
+    each section's moment. input_disturbance: +-fraction of input noise trained on. input_play: the
+    half-width of the inputs' play operator [input unit] (`train --input-play`: servo backlash)."""
     na: int = 2
     nb: int = 0
     hidden: tuple[int, ...] | None = None
@@ -60,6 +61,7 @@ class TrainingRecipe:
     output_space: str | None = None
     input_disturbance: float | None = None
     disturbance_seed: int | None = None
+    input_play: float | None = None
 
     def __post_init__(self) -> None:
         if self.na < 1 or self.nb < 0:

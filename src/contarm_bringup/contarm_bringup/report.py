@@ -49,8 +49,10 @@ from datetime import datetime
 from pathlib import Path
 
 import numpy as np
+from contarm_common.arm import load_config
 from contarm_common.cli import OneLineParser
 from contarm_common.executables import find_executable, run_in_process
+from contarm_common.servo import input_play_tensions
 from contarm_planner.cases import PAPER, circle_case, obstacle_case
 
 from contarm_bringup import clock_goals, demo
@@ -777,8 +779,12 @@ class Report:
         models = self.out / "models" / "twin"
         planner_forward = self.train(dataset, "forward", models / "forward", self.profile.demo_train, config=str(twin))
         self.train(dataset, "inverse", models / "inverse", self.profile.demo_train, config=str(twin))
-        forward = self.train(dataset, "forward", self.out / "models" / "twin-feedback", self.profile.twin_forward,
-                             config=str(twin))
+        recipe = self.profile.twin_forward
+        twin_config = load_config(twin)
+        if twin_config.actuation.servo is not None and recipe.input_play is None:
+            # the servos' backlash and dead band as the inputs' play (README, Identification)
+            recipe = replace(recipe, input_play=input_play_tensions(twin_config))
+        forward = self.train(dataset, "forward", self.out / "models" / "twin-feedback", recipe, config=str(twin))
         fd = forward["meta"]["metrics"]["test"]   # train's own evaluation of the test block
         if not self.fast:   # the plots (--fast: the tables only, the test's time)
             self.evaluate(self.out / "models" / "twin-feedback", dataset, plots=self.figures_dir / "twin_forward",

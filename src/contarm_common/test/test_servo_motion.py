@@ -65,3 +65,13 @@ def test_the_servo_block_of_an_arm_file():
     data["actuation"]["servo"] = {"max_speed_rpm": 59.0, "compliance_margin": 1, "backlash": math.radians(300) / 1023}
     spec = parse_config(data).actuation.servo
     assert spec.max_speed_rpm == 59.0 and spec.backlash_ticks == pytest.approx(1.0)
+
+
+def test_the_input_play_is_three_quarters_of_a_tick_through_the_spool_and_spring():
+    from contarm_common.servo import input_play_tensions
+
+    # roboarm_twin: 200 N/m spring, 10 mm spool; a tick is 300 deg / 1023 (e-Manual, Goal Position)
+    tick_newton = 200.0 * 0.010 * math.radians(300.0) / 1023.0
+    assert tick_newton == pytest.approx(0.010237, abs=1e-6)
+    assert input_play_tensions(load_config("roboarm_twin")) == pytest.approx(0.75 * tick_newton, rel=1e-12)
+    assert input_play_tensions(load_config("roboarm_twin"), ticks=2.0) == pytest.approx(2 * tick_newton, rel=1e-12)
