@@ -31,6 +31,16 @@ def models(tmp_path_factory):
     return base / "forward", base / "inverse", data
 
 
+@pytest.fixture(scope="module")
+def play_model(models):
+    """A forward model with output feedback and the inputs' play operator (a servo's backlash)."""
+    _, _, data = models
+    out = data.parent / "forward_play"
+    run_tool("contarm_model", "train", "--data", data, "--direction", "forward", "--out", out, "--na", 2, "--nb", 2,
+             "--hidden", 6, "--epochs", 30, "--simulation-epochs", 5, "--input-play", 0.05, "--quiet")
+    return out
+
+
 @pytest.fixture
 def narx(processes, probe, models):
     forward, inverse, _ = models
@@ -161,6 +171,47 @@ def test_estimate_follows_the_command_stream(narx, probe, models):
     # the stream estimate k is the sequence prediction one sample later (the command acts next sample)
     sequence = np.array([[p.x, p.y, p.z] for p in expected.positions])
     assert np.allclose(got[:-1], sequence[1:], atol=1e-12)
+
+
+@pytest.mark.untimed
+def test_the_estimate_carries_the_input_play_s_state_through_the_stream(processes, probe, models, play_model):
+    """With a play operator on its inputs the running estimate keeps the operator's state past its lag
+    window: the estimates are one free run of the model over the whole stream from the node's rest (the
+    play run over every command since), also after the reversals that a window started afresh would
+    read differently."""
+    _, _, data_path = models
+    model, meta = load_model(play_model)
+    assert model.spec.input_play == 0.05 and model.spec.nb == 2
+    node = processes.start_node("contarm_model", "narx_node", label="narx_play",
+                                params={"forward_model": str(play_model), "config": CONFIG})
+    node.wait_for_log("serving")
+    estimates = probe.collector(PointStamped, "ee_position_estimate", reliable())
+    pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
+    probe.wait_for_subscribers(pub)
+    probe.wait_for_matched_publishers("ee_position_estimate")
+    stream = load_npz(data_path).u[300:360]
+    reversals = int(np.sum(np.diff(np.sign(np.diff(stream, axis=0)), axis=0) != 0))
+    assert reversals > 5, reversals
+    for msg in commands(stream):
+        pub.publish(msg)
+        probe.spin_for(0.01)
+    probe.spin_until(lambda: len(estimates) == len(stream), 20, "an estimate per command")
+    got = np.array([[e.point.x, e.point.y, e.point.z] for e in estimates])
+    # the node starts at rest (pretension held, its steady state) and predicts where each command takes the arm
+    config = load_config(CONFIG)
+    rest = np.full(3, config.actuation.pretension)
+    start = Ik(model, np.full(3, 0.05), np.full(3, 4.0), np.asarray(meta["workspace_points"])).steady_state(rest)[0]
+    lag = model.spec.max_lag
+    inputs = np.vstack([np.repeat(rest[None], lag - 1, axis=0), stream, stream[-1:]])
+    expected = model.free_run(inputs, np.repeat(start[None], lag, axis=0))[lag:lag + len(stream)]
+    assert np.allclose(got, expected, atol=1e-12), np.abs(got - expected).max()
+    # a window started afresh at each command (the play at rest at its first row) is not what the node gives
+    fresh = []
+    for k in range(len(stream)):
+        window = inputs[k:k + lag + 1]
+        fresh.append(model.free_run(window, expected[k - lag:k] if k >= lag else np.vstack(
+            [np.repeat(start[None], lag - k, axis=0), expected[:k]]))[-1])
+    assert np.abs(np.array(fresh) - got).max() > 1e-6
 
 
 @pytest.mark.untimed
