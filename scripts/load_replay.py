@@ -171,7 +171,8 @@ def main(argv=None) -> int:
     def trace(k, deviation, watch):
         if args.trace and k >= put - 1:
             print(f"row {k}: off the unloaded replay {np.round(deviation * 1000, 1).tolist()} mm, fitted "
-                  f"{np.round(watch.displacement * 1000, 1).tolist()} mm, gain {watch.correction_gain:.3f}, sent "
+                  f"{np.round(watch.displacement * 1000, 1).tolist()} mm, gain {watch.correction_gain:.3f}, mode "
+                  f"{watch.frequency_fraction:.2f} of the free arm's, sent "
                   f"{np.round(watch.sent[k] * 1000, 1).tolist()} mm", file=sys.stderr)
 
     started = time.perf_counter()
