@@ -2,7 +2,8 @@
 
 MODEL_DIR/
   weights.safetensors   the network's tensors (float64)
-  model.json            format, direction, spec (delays, form, layers), normalisation,
+  model.json            format, direction, spec (delays, form, layers, the inputs' play
+                        operator), normalisation (of the inputs after the play),
                         units, actuation mode, arm length, input/output names, data
                         hash, metrics, training record, sha256 of weights.safetensors,
                         and the output map if the network predicts mapped outputs
