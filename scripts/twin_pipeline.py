@@ -201,6 +201,10 @@ def main(argv=None) -> int:
             client.close()
         group.stop_all()
     L = config.length
+    for name, run_result in (("open loop", result), ("closed loop", closed)):
+        if not len(run_result.measured):    # refused or failed before a point went out: say why
+            print(f"[twin] the circle {name} tracked no point: {run_result.message}", file=sys.stderr)
+            return 1
     circle_max = (np.nanmax(np.abs(result.measured - result.planned), axis=0) / L * 100).tolist()
     closed_max = (np.nanmax(np.abs(closed.measured - closed.planned), axis=0) / L * 100).tolist()
     figures = {"model": "dynamic twin" if dynamic else "quasi-static", "config": config.name,
