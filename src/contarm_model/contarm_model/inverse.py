@@ -3,7 +3,10 @@
 1. The learned inverse NARX runs over the target sequence (its own tension
    estimates fed back) and gives a first answer.
 2. Refinement: for each target, the forward model's steady state g(T) (the
-   input held until the NARX settles) is matched to the target, within the
+   input held until the NARX settles: with output feedback its fixed point,
+   y = f(T, .., T, y, .., y), by Newton from `settle_steps` samples of the held
+   input; a learned slow pole leaves a short run far from it, on the twin's
+   model with nb 2 by up to 100 mm after 30 samples) is matched to the target, within the
    tension limits, with the least total tension: minimise
    sum(T)/(n T_max) + w |g(T) - target|^2 / tol^2 over T in [T_min, T_max]
    (L-BFGS-B, gradients by torch autograd), warm-started from step 1 or the
@@ -39,6 +42,12 @@ import torch
 from scipy.optimize import minimize
 
 from contarm_model.narx import DTYPE, NarxModel
+
+
+# the fixed point of a forward model with output feedback (InverseKinematics._fixed_point): Newton's
+# iterations and the largest residual left [normalised output units]
+FIXED_POINT_ITERATIONS = 8
+FIXED_POINT_TOLERANCE = 1e-10
 
 
 class WorkspaceError(ValueError):
@@ -85,7 +94,8 @@ class InverseKinematics:
     inverse : NarxModel, optional
         The inverse model, positions -> inputs: the first guess.
     settle_steps : int
-        Samples a held input is run through a forward model with feedback to settle.
+        Samples a held input is run through a forward model with feedback before the Newton
+        iterations for its fixed point start (steady_state_torch).
     workspace_inputs : (w, r) array, optional
         The inputs of the workspace points: a target then starts from the inputs of its nearest
         trained position, and `prior_weight` > 0 keeps the answer near them (where the forward
@@ -119,7 +129,9 @@ class InverseKinematics:
 
     # -- forward model pieces ----------------------------------------------------
     def steady_state_torch(self, inputs: torch.Tensor) -> torch.Tensor:
-        """(B, r) held inputs -> (B, m) settled forward-model outputs (differentiable)."""
+        """(B, r) held inputs -> (B, m) settled forward-model outputs (differentiable). A held input is
+        unchanged by an input play, so it is normalised directly. With output feedback: the fixed point
+        y = f(u, .., u, y, .., y) (_fixed_point), started from `settle_steps` samples of the held input."""
         model = self.forward
         lag = model.spec.max_lag
         un = (inputs - torch.as_tensor(model.u_norm.mean, dtype=DTYPE)) / torch.as_tensor(model.u_norm.std,
@@ -128,7 +140,47 @@ class InverseKinematics:
         U = un[:, None, :].expand(-1, steps, -1)
         # start the output history at the training mean (normalised 0); it washes out while settling
         Y0 = torch.zeros(inputs.shape[0], lag, model.spec.n_outputs, dtype=DTYPE)
-        return model.free_run_torch(U, Y0)[:, -1]
+        settled = model.free_run_torch(U, Y0, physical=False)[:, -1]
+        if model.spec.nb:
+            settled = self._fixed_point(un, settled)
+        return settled * torch.as_tensor(model.y_norm.std, dtype=DTYPE) + torch.as_tensor(model.y_norm.mean,
+                                                                                          dtype=DTYPE)
+
+    def _fixed_point(self, un: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
+        """The forward model's fixed point for each held input (B, r), normalised, from `start` (B, m):
+        Newton on g(y) = f(u, y) - y (f the network with every input lag u and every fed-back output y;
+        its Jacobian by autograd, per row), then one step through the implicit function theorem so that
+        the gradient to u is (I - df/dy)^-1 df/du, the fixed point's own. A row where Newton does not
+        converge (FIXED_POINT_TOLERANCE in 2 x FIXED_POINT_ITERATIONS) keeps `start`; a fixed point
+        outside the output bounds is clamped to them, as the free run is."""
+        from torch.func import jacrev, vmap
+
+        model = self.forward
+        lag = model.spec.max_lag
+
+        def f_one(y: torch.Tensor, u: torch.Tensor) -> torch.Tensor:    # (m,), (r,) -> (m,)
+            held = u[None, None, :].expand(1, lag + 1, -1)
+            return model.net(model.regressors_at(held, [y[None]] * lag, lag))[0]
+
+        jacobian = vmap(jacrev(f_one), in_dims=(0, 0))
+        eye = torch.eye(start.shape[1], dtype=DTYPE)
+        with torch.no_grad():
+            u, y = un.detach(), start.detach().clone()
+            for _ in range(2 * FIXED_POINT_ITERATIONS):
+                residual = vmap(f_one)(y, u) - y
+                if float(residual.abs().max()) < FIXED_POINT_TOLERANCE:
+                    break
+                y = y - torch.linalg.solve(jacobian(y, u) - eye, residual[..., None])[..., 0]
+            residual = vmap(f_one)(y, u) - y
+            good = torch.all(torch.isfinite(y), dim=1) & (residual.abs().max(dim=1).values < FIXED_POINT_TOLERANCE)
+            y = torch.where(good[:, None], y, start.detach())
+            J = jacobian(y, u)
+        # the implicit function theorem's step: the value y*, the gradient (I - J)^-1 df/du
+        step = torch.linalg.solve(eye - J, (vmap(f_one, in_dims=(0, 0))(y, un) - y)[..., None])[..., 0]
+        fixed = y + torch.where(good[:, None], step, start - start.detach())
+        if model._yn_bounds is not None:
+            fixed = torch.clamp(fixed, model._yn_bounds[0], model._yn_bounds[1])
+        return fixed
 
     def steady_state(self, inputs: np.ndarray) -> np.ndarray:
         """(B, r) or (r,) held inputs -> (B, 3) settled tip positions [m] of the forward model."""

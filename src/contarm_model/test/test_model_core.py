@@ -418,3 +418,41 @@ def test_free_run_saturates_at_the_training_range_and_the_bounds_round_trip(tmp_
     assert np.allclose(loaded.free_run(data.u[:50], start), free)
     with pytest.raises(ValueError):
         model.set_output_bounds(high, low)
+
+
+def test_the_steady_state_of_a_model_with_a_slow_pole_is_its_fixed_point():
+    """y(k+1) = a y(k) + (1 - a) g(u(k)) with a = 0.97 (a time constant of 33 samples), identified with
+    output feedback: 30 samples of a held input settle it to 1 - 0.97^30 = 60 % of the way only. The
+    IK's steady state is the model's fixed point: what the model's own free run reaches when the input
+    is held for 3000 samples (a second method), to 1e-9 of the output range, and the system's closed
+    form g(u) within the model's accuracy; its gradient is the fixed point's (finite differences)."""
+    from contarm_model.inverse import InverseKinematics
+
+    a, n = 0.97, 3000
+    gain = lambda u: 0.5 * u + 0.1 * u ** 2        # noqa: E731
+    rng = np.random.default_rng(5)
+    u = np.repeat(rng.uniform(0.05, 2.0, (n // 60 + 1, 2)), 60, axis=0)[:n]
+    y = np.zeros((n, 2))
+    y[0] = gain(u[0])
+    for k in range(n - 1):
+        y[k + 1] = a * y[k] + (1 - a) * gain(u[k])
+    data = Dataset(np.arange(n) * 0.03, u, y, {**META, "input_names": ["u1", "u2"], "output_names": ["y1", "y2"]})
+    split = contiguous_split(n)
+    model = fit(direction_data(data, "forward"), split, 1, 1, (6,), options=TrainOptions(max_fail=10, seed=2)).model
+    ik = InverseKinematics(model, np.full(2, 0.05), np.full(2, 2.0), y)
+    held = np.array([[0.4, 1.5], [1.8, 0.3], [1.0, 1.0]])
+    steady = ik.steady_state(held)
+    lag = model.spec.max_lag
+    for inputs, answer in zip(held, steady):
+        long_run = model.free_run(np.repeat(inputs[None], 3000, axis=0), np.zeros((lag, 2)))[-1]
+        short_run = model.free_run(np.repeat(inputs[None], lag + 30, axis=0), np.zeros((lag, 2)))[-1]
+        assert np.abs(answer - long_run).max() < 1e-9 * np.ptp(y), (answer, long_run)
+        assert np.abs(short_run - long_run).max() > 0.05, (short_run, long_run)   # what 30 samples leave
+        assert np.abs(answer - gain(inputs)).max() < 0.05 * np.ptp(y), (answer, gain(inputs))   # the fit's own error
+    # the gradient through the fixed point (the IK's L-BFGS-B) against central differences of it
+    x = torch.tensor(held[:1], dtype=torch.float64, requires_grad=True)
+    ik.steady_state_torch(x)[0, 0].backward()
+    h = 1e-5
+    numeric = [(ik.steady_state(held[:1] + h * e)[0, 0] - ik.steady_state(held[:1] - h * e)[0, 0]) / (2 * h)
+               for e in np.eye(2)]
+    assert np.allclose(x.grad[0].numpy(), numeric, rtol=1e-5, atol=1e-8), (x.grad, numeric)
