@@ -17,8 +17,8 @@ With `input_play` r > 0 the inputs pass a play (backlash) operator before the re
 per channel (Krasnosel'skii & Pokrovskii's play hysteron, the elementary operator of the
 Prandtl-Ishlinskii model): what a servo's gear backlash and its position dead band do between a
 commanded and an acting tension, a hidden state that lags of u alone cannot tell (the twin's
-servos hold a tension up to about half a tick, ~5-10 mN, off the command depending on the way they
-came, and its tip moves ~0.3 m/N). The operator's state is carried through every free run; a held
+servos hold a tension up to about a tick, ~10 mN, off the command depending on the way it came, and
+its tip moves ~0.3 m/N). The operator's state is carried through every free run; a held
 input gives p = u, so steady states are unchanged.
 """
 from __future__ import annotations
