@@ -263,7 +263,8 @@ def grid_search(dd: DirectionData, split: Split, grid: dict[str, list], base: di
     for row in rows:
         row["chosen"] = (row["hidden"] == list(best.spec.hidden) and row["na"] == best.spec.na
                          and row["nb"] == best.spec.nb and row["form"] == best.spec.form
-                         and row["activation"] == best.spec.activation)
+                         and row["activation"] == best.spec.activation
+                         and row["input_play"] == best.spec.input_play)
     return best, rows
 
 

@@ -137,3 +137,17 @@ def test_bad_input_plays_are_refused(tmp_path, capsys):
     assert train_main(["--data", str(tmp_path / "none.npz"), "--direction", "forward", "--out",
                        str(tmp_path / "m"), "--input-play", "-0.01"]) == 2
     assert "--input-play" in capsys.readouterr().err
+
+
+def test_the_grid_over_the_play_marks_one_choice_the_best_by_validation():
+    from contarm_model.identify import grid_search
+
+    data = backlash_dataset(900)
+    split = contiguous_split(len(data))
+    best, rows = grid_search(direction_data(data, "forward"), split, parse_grid(["input_play=0,0.15"]),
+                             {"hidden": (4,), "na": 2, "nb": 1, "form": "lagged", "activation": "tanh"},
+                             TrainOptions(simulation_epochs=5, epochs=30))
+    assert [r["input_play"] for r in rows] == [0.0, 0.15] and sum(r["chosen"] for r in rows) == 1
+    chosen = next(r for r in rows if r["chosen"])
+    assert chosen["validation_free_run_rmse"] == min(r["validation_free_run_rmse"] for r in rows)
+    assert chosen["input_play"] == best.model.spec.input_play
