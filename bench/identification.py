@@ -43,7 +43,6 @@ import numpy as np
 SEED = 1
 DUFFING_SAMPLES, DUFFING_NOISE = 8000, 0.005
 TWIN_SAMPLES = 6000
-# contarm recipes for systems with output feedback (README, "Identification")
 
 
 def servo_play(config: str = "roboarm_twin") -> float:
@@ -55,6 +54,7 @@ def servo_play(config: str = "roboarm_twin") -> float:
     return input_play_tensions(load_config(config))
 
 
+# contarm recipes for systems with output feedback (README, "Identification")
 RECIPES = {
     "duffing": {"na": 4, "nb": 4, "hidden": (15,), "per_output": False, "weight_decay": 0.0, "input_play": 0.0},
     "twin": {"na": 2, "nb": 2, "hidden": (20,), "per_output": False, "weight_decay": 1e-3,
