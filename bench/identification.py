@@ -11,12 +11,14 @@ Methods, every one judged by its free run (simulation from the inputs alone; the
 from the measured outputs before the test block):
 - contarm, default training: the recipe below with output feedback, so series-parallel LM and then
   simulation-error LM on the free run (the default for forward models with nb > 0); on the twin the
-  recipe's inputs pass a play (backlash) operator of three quarters of a servo tick's tension
-  (`train --input-play`, contarm_model.narx: the servos' backlash and dead band, a hidden state of the
-  commands; the width chosen by validation free run among 0.5-2 ticks), and the same recipe without
-  it is a row beside;
+  recipe's inputs pass a dead band and a play operator (`train --input-dead-band --input-play`,
+  contarm_model.narx: the servos' hidden state, a horn that holds within its margin of the goal and a
+  spool that follows it through the gear backlash; the widths from the arm file's servo block,
+  contarm_common.servo.servo_input_operators), and beside it the same recipe without the operators and
+  with the play alone (the nineteenth session's recipe: three quarters of a tick, chosen by validation
+  free run among 0.5-2 ticks);
 - contarm, series-parallel only (the paper's mode), the same recipe;
-- contarm --grid over na = nb, hidden and (the twin) the input play, ranked by validation free run;
+- contarm --grid over na = nb, hidden and (the twin) the input operators, ranked by validation free run;
 - sysidentpy 0.9: FROLS polynomial NARX (one MISO model per output) and NARXNN (torch, Adam);
 - a GRU in torch trained on the simulation error (windows with a burn-in), the recurrent baseline.
 
@@ -45,24 +47,34 @@ DUFFING_SAMPLES, DUFFING_NOISE = 8000, 0.005
 TWIN_SAMPLES = 6000
 
 
-def servo_play(config: str = "roboarm_twin") -> float:
-    """The input play of the twin's recipe [N]: three quarters of an AX-12 tick's tension through the arm
-    file's spool and spring (contarm_common.servo.input_play_tensions; 7.7 mN for roboarm_twin)."""
+def servo_operators(config: str = "roboarm_twin") -> tuple[float, float]:
+    """The twin recipe's input operators (dead band, play) [N] from the arm file's servo block
+    (contarm_common.servo.servo_input_operators; 5.1 and 5.0 mN for roboarm_twin)."""
     from contarm_common.arm import load_config
-    from contarm_common.servo import input_play_tensions
+    from contarm_common.servo import servo_input_operators
 
-    return input_play_tensions(load_config(config))
+    return servo_input_operators(load_config(config))
 
 
-# contarm recipes for systems with output feedback (README, "Identification")
+def play_alone(config: str = "roboarm_twin") -> tuple[float, float]:
+    """The nineteenth session's twin recipe's input operators: a play of three quarters of a tick [N] alone."""
+    from contarm_common.arm import load_config
+    from contarm_common.servo import ServoModel
+
+    return 0.0, 0.75 * ServoModel(load_config(config)).newton_per_tick
+
+
+# contarm recipes for systems with output feedback (README, "Identification"); input_operators: the
+# half-widths (dead band, play) of the inputs' operators [input unit]
 RECIPES = {
-    "duffing": {"na": 4, "nb": 4, "hidden": (15,), "per_output": False, "weight_decay": 0.0, "input_play": 0.0},
+    "duffing": {"na": 4, "nb": 4, "hidden": (15,), "per_output": False, "weight_decay": 0.0,
+                "input_operators": (0.0, 0.0)},
     "twin": {"na": 2, "nb": 2, "hidden": (20,), "per_output": False, "weight_decay": 1e-3,
-             "input_play": servo_play()},
+             "input_operators": servo_operators()},
 }
 GRIDS = {
-    "duffing": {"na=nb": [2, 4, 8], "hidden": [10, 20], "input_play": [0.0]},
-    "twin": {"na=nb": [1, 2, 3], "hidden": [20], "input_play": [0.0, servo_play()]},
+    "duffing": {"na=nb": [2, 4, 8], "hidden": [10, 20], "input_operators": [(0.0, 0.0)]},
+    "twin": {"na=nb": [1, 2, 3], "hidden": [20], "input_operators": [(0.0, 0.0), servo_operators()]},
 }
 # sysidentpy structures: lags, FROLS polynomial degree (the Duffing spring is cubic), NARXNN width
 PEERS = {"duffing": {"lags": 4, "degree": 3, "hidden": 15}, "twin": {"lags": 2, "degree": 2, "hidden": 40}}
@@ -86,11 +98,13 @@ def errors(estimate: np.ndarray, measured: np.ndarray, scale: float) -> dict:
 
 
 # -- contarm -------------------------------------------------------------------------------------------------
-def contarm_fit(dd, split, na, nb, hidden, per_output, weight_decay, training, input_play=0.0):
+def contarm_fit(dd, split, na, nb, hidden, per_output, weight_decay, training, input_operators=(0.0, 0.0)):
     from contarm_model.identify import TrainOptions, fit
 
     options = TrainOptions(training=training, max_fail=10, weight_decay=weight_decay, time_limit=TIME_LIMIT_S)
-    return fit(dd, split, na, nb, tuple(hidden), per_output=per_output, options=options, input_play=input_play)
+    dead_band, play = input_operators
+    return fit(dd, split, na, nb, tuple(hidden), per_output=per_output, options=options, input_play=play,
+               input_dead_band=dead_band)
 
 
 def contarm_test(result, dd, split, scale) -> dict:
@@ -110,12 +124,13 @@ def contarm_grid(dd, split, name, scale) -> dict:
     rows, best, best_score, started = [], None, math.inf, time.perf_counter()
     for lags in grid["na=nb"]:
         for hidden in grid["hidden"]:
-            for play in grid["input_play"]:
+            for operators in grid["input_operators"]:
                 result = contarm_fit(dd, split, lags, lags, (hidden,), recipe["per_output"], recipe["weight_decay"],
-                                     "auto", play)
+                                     "auto", operators)
                 score = result.record["validation_free_run_rmse"]
                 failed = result.record["validation_free_run_failed"]
-                rows.append({"na": lags, "nb": lags, "hidden": hidden, "input_play": play,
+                rows.append({"na": lags, "nb": lags, "hidden": hidden, "input_dead_band": operators[0],
+                             "input_play": operators[1],
                              "validation_free_run_rmse": score, "failed": failed, "seconds": round(result.seconds, 2)})
                 if not failed and score < best_score:
                     best, best_score = result, score
@@ -279,14 +294,14 @@ def diagnostics_without_friction(data, applied_inputs) -> dict:
     from contarm_model.identify import DirectionData, direction_data
 
     split, recipe, methods = contiguous_split(len(data)), RECIPES["twin"], {}
-    for key, dd, play in (("diagnostic_contarm_default_without_tendon_friction", direction_data(data, "forward"),
-                           recipe["input_play"]),
-                          ("diagnostic_contarm_default_on_applied_tensions_without_tendon_friction",
-                           DirectionData("forward", applied_inputs, data.y, data.input_names, data.output_names, 1),
-                           0.0)):
+    for key, dd, operators in (("diagnostic_contarm_default_without_tendon_friction",
+                                direction_data(data, "forward"), recipe["input_operators"]),
+                               ("diagnostic_contarm_default_on_applied_tensions_without_tendon_friction",
+                                DirectionData("forward", applied_inputs, data.y, data.input_names, data.output_names,
+                                              1), (0.0, 0.0))):
         print(f"[identification] twin: {key}", file=sys.stderr, flush=True)
         result = contarm_fit(dd, split, recipe["na"], recipe["nb"], recipe["hidden"], recipe["per_output"],
-                             recipe["weight_decay"], "auto", play)
+                             recipe["weight_decay"], "auto", operators)
         methods[key] = contarm_test(result, dd, split, data.arm_length)
     return methods
 
@@ -306,14 +321,15 @@ def compare(name: str, data, applied_inputs=None) -> dict:
            "unit": data.meta.get("units", {}).get("x", "m"), "scale_for_pct": scale,
            "recipe": {k: list(v) if isinstance(v, tuple) else v for k, v in recipe.items()}, "methods": {}}
     methods = out["methods"]
-    runs = [("auto", "contarm_default", recipe["input_play"]),
-            ("series-parallel", "contarm_series_parallel", recipe["input_play"])]
-    if recipe["input_play"] > 0:
-        runs.append(("auto", "contarm_default_without_input_play", 0.0))
-    for training, key, play in runs:
+    runs = [("auto", "contarm_default", recipe["input_operators"]),
+            ("series-parallel", "contarm_series_parallel", recipe["input_operators"])]
+    if any(recipe["input_operators"]):
+        runs += [("auto", "contarm_default_without_input_operators", (0.0, 0.0)),
+                 ("auto", "contarm_default_with_the_play_alone", play_alone())]
+    for training, key, operators in runs:
         say(key)
         result = contarm_fit(dd, split, recipe["na"], recipe["nb"], recipe["hidden"], recipe["per_output"],
-                             recipe["weight_decay"], training, play)
+                             recipe["weight_decay"], training, operators)
         methods[key] = contarm_test(result, dd, split, scale)
     if applied_inputs is not None:
         say("diagnostic: contarm default on the applied tensions")

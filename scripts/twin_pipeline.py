@@ -1,7 +1,7 @@
 """The paper's open-loop pipeline on the dynamic twin (issue 15), beside the paper's RoboArm figures.
 
     scripts/with_env.sh python scripts/twin_pipeline.py [--out runs/twin] [--samples 6000] [--quasi-static]
-        [--config roboarm_twin] [--nb 2 --hidden 20] [--input-play 0.0077] [--pace clock] [--shaping zvd] [--residual-time 2]
+        [--config roboarm_twin] [--nb 2 --hidden 20] [--input-dead-band 0.0051 --input-play 0.005] [--pace clock] [--shaping zvd] [--residual-time 2]
         [--steady-ik] [--learning-runs 6] [--load] [--load-left-on]
 
 1. identification data: `datagen --dynamics` (the demo's protocol: seed 1, amplitude 0.5);
@@ -129,8 +129,11 @@ def main(argv=None) -> int:
                                                "default the demo's recipe")
     parser.add_argument("--hidden", type=int, help="forward model: hidden units (with --nb: one shared network)")
     parser.add_argument("--input-play", type=float, help="forward model: the inputs' play operator's half-width [N] "
-                                                       "(train --input-play; with --nb: the servos' backlash, "
-                                                       "contarm_common.servo.input_play_tensions for 0.75 tick)")
+                                                       "(train --input-play; with --nb: half the servos' "
+                                                       "backlash, contarm_common.servo.servo_input_operators)")
+    parser.add_argument("--input-dead-band", type=float,
+                        help="forward model: the inputs' dead band's half-width [N] (train --input-dead-band; "
+                             "the servos' margin, contarm_common.servo.servo_input_operators)")
     parser.add_argument("--pace", choices=("measurement", "clock"), default="measurement",
                         help="measurement: lockstep simulator; clock: the simulator on its clock, the planner too")
     parser.add_argument("--shaping", choices=("zv", "zvd"), help="also track the circle with input shaping")
@@ -164,6 +167,8 @@ def main(argv=None) -> int:
                 recipe = replace(recipe, hidden=(args.hidden,))
             if direction == "forward" and args.input_play is not None:
                 recipe = replace(recipe, input_play=args.input_play)
+            if direction == "forward" and args.input_dead_band is not None:
+                recipe = replace(recipe, input_dead_band=args.input_dead_band)
             run("contarm_model", "train", "--data", data, "--direction", direction, "--out", out / direction,
                 *recipe.args(), "--quiet")
     fd = json.loads(run("contarm_model", "evaluate", "--model", out / "forward", "--data", data, "--json"))

@@ -47,8 +47,9 @@ class TrainingRecipe:
     for both directions). hidden: layer sizes. per_output: one network per output. restarts:
     initialisations per output network. max_fail: validation checks without improvement before
     stopping. weight_decay: LM ridge term. output_space: 'moments' for an inverse model predicting
-    each section's moment. input_disturbance: +-fraction of input noise trained on. input_play: the
-    half-width of the inputs' play operator [input unit] (`train --input-play`: servo backlash)."""
+    each section's moment. input_disturbance: +-fraction of input noise trained on. input_dead_band,
+    input_play: the half-widths of the inputs' dead band and play operators [input unit] (`train
+    --input-dead-band --input-play`: a servo's margin and backlash)."""
     na: int = 2
     nb: int = 0
     hidden: tuple[int, ...] | None = None
@@ -62,6 +63,7 @@ class TrainingRecipe:
     input_disturbance: float | None = None
     disturbance_seed: int | None = None
     input_play: float | None = None
+    input_dead_band: float | None = None
 
     def __post_init__(self) -> None:
         if self.na < 1 or self.nb < 0:

@@ -52,7 +52,7 @@ import numpy as np
 from contarm_common.arm import load_config
 from contarm_common.cli import OneLineParser
 from contarm_common.executables import find_executable, run_in_process
-from contarm_common.servo import input_play_tensions
+from contarm_common.servo import servo_input_operators
 from contarm_planner.cases import PAPER, circle_case, obstacle_case
 
 from contarm_bringup import clock_goals, demo
@@ -781,9 +781,10 @@ class Report:
         self.train(dataset, "inverse", models / "inverse", self.profile.demo_train, config=str(twin))
         recipe = self.profile.twin_forward
         twin_config = load_config(twin)
-        if twin_config.actuation.servo is not None and recipe.input_play is None:
-            # the servos' backlash and dead band as the inputs' play (README, Identification)
-            recipe = replace(recipe, input_play=input_play_tensions(twin_config))
+        if twin_config.actuation.servo is not None and recipe.input_play is None and recipe.input_dead_band is None:
+            # the servos' margin and backlash as the inputs' dead band and play (README, Identification)
+            dead_band, play = servo_input_operators(twin_config)
+            recipe = replace(recipe, input_dead_band=dead_band, input_play=play)
         forward = self.train(dataset, "forward", self.out / "models" / "twin-feedback", recipe, config=str(twin))
         fd = forward["meta"]["metrics"]["test"]   # train's own evaluation of the test block
         if not self.fast:   # the plots (--fast: the tables only, the test's time)

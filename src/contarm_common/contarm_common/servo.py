@@ -58,17 +58,19 @@ class ServoModel:
         return self.rad_to_ticks((tensions - self.pretension) / self.newton_per_rad)
 
 
-# the input play (contarm_model.narx, `train --input-play`) of a servo-driven arm's forward model, in AX-12
-# ticks: the gear backlash (about a tick at the spool, half each way) and the half-tick dead band the
-# position loop stops in (compliance margin 0) hold the tension up to about a tick off the command; three
-# quarters was the best of 0.5-2 ticks by validation free run on the twin's data (bench/identification.py)
-INPUT_PLAY_TICKS = 0.75
-
-
-def input_play_tensions(config, ticks: float = INPUT_PLAY_TICKS) -> float:
-    """The play operator's half-width [N] for a forward model of the tensions of an arm (ArmConfig) with
-    these servos: `ticks` position quanta through its spool and spring (ServoModel.newton_per_tick)."""
-    return float(ticks) * ServoModel(config).newton_per_tick
+def servo_input_operators(config) -> tuple[float, float]:
+    """The half-widths [N] (dead band, play) of the input operators (contarm_model.narx, `train
+    --input-dead-band --input-play`) of a forward model of the tensions of an arm (ArmConfig) with
+    these servos, from its servo block: the horn holds while the goal is within its compliance margin,
+    at least half a tick (goals and positions are whole ticks; e-Manual, Compliance Margin), and
+    the spool follows the horn through the gear backlash, half of it each way; through the spool and
+    spring (ServoModel.newton_per_tick)."""
+    servo = config.actuation.servo
+    if servo is None:
+        raise ValueError(f"arm {config.name!r} has no servo block (actuation.servo)")
+    newton_per_tick = ServoModel(config).newton_per_tick
+    return (max(float(servo.compliance_margin), 0.5) * newton_per_tick,
+            0.5 * servo.backlash_ticks * newton_per_tick)
 
 
 AX12_NO_LOAD_RPM = 59.0               # AX-12A no-load speed at 12 V (e-Manual, Specifications)

@@ -1,6 +1,7 @@
 """The AX-12 motion model against the e-Manual's figures: 59 rpm no-load at 12 V, 1023 ticks over
 300 degrees, the compliance margin as a dead band; backlash; the servo actuator's tension ramp."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -67,11 +68,19 @@ def test_the_servo_block_of_an_arm_file():
     assert spec.max_speed_rpm == 59.0 and spec.backlash_ticks == pytest.approx(1.0)
 
 
-def test_the_input_play_is_three_quarters_of_a_tick_through_the_spool_and_spring():
-    from contarm_common.servo import input_play_tensions
+def test_the_input_operators_are_the_margin_and_half_the_backlash_through_the_spool_and_spring():
+    from contarm_common.servo import servo_input_operators
 
-    # roboarm_twin: 200 N/m spring, 10 mm spool; a tick is 300 deg / 1023 (e-Manual, Goal Position)
+    # roboarm_twin: 200 N/m spring, 10 mm spool; a tick is 300 deg / 1023 (e-Manual, Goal Position); compliance
+    # margin 0 (so the half tick of whole-tick positions), backlash 0.005 rad at the spool
     tick_newton = 200.0 * 0.010 * math.radians(300.0) / 1023.0
     assert tick_newton == pytest.approx(0.010237, abs=1e-6)
-    assert input_play_tensions(load_config("roboarm_twin")) == pytest.approx(0.75 * tick_newton, rel=1e-12)
-    assert input_play_tensions(load_config("roboarm_twin"), ticks=2.0) == pytest.approx(2 * tick_newton, rel=1e-12)
+    dead_band, play = servo_input_operators(load_config("roboarm_twin"))
+    assert dead_band == pytest.approx(0.5 * tick_newton, rel=1e-12)
+    assert play == pytest.approx(200.0 * 0.010 * 0.005 / 2, rel=1e-12)   # k r (backlash / 2): 5 mN
+    config = load_config("roboarm_twin")
+    wide = replace(config, actuation=replace(config.actuation, servo=replace(config.actuation.servo, compliance_margin=2)))
+    assert servo_input_operators(wide)[0] == pytest.approx(2 * tick_newton, rel=1e-12)
+    with pytest.raises(ValueError, match="no servo block"):
+        servo_input_operators(load_config("roboarm"))
+

@@ -99,10 +99,12 @@ def one_step_rmse(model: NarxModel, inputs: np.ndarray, outputs: np.ndarray) -> 
 
 def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ...], form: str = "lagged",
         activation: str = "tanh", options: TrainOptions | None = None, progress=None,
-        per_output: bool = False, output_map=None, input_play: float = 0.0) -> FitResult:
+        per_output: bool = False, output_map=None, input_play: float = 0.0,
+        input_dead_band: float = 0.0) -> FitResult:
     """Train one model on the split's training block (validation block for early stopping). With an
-    `output_map` the network predicts the mapped outputs (contarm_model.outputmap); `input_play` the
-    half-width of the inputs' play operator (contarm_model.narx, [input unit])."""
+    `output_map` the network predicts the mapped outputs (contarm_model.outputmap); `input_dead_band`
+    and `input_play` the half-widths of the inputs' dead band and play operators (contarm_model.narx,
+    [input unit])."""
     options = options or TrainOptions()
     limit_threads(options.threads)
     (tu, ty), (vu, vy), _ = _blocks(dd, split)
@@ -111,7 +113,7 @@ def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ..
     n_modelled = output_map.n_encoded if output_map is not None else dd.outputs.shape[1]
     spec = NarxSpec(dd.inputs.shape[1], n_modelled, na=na, nb=nb, input_delay=dd.input_delay,
                     form=form, hidden=tuple(hidden), activation=activation, per_output=per_output,
-                    input_play=float(input_play))
+                    input_play=float(input_play), input_dead_band=float(input_dead_band))
     model = NarxModel.for_data(spec, tu, ty, seed=options.seed, output_map=output_map)
     features, targets = model.training_arrays(tu, ty)
     val_features, val_targets = model.training_arrays(vu, vy)
@@ -198,7 +200,8 @@ def evaluate(model: NarxModel, inputs: np.ndarray, outputs: np.ndarray, arm_leng
     }
 
 
-GRID_KEYS = ("hidden", "na", "nb", "form", "activation", "input_play")
+GRID_KEYS = ("hidden", "na", "nb", "form", "activation", "input_play", "input_dead_band")
+HALF_WIDTH_KEYS = ("input_play", "input_dead_band")   # [input unit], 0 by default
 
 
 def parse_grid(items: list[str]) -> dict[str, list]:
@@ -214,7 +217,7 @@ def parse_grid(items: list[str]) -> dict[str, list]:
                 parsed = [int(v) for v in parsed]
             except ValueError:
                 raise ValueError(f"grid {key} needs integers: {values}") from None
-        if key == "input_play":
+        if key in HALF_WIDTH_KEYS:
             try:
                 parsed = [float(v) for v in parsed]
             except ValueError:
@@ -231,7 +234,7 @@ def grid_search(dd: DirectionData, split: Split, grid: dict[str, list], base: di
     free run that saturated ranks last), an inverse model by its one-step prediction (its free run
     says nothing: positions do not tell redundant tensions apart). Returns (best, table)."""
     keys = list(GRID_KEYS)
-    values = [grid.get(k, [base.get(k, 0.0) if k == "input_play" else base[k]]) for k in keys]
+    values = [grid.get(k, [base.get(k, 0.0) if k in HALF_WIDTH_KEYS else base[k]]) for k in keys]
     rows, best, best_score = [], None, math.inf
     _, _, (eu, ey) = _blocks(dd, split)
     for combo in itertools.product(*values):
@@ -239,10 +242,11 @@ def grid_search(dd: DirectionData, split: Split, grid: dict[str, list], base: di
         hidden = (cfg["hidden"],) if isinstance(cfg["hidden"], int) else tuple(cfg["hidden"])
         result = fit(dd, split, cfg["na"], cfg["nb"], hidden, cfg["form"], cfg["activation"], options,
                      per_output=bool(base.get("per_output", False)), output_map=base.get("output_map"),
-                     input_play=cfg["input_play"])
+                     input_play=cfg["input_play"], input_dead_band=cfg["input_dead_band"])
         test_rmse = free_run_rmse(result.model, eu, ey)
         row = {"hidden": list(hidden), "na": cfg["na"], "nb": cfg["nb"], "form": cfg["form"],
-               "activation": cfg["activation"], "input_play": cfg["input_play"], "parameters": result.model.n_parameters,
+               "activation": cfg["activation"], "input_play": cfg["input_play"],
+               "input_dead_band": cfg["input_dead_band"], "parameters": result.model.n_parameters,
                "validation_one_step_rmse": result.record["validation_one_step_rmse"],
                "validation_free_run_rmse": result.record["validation_free_run_rmse"],
                "validation_free_run_failed": result.record["validation_free_run_failed"],
@@ -264,16 +268,17 @@ def grid_search(dd: DirectionData, split: Split, grid: dict[str, list], base: di
         row["chosen"] = (row["hidden"] == list(best.spec.hidden) and row["na"] == best.spec.na
                          and row["nb"] == best.spec.nb and row["form"] == best.spec.form
                          and row["activation"] == best.spec.activation
-                         and row["input_play"] == best.spec.input_play)
+                         and row["input_play"] == best.spec.input_play
+                         and row["input_dead_band"] == best.spec.input_dead_band)
     return best, rows
 
 
 def table_markdown(rows: list[dict], unit_scale: float = 1000.0, unit: str = "mm") -> str:
-    head = (f"| hidden | na | nb | form | activation | input play | parameters | val one-step RMSE [{unit}] | "
-            f"val free-run RMSE [{unit}] | test free-run RMSE [{unit}] | training [s] | chosen |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+    head = (f"| hidden | na | nb | form | activation | input dead band | input play | parameters | "
+            f"val one-step RMSE [{unit}] | val free-run RMSE [{unit}] | test free-run RMSE [{unit}] | training [s] | "
+            "chosen |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = [f"| {r['hidden']} | {r['na']} | {r['nb']} | {r['form']} | {r['activation']} | "
-             f"{r.get('input_play', 0.0):g} | {r['parameters']} | "
+             f"{r.get('input_dead_band', 0.0):g} | {r.get('input_play', 0.0):g} | {r['parameters']} | "
              f"{r['validation_one_step_rmse'] * unit_scale:.4f} | {r['validation_free_run_rmse'] * unit_scale:.4f}"
              f"{' (saturated: failed)' if r.get('validation_free_run_failed') else ''} | "
              f"{r['test_free_run_rmse'] * unit_scale:.4f} | {r['seconds']} | {'yes' if r['chosen'] else ''} |"

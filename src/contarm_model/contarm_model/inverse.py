@@ -130,7 +130,7 @@ class InverseKinematics:
     # -- forward model pieces ----------------------------------------------------
     def steady_state_torch(self, inputs: torch.Tensor) -> torch.Tensor:
         """(B, r) held inputs -> (B, m) settled forward-model outputs (differentiable). A held input is
-        unchanged by an input play, so it is normalised directly. With output feedback: the fixed point
+        unchanged by the input operators (dead band, play), so it is normalised directly. With output feedback: the fixed point
         y = f(u, .., u, y, .., y) (_fixed_point), started from `settle_steps` samples of the held input."""
         model = self.forward
         lag = model.spec.max_lag
@@ -285,7 +285,7 @@ class InverseKinematics:
     def _sequence_after_torch(self, commands: torch.Tensor) -> torch.Tensor:
         model = self.forward
         lag = model.spec.max_lag
-        un = model.normalised_inputs_torch(commands)   # through the play, at rest at commands[0]
+        un = model.normalised_inputs_torch(commands)   # through the input operators, at rest at commands[0]
         start = self.steady_state_torch(commands[:1])  # (1, m) physical
         y0 = (start - torch.as_tensor(model.y_norm.mean, dtype=DTYPE)) / torch.as_tensor(model.y_norm.std,
                                                                                          dtype=DTYPE)

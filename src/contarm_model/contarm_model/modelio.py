@@ -2,8 +2,8 @@
 
 MODEL_DIR/
   weights.safetensors   the network's tensors (float64)
-  model.json            format, direction, spec (delays, form, layers, the inputs' play
-                        operator), normalisation (of the inputs after the play),
+  model.json            format, direction, spec (delays, form, layers, the inputs' dead
+                        band and play operators), normalisation (of the inputs after them),
                         units, actuation mode, arm length, input/output names, data
                         hash, metrics, training record, sha256 of weights.safetensors,
                         and the output map if the network predicts mapped outputs

@@ -10,16 +10,19 @@ usually conditions training better. Data are standardised with statistics of
 the training block (saved with the model); regressors are standardised again
 after the transform. f is an MLP (one hidden layer by default) in float64.
 
-With `input_play` r > 0 the inputs pass a play (backlash) operator before the regressors,
+With `input_dead_band` m > 0 and `input_play` r > 0 the inputs pass two hysteresis operators before
+the regressors, per channel, in this order:
 
-    p(k) = min(max(p(k-1), u(k) - r), u(k) + r),        p(-1) = u(0) unless given,
+    h(k) = u(k) if |u(k) - h(k-1)| > m else h(k-1)          (dead band: stop within m, else go to the goal)
+    p(k) = min(max(p(k-1), h(k) - r), h(k) + r)             (play: Krasnosel'skii & Pokrovskii's hysteron)
 
-per channel (Krasnosel'skii & Pokrovskii's play hysteron, the elementary operator of the
-Prandtl-Ishlinskii model): what a servo's gear backlash and its position dead band do between a
-commanded and an acting tension, a hidden state that lags of u alone cannot tell (the twin's
-servos hold a tension up to about a tick, ~10 mN, off the command depending on the way it came, and
-its tip moves ~0.3 m/N). The operator's state is carried through every free run; a held
-input gives p = u, so steady states are unchanged.
+h(-1) = p(-1) = u(0) unless given. They are what an AX-12 does between a commanded and an acting
+tension (e-Manual, Goal Position and Compliance Margin): the horn holds while the goal is within its
+margin (at least half a tick: positions are whole ticks) and otherwise runs to it, and the spool follows
+the horn through the gear backlash (a play of half the backlash). Lags of u alone cannot tell the
+hidden state (the twin's servos hold a tension up to about a tick, ~10 mN, off the command depending
+on the way it came, and its tip moves ~0.3 m/N). The operators' state is carried through every free
+run (`input_operators`); a held input gives p = h = u, so steady states are unchanged.
 """
 from __future__ import annotations
 
@@ -76,6 +79,7 @@ class NarxSpec:
     activation: str = "tanh"
     per_output: bool = False    # one sub-network per output (MISO per axis) instead of one shared
     input_play: float = 0.0     # half-width r of the inputs' play operator [input unit] (module doc); 0: none
+    input_dead_band: float = 0.0  # half-width m of the inputs' dead band, before the play [input unit]; 0: none
 
     def __post_init__(self) -> None:
         if self.n_inputs < 1 or self.n_outputs < 1:
@@ -92,6 +96,8 @@ class NarxSpec:
             raise SpecError(f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         if not (math.isfinite(self.input_play) and self.input_play >= 0):
             raise SpecError(f"input_play must be a finite half-width >= 0, got {self.input_play}")
+        if not (math.isfinite(self.input_dead_band) and self.input_dead_band >= 0):
+            raise SpecError(f"input_dead_band must be a finite half-width >= 0, got {self.input_dead_band}")
 
     @property
     def n_features(self) -> int:
@@ -113,6 +119,7 @@ class NarxSpec:
         data["hidden"] = tuple(data["hidden"])
         data["per_output"] = bool(data.get("per_output", False))
         data["input_play"] = float(data.get("input_play", 0.0))   # models saved before it had none
+        data["input_dead_band"] = float(data.get("input_dead_band", 0.0))
         return cls(**data)
 
 
@@ -142,6 +149,53 @@ def play_operator_torch(u: torch.Tensor, half_width: float) -> torch.Tensor:
         rows.append(state)
     out = torch.stack(rows, dim=1)
     return out if batched else out[0]
+
+
+def dead_band_operator(u: np.ndarray, half_width: float, initial=None) -> np.ndarray:
+    """The dead band (stop-and-go) operator along axis 0 of u (N, channels), module doc: each output
+    holds until its input is more than `half_width` from it, then takes the input. `initial`
+    (channels,): the output before row 0 (None: u[0])."""
+    u = np.asarray(u, float)
+    out = np.empty_like(u)
+    if not len(u):
+        return out
+    state = u[0] if initial is None else np.asarray(initial, float)
+    for k in range(len(u)):
+        state = np.where(np.abs(u[k] - state) > half_width, u[k], state)
+        out[k] = state
+    return out
+
+
+def dead_band_operator_torch(u: torch.Tensor, half_width: float) -> torch.Tensor:
+    """dead_band_operator (initial u[0]) on a tensor (N, r) or (B, N, r), differentiable: d h(k) / d u(k)
+    is 1 on a row where the output takes the input and 0 where it holds."""
+    batched = u.dim() == 3
+    x = u if batched else u[None]
+    rows, state = [], x[:, 0]
+    for k in range(x.shape[1]):
+        state = torch.where(torch.abs(x[:, k] - state) > half_width, x[:, k], state)
+        rows.append(state)
+    out = torch.stack(rows, dim=1)
+    return out if batched else out[0]
+
+
+def input_operators(spec: "NarxSpec", u: np.ndarray, state=None) -> tuple[np.ndarray, np.ndarray]:
+    """The spec's input hysteresis (dead band, then play; module doc) over u (N, r). `state`: the
+    operators' outputs before row 0, (2, r) as [dead band, play], or (r,) for both at that input
+    (None: at rest at u[0]). Returns (the played inputs, the state after the last row)."""
+    u = np.asarray(u, float)
+    if state is None:
+        state = np.vstack([u[0], u[0]]) if len(u) else np.zeros((2, u.shape[1]))
+    state = np.asarray(state, float)
+    if state.shape == (u.shape[1],):
+        state = np.vstack([state, state])
+    if state.shape != (2, u.shape[1]):
+        raise ValueError(f"the input operators' state needs shape (2, {u.shape[1]}), got {state.shape}")
+    held = dead_band_operator(u, spec.input_dead_band, state[0]) if spec.input_dead_band > 0 else u
+    played = play_operator(held, spec.input_play, state[1]) if spec.input_play > 0 else held
+    if not len(u):
+        return played, state
+    return played, np.vstack([held[-1], played[-1]])
 
 
 def difference_matrix(n: int) -> np.ndarray:
@@ -240,8 +294,7 @@ class NarxModel:
         """Normalisers fitted on the training block only (y_train physical)."""
         if output_map is not None:
             y_train = output_map.encode(y_train)
-        if spec.input_play > 0:
-            u_train = play_operator(u_train, spec.input_play)
+        u_train, _ = input_operators(spec, u_train)
         u_norm, y_norm = Normaliser.fit(u_train), Normaliser.fit(y_train)
         ks = np.arange(spec.max_lag, len(u_train))
         f_norm = Normaliser.fit(raw_regressors(spec, u_norm.apply(u_train), y_norm.apply(y_train), ks))
@@ -276,16 +329,17 @@ class NarxModel:
         return self.output_map.decode(y) if self.output_map is not None else y
 
     def normalised_inputs(self, u: np.ndarray, input_initial=None) -> np.ndarray:
-        """A physical input sequence (N, r) as the network sees it: through the play operator (when
-        the spec has one; `input_initial` its output before row 0, default u[0]) and normalised."""
-        u = np.asarray(u, float)
-        if self.spec.input_play > 0:
-            u = play_operator(u, self.spec.input_play, input_initial)
+        """A physical input sequence (N, r) as the network sees it: through the input operators (when
+        the spec has them; `input_initial` their state before row 0, input_operators, default at rest
+        at u[0]) and normalised."""
+        u, _ = input_operators(self.spec, u, input_initial)
         return self.u_norm.apply(u)
 
     def normalised_inputs_torch(self, u: torch.Tensor) -> torch.Tensor:
         """normalised_inputs on a tensor (N, r) or (B, N, r) of physical inputs, differentiable (the
-        play starting at rest at the first row)."""
+        operators starting at rest at the first row)."""
+        if self.spec.input_dead_band > 0:
+            u = dead_band_operator_torch(u, self.spec.input_dead_band)
         if self.spec.input_play > 0:
             u = play_operator_torch(u, self.spec.input_play)
         return (u - torch.as_tensor(self.u_norm.mean, dtype=DTYPE)) / torch.as_tensor(self.u_norm.std, dtype=DTYPE)
@@ -312,7 +366,7 @@ class NarxModel:
 
     def free_run(self, u: np.ndarray, y_initial: np.ndarray, input_initial=None) -> np.ndarray:
         """Parallel: the model's own past outputs fed back; y_initial gives the first max_lag outputs;
-        input_initial the play operator's output before row 0 (normalised_inputs)."""
+        input_initial the input operators' state before row 0 (normalised_inputs)."""
         with torch.no_grad():
             yn = self.free_run_torch(torch.as_tensor(self.normalised_inputs(u, input_initial), dtype=DTYPE),
                                      torch.as_tensor(self.normalised_outputs(y_initial), dtype=DTYPE),

@@ -32,7 +32,7 @@ from contarm_interfaces.srv import ForwardKinematics, InverseKinematics
 from contarm_model.inverse import InverseKinematics as Ik
 from contarm_model.inverse import WorkspaceError
 from contarm_model.modelio import ModelError, load_model
-from contarm_model.narx import limit_threads
+from contarm_model.narx import input_operators, limit_threads
 
 MODES = {"tension": TendonCommand.MODE_TENSION, "servo_position": TendonCommand.MODE_SERVO_POSITION}
 
@@ -108,7 +108,7 @@ class NarxNode(Node):
         lag = self.forward.spec.max_lag
         self.u_hist = np.repeat(self.rest[None], lag, axis=0)
         self.y_hist = np.repeat(self.ik.steady_state(self.rest), lag, axis=0)
-        self.play_before = self.rest.copy()   # the input play operator's output before u_hist[0] (at rest)
+        self.input_state = np.vstack([self.rest, self.rest])   # the input operators' state before u_hist[0]
 
         # deep queues: a burst of commands must not overwrite unread ones (KEEP_LAST)
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -199,12 +199,11 @@ class NarxNode(Node):
             self.get_logger().warning(f"ignored tendon_command for the estimate: {error}")
             return
         # histories hold u(k-lag+1..k) and y(k-lag+1..k); predict y(k+1), where this command takes the arm
-        # the play operator's state carried past the row that leaves the window (contarm_model.narx)
-        play = self.forward.spec.input_play
-        self.play_before = np.clip(self.play_before, self.u_hist[0] - play, self.u_hist[0] + play)
+        # the input operators' state carried past the row that leaves the window (contarm_model.narx)
+        _, self.input_state = input_operators(self.forward.spec, self.u_hist[:1], self.input_state)
         self.u_hist = np.vstack([self.u_hist[1:], values])
         window = np.vstack([self.u_hist, self.u_hist[-1:]])  # the last row is not used (input delay 1)
-        estimate = self.forward.free_run(window, self.y_hist, input_initial=self.play_before)[-1]
+        estimate = self.forward.free_run(window, self.y_hist, input_initial=self.input_state)[-1]
         self.y_hist = np.vstack([self.y_hist[1:], estimate])
         point = PointStamped()
         point.header.stamp = self.get_clock().now().to_msg()

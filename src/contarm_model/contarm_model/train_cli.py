@@ -79,6 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="half-width of a play (backlash) operator on each input before the regressors, in the "
                         "input's unit (N or ticks): the hidden state of servo backlash and dead band (0: none; "
                         "grid key input_play=)")
+    p.add_argument("--input-dead-band", type=float, default=0.0, metavar="HALF_WIDTH",
+                   help="half-width of a dead band on each input before the play, in the input's unit: the "
+                        "acting input holds until the command is more than this from it, as a position "
+                        "servo stops within its margin (0: none; grid key input_dead_band=)")
     p.add_argument("--form", choices=FORMS, default="lagged", help="regressor form (paper Eq. 12 or 15-17)")
     p.add_argument("--activation", choices=sorted(ACTIVATIONS), default="tanh")
     p.add_argument("--per-output", action="store_true",
@@ -161,8 +165,9 @@ def main(argv=None) -> int:
                 or args.simulation_horizon < 1:
             raise ValueError("need --na >= 1, --nb >= 0, --epochs >= 1, --simulation-epochs >= 1, "
                              "--simulation-horizon >= 1")
-        if not (math.isfinite(args.input_play) and args.input_play >= 0):
-            raise ValueError(f"--input-play must be a half-width >= 0, got {args.input_play}")
+        for flag, value in (("--input-play", args.input_play), ("--input-dead-band", args.input_dead_band)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{flag} must be a half-width >= 0, got {value}")
         out = Path(args.out)
         if out.exists() and any(out.iterdir()):
             raise ValueError(f"--out {out} exists and is not empty; refusing to overwrite a model")
@@ -198,18 +203,20 @@ def main(argv=None) -> int:
     try:
         if grid:
             base = {"hidden": tuple(args.hidden), "na": args.na, "nb": args.nb, "form": args.form,
-                    "activation": args.activation, "input_play": args.input_play, "per_output": args.per_output,
-                    "output_map": output_map}
+                    "activation": args.activation, "input_play": args.input_play,
+                    "input_dead_band": args.input_dead_band, "per_output": args.per_output, "output_map": output_map}
             if "hidden" not in grid:
                 grid["hidden"] = [tuple(args.hidden)]
             best, rows = grid_search(dd, split, grid, base, options, log=lambda row: say(
-                f"  grid {row['hidden']} na={row['na']} nb={row['nb']} {row['form']} play {row['input_play']:g}: "
+                f"  grid {row['hidden']} na={row['na']} nb={row['nb']} {row['form']} "
+                f"dead band {row['input_dead_band']:g} play {row['input_play']:g}: "
                 f"val free-run "
                 f"{row['validation_free_run_rmse'] * 1000:.4f} ({row['parameters']} parameters, {row['seconds']} s)"))
         else:
             best = fit(dd, split, args.na, args.nb, tuple(args.hidden), args.form, args.activation, options,
                        progress=None if args.quiet else progress, per_output=args.per_output,
-                       output_map=output_map, input_play=args.input_play)
+                       output_map=output_map, input_play=args.input_play,
+                       input_dead_band=args.input_dead_band)
     except (SpecError, ValueError, RuntimeError) as error:
         print(f"train: {error}", file=sys.stderr)
         return 2

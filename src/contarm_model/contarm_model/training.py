@@ -377,7 +377,7 @@ def simulation_windows(model: NarxModel, u: np.ndarray, y: np.ndarray, horizon: 
     normalised, each window's first `lag` outputs the measured ones it starts from (its initial state) and
     its next H the outputs to simulate; H = min(horizon, what the block holds)."""
     lag = model.spec.max_lag
-    un = torch.as_tensor(model.normalised_inputs(u), dtype=DTYPE)   # the block's play state carried through
+    un = torch.as_tensor(model.normalised_inputs(u), dtype=DTYPE)   # the input operators' state carried through
     yn = torch.as_tensor(model.normalised_outputs(y), dtype=DTYPE)
     H = min(int(horizon), len(u) - lag)
     if H < 1:
