@@ -22,6 +22,10 @@ from the measured outputs before the test block):
 - sysidentpy 0.9: FROLS polynomial NARX (one MISO model per output) and NARXNN (torch, Adam);
 - a GRU in torch trained on the simulation error (windows with a burn-in), the recurrent baseline.
 
+On the twin the default recipe and the recipe with the play alone once more from each of SEEDS' initial
+weights (`seeds`: their mean and worst test figures), since one seed's figures differ from another's by
+more than the recipes' do.
+
 A diagnostic beside them on the twin (not a peer: no planner can use it): contarm's default recipe with
 the tensions acting at the spools (the dataset's u_applied, what the load cells measure) as its inputs
 instead of the commanded ones. The gap between the two is what the servos add between command and
@@ -45,6 +49,7 @@ import numpy as np
 SEED = 1
 DUFFING_SAMPLES, DUFFING_NOISE = 8000, 0.005
 TWIN_SAMPLES = 6000
+SEEDS = (0, 1, 2, 3)   # the twin's seed study: the networks' initial weights
 
 
 def servo_operators(config: str = "roboarm_twin") -> tuple[float, float]:
@@ -98,10 +103,12 @@ def errors(estimate: np.ndarray, measured: np.ndarray, scale: float) -> dict:
 
 
 # -- contarm -------------------------------------------------------------------------------------------------
-def contarm_fit(dd, split, na, nb, hidden, per_output, weight_decay, training, input_operators=(0.0, 0.0)):
+def contarm_fit(dd, split, na, nb, hidden, per_output, weight_decay, training, input_operators=(0.0, 0.0),
+                seed: int = 0):
     from contarm_model.identify import TrainOptions, fit
 
-    options = TrainOptions(training=training, max_fail=10, weight_decay=weight_decay, time_limit=TIME_LIMIT_S)
+    options = TrainOptions(training=training, max_fail=10, weight_decay=weight_decay, time_limit=TIME_LIMIT_S,
+                           seed=seed)
     dead_band, play = input_operators
     return fit(dd, split, na, nb, tuple(hidden), per_output=per_output, options=options, input_play=play,
                input_dead_band=dead_band)
@@ -358,6 +365,46 @@ def compare(name: str, data, applied_inputs=None) -> dict:
     return out
 
 
+def seed_study(data) -> dict:
+    """The twin's default recipe and the recipe with the play alone, each trained from SEEDS' initial
+    weights: one seed's test figures differ by up to 0.4 % L from another's, more than the recipes do, so
+    the two are compared by their mean and worst over the seeds."""
+    from contarm_model.data import contiguous_split
+    from contarm_model.identify import direction_data
+
+    split, recipe = contiguous_split(len(data)), RECIPES["twin"]
+    dd, out = direction_data(data, "forward"), {}
+    for key, operators in (("contarm_default", recipe["input_operators"]),
+                           ("contarm_default_with_the_play_alone", play_alone())):
+        runs = []
+        for seed in SEEDS:
+            print(f"[identification] twin: seeds, {key}, seed {seed}", file=sys.stderr, flush=True)
+            result = contarm_fit(dd, split, recipe["na"], recipe["nb"], recipe["hidden"], recipe["per_output"],
+                                 recipe["weight_decay"], "auto", operators, seed=seed)
+            test = contarm_test(result, dd, split, data.arm_length)
+            runs.append({"seed": seed, "test_free_run_max_pct_L": test["test_free_run_max_pct_L"],
+                         "test_free_run_rmse": test["test_free_run_rmse"],
+                         "validation_free_run_rmse": result.record["validation_free_run_rmse"]})
+        peaks = np.array([r["test_free_run_max_pct_L"] for r in runs])
+        rmses = np.array([r["test_free_run_rmse"] for r in runs])
+        out[key] = {"input_operators": list(operators), "runs": runs,
+                    "mean_max_pct_L": peaks.mean(axis=0).tolist(), "worst_max_pct_L": peaks.max(axis=0).tolist(),
+                    "mean_rmse": rmses.mean(axis=0).tolist(),
+                    "mean_validation_free_run_rmse": float(np.mean([r["validation_free_run_rmse"] for r in runs]))}
+    return out
+
+
+def seed_table(study: dict) -> str:
+    lines = [f"| twin, seeds {', '.join(map(str, SEEDS))} | mean free-run RMSE | mean free-run max | worst free-run max "
+             "| mean validation free-run RMSE |", "|---|---|---|---|---|"]
+    for key, entry in study.items():
+        lines.append(f"| {key} | {' / '.join(f'{v * 1000:.3g}' for v in entry['mean_rmse'])} mm | "
+                     f"{' / '.join(f'{v:.3g}' for v in entry['mean_max_pct_L'])} % L | "
+                     f"{' / '.join(f'{v:.3g}' for v in entry['worst_max_pct_L'])} % L | "
+                     f"{entry['mean_validation_free_run_rmse'] * 1000:.3g} mm |")
+    return "\n".join(lines)
+
+
 def table(results: dict) -> str:
     """The README's table: free-run RMSE per output in milli-units (mV, mm), max in % L for the twin."""
     lines = ["| system | method | test free-run RMSE | test free-run max | training [s] |", "|---|---|---|---|---|"]
@@ -383,6 +430,7 @@ def run() -> dict:
     results = {name: compare(name, d, applied) for name, (d, applied) in data.items()}
     limit_threads(1)
     results["twin"]["methods"].update(diagnostics_without_friction(*frictionless))
+    results["twin"]["seeds"] = seed_study(data["twin"][0])
     duffing, twin = results["duffing"]["methods"], results["twin"]["methods"]
 
     def rmse(entry):
@@ -395,7 +443,7 @@ def run() -> dict:
         "twin_default_max_pct_L_at_most_0.3": max(twin["contarm_default"]["test_free_run_max_pct_L"]) <= 0.3,
         "twin_grid_max_pct_L_at_most_0.3": max(twin["contarm_grid"]["test_free_run_max_pct_L"]) <= 0.3,
     }
-    text = table(results)
+    text = table(results) + "\n\n" + seed_table(results["twin"]["seeds"])
     print(text, file=sys.stderr)
     return {"seed": SEED, "systems": results, "goals": goals, "table_markdown": text,
             "paper_roboarm_fd_max_pct_L": [3.72, 3.55, 3.04], "paper_simulation_fd_max_pct_L": [0.67, 0.30, 0.88]}
