@@ -33,11 +33,13 @@ def models(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def play_model(models):
-    """A forward model with output feedback and the inputs' play operator (a servo's backlash)."""
+    """A forward model with output feedback and the inputs' dead band and play operators (a servo's margin
+    and backlash)."""
     _, _, data = models
     out = data.parent / "forward_play"
     run_tool("contarm_model", "train", "--data", data, "--direction", "forward", "--out", out, "--na", 2, "--nb", 2,
-             "--hidden", 6, "--epochs", 30, "--simulation-epochs", 5, "--input-play", 0.05, "--quiet")
+             "--hidden", 6, "--epochs", 30, "--simulation-epochs", 5, "--input-play", 0.05,
+             "--input-dead-band", 0.02, "--quiet")
     return out
 
 
@@ -174,14 +176,14 @@ def test_estimate_follows_the_command_stream(narx, probe, models):
 
 
 @pytest.mark.untimed
-def test_the_estimate_carries_the_input_play_s_state_through_the_stream(processes, probe, models, play_model):
-    """With a play operator on its inputs the running estimate keeps the operator's state past its lag
-    window: the estimates are one free run of the model over the whole stream from the node's rest (the
-    play run over every command since), also after the reversals that a window started afresh would
-    read differently."""
+def test_the_estimate_carries_the_input_operators_state_through_the_stream(processes, probe, models, play_model):
+    """With a dead band and a play operator on its inputs the running estimate keeps the operators' state
+    past its lag window: the estimates are one free run of the model over the whole stream from the node's
+    rest (the operators run over every command since), also after the reversals that a window started
+    afresh would read differently."""
     _, _, data_path = models
     model, meta = load_model(play_model)
-    assert model.spec.input_play == 0.05 and model.spec.nb == 2
+    assert model.spec.input_play == 0.05 and model.spec.input_dead_band == 0.02 and model.spec.nb == 2
     node = processes.start_node("contarm_model", "narx_node", label="narx_play",
                                 params={"forward_model": str(play_model), "config": CONFIG})
     node.wait_for_log("serving")
@@ -205,7 +207,7 @@ def test_the_estimate_carries_the_input_play_s_state_through_the_stream(processe
     inputs = np.vstack([np.repeat(rest[None], lag - 1, axis=0), stream, stream[-1:]])
     expected = model.free_run(inputs, np.repeat(start[None], lag, axis=0))[lag:lag + len(stream)]
     assert np.allclose(got, expected, atol=1e-12), np.abs(got - expected).max()
-    # a window started afresh at each command (the play at rest at its first row) is not what the node gives
+    # a window started afresh at each command (the operators at rest at its first row) is not what the node gives
     fresh = []
     for k in range(len(stream)):
         window = inputs[k:k + lag + 1]
