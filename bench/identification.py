@@ -395,8 +395,8 @@ def seed_study(data) -> dict:
 
 
 def seed_table(study: dict) -> str:
-    lines = [f"| twin, seeds {', '.join(map(str, SEEDS))} | mean free-run RMSE | mean free-run max | worst free-run max "
-             "| mean validation free-run RMSE |", "|---|---|---|---|---|"]
+    lines = [f"| twin, seeds {', '.join(map(str, SEEDS))} | mean free-run RMSE | mean free-run max "
+             "| worst free-run max | mean validation free-run RMSE |", "|---|---|---|---|---|"]
     for key, entry in study.items():
         lines.append(f"| {key} | {' / '.join(f'{v * 1000:.3g}' for v in entry['mean_rmse'])} mm | "
                      f"{' / '.join(f'{v:.3g}' for v in entry['mean_max_pct_L'])} % L | "

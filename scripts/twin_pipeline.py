@@ -1,7 +1,8 @@
 """The paper's open-loop pipeline on the dynamic twin (issue 15), beside the paper's RoboArm figures.
 
     scripts/with_env.sh python scripts/twin_pipeline.py [--out runs/twin] [--samples 6000] [--quasi-static]
-        [--config roboarm_twin] [--nb 2 --hidden 20] [--input-dead-band 0.0051 --input-play 0.005] [--pace clock] [--shaping zvd] [--residual-time 2]
+        [--config roboarm_twin] [--nb 2 --hidden 20] [--input-dead-band 0.0051 --input-play 0.005] [--pace clock]
+        [--shaping zvd] [--residual-time 2]
         [--steady-ik] [--learning-runs 6] [--load] [--load-left-on]
 
 1. identification data: `datagen --dynamics` (the demo's protocol: seed 1, amplitude 0.5);

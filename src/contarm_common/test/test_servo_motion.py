@@ -79,8 +79,8 @@ def test_the_input_operators_are_the_margin_and_half_the_backlash_through_the_sp
     assert dead_band == pytest.approx(0.5 * tick_newton, rel=1e-12)
     assert play == pytest.approx(200.0 * 0.010 * 0.005 / 2, rel=1e-12)   # k r (backlash / 2): 5 mN
     config = load_config("roboarm_twin")
-    wide = replace(config, actuation=replace(config.actuation, servo=replace(config.actuation.servo, compliance_margin=2)))
+    servo = replace(config.actuation.servo, compliance_margin=2)
+    wide = replace(config, actuation=replace(config.actuation, servo=servo))
     assert servo_input_operators(wide)[0] == pytest.approx(2 * tick_newton, rel=1e-12)
     with pytest.raises(ValueError, match="no servo block"):
         servo_input_operators(load_config("roboarm"))
-

@@ -130,8 +130,9 @@ class InverseKinematics:
     # -- forward model pieces ----------------------------------------------------
     def steady_state_torch(self, inputs: torch.Tensor) -> torch.Tensor:
         """(B, r) held inputs -> (B, m) settled forward-model outputs (differentiable). A held input is
-        unchanged by the input operators (dead band, play), so it is normalised directly. With output feedback: the fixed point
-        y = f(u, .., u, y, .., y) (_fixed_point), started from `settle_steps` samples of the held input."""
+        unchanged by the input operators (dead band, play), so it is normalised directly. With output
+        feedback: the fixed point y = f(u, .., u, y, .., y) (_fixed_point), started from `settle_steps`
+        samples of the held input."""
         model = self.forward
         lag = model.spec.max_lag
         un = (inputs - torch.as_tensor(model.u_norm.mean, dtype=DTYPE)) / torch.as_tensor(model.u_norm.std,
