@@ -387,7 +387,8 @@ def seed_study(data) -> dict:
                          "validation_free_run_rmse": result.record["validation_free_run_rmse"]})
         peaks = np.array([r["test_free_run_max_pct_L"] for r in runs])
         rmses = np.array([r["test_free_run_rmse"] for r in runs])
-        out[key] = {"input_operators": list(operators), "runs": runs,
+        chosen = min(runs, key=lambda r: r["validation_free_run_rmse"])   # what `train --starts 4` keeps
+        out[key] = {"input_operators": list(operators), "runs": runs, "chosen_by_validation": chosen,
                     "mean_max_pct_L": peaks.mean(axis=0).tolist(), "worst_max_pct_L": peaks.max(axis=0).tolist(),
                     "mean_rmse": rmses.mean(axis=0).tolist(),
                     "mean_validation_free_run_rmse": float(np.mean([r["validation_free_run_rmse"] for r in runs]))}
@@ -396,12 +397,15 @@ def seed_study(data) -> dict:
 
 def seed_table(study: dict) -> str:
     lines = [f"| twin, seeds {', '.join(map(str, SEEDS))} | mean free-run RMSE | mean free-run max "
-             "| worst free-run max | mean validation free-run RMSE |", "|---|---|---|---|---|"]
+             "| worst free-run max | mean validation free-run RMSE | the seed of the least validation free run: "
+             "its test free-run max |", "|---|---|---|---|---|---|"]
     for key, entry in study.items():
+        chosen = entry["chosen_by_validation"]
         lines.append(f"| {key} | {' / '.join(f'{v * 1000:.3g}' for v in entry['mean_rmse'])} mm | "
                      f"{' / '.join(f'{v:.3g}' for v in entry['mean_max_pct_L'])} % L | "
                      f"{' / '.join(f'{v:.3g}' for v in entry['worst_max_pct_L'])} % L | "
-                     f"{entry['mean_validation_free_run_rmse'] * 1000:.3g} mm |")
+                     f"{entry['mean_validation_free_run_rmse'] * 1000:.3g} mm | seed {chosen['seed']}: "
+                     f"{' / '.join(f'{v:.3g}' for v in chosen['test_free_run_max_pct_L'])} % L |")
     return "\n".join(lines)
 
 

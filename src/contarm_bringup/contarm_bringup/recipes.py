@@ -45,7 +45,8 @@ class TrainingRecipe:
 
     na, nb: lags of the model's input and of its output fed back (narx.DELAY_CONVENTION, the same
     for both directions). hidden: layer sizes. per_output: one network per output. restarts:
-    initialisations per output network. max_fail: validation checks without improvement before
+    initialisations per output network. starts: whole trainings from as many seeds, the best by
+    validation kept. max_fail: validation checks without improvement before
     stopping. weight_decay: LM ridge term. output_space: 'moments' for an inverse model predicting
     each section's moment. input_disturbance: +-fraction of input noise trained on. input_dead_band,
     input_play: the half-widths of the inputs' dead band and play operators [input unit] (`train
@@ -56,6 +57,7 @@ class TrainingRecipe:
     activation: str | None = None
     per_output: bool = False
     restarts: int | None = None
+    starts: int | None = None
     max_fail: int | None = None
     epochs: int | None = None
     weight_decay: float | None = None

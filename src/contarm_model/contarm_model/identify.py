@@ -4,7 +4,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -51,6 +51,9 @@ class TrainOptions:
     simulation_horizon: int = 100    # samples per window of simulation-error training
     simulation_epochs: int = 100
     seed: int = 0
+    # whole trainings from the initial weights of seed, seed + 1, ..., the one of the least validation
+    # error kept (fit): one seed's free run can differ from another's by more than recipes do
+    starts: int = 1
     time_limit: float | None = None
     threads: int = 1
 
@@ -104,8 +107,40 @@ def fit(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ..
     """Train one model on the split's training block (validation block for early stopping). With an
     `output_map` the network predicts the mapped outputs (contarm_model.outputmap); `input_dead_band`
     and `input_play` the half-widths of the inputs' dead band and play operators (contarm_model.narx,
-    [input unit])."""
+    [input unit]). With `options.starts` N > 1 the whole training runs from N initialisations (seeds
+    options.seed .. + N - 1) and the model of the least validation error is kept: by its free run when
+    it was trained on it (a failed, saturated free run last), else one step ahead; the record lists
+    every start."""
     options = options or TrainOptions()
+    if options.starts < 1:
+        raise ValueError(f"starts must be >= 1, got {options.starts}")
+    if options.starts == 1:
+        return _fit_once(dd, split, na, nb, hidden, form, activation, options, progress, per_output, output_map,
+                         input_play, input_dead_band)
+    started, best, best_score, starts = time.perf_counter(), None, math.inf, []
+    for attempt in range(options.starts):
+        result = _fit_once(dd, split, na, nb, hidden, form, activation,
+                           replace(options, seed=options.seed + attempt, starts=1), progress, per_output,
+                           output_map, input_play, input_dead_band)
+        record = result.record
+        if record["training"] == "simulation-error":
+            score = math.inf if record["validation_free_run_failed"] else record["validation_free_run_rmse"]
+        else:
+            score = record["validation_one_step_rmse"]
+        starts.append({"seed": record["seed"], "score": score, "seconds": record["seconds"],
+                       "validation_one_step_rmse": record["validation_one_step_rmse"],
+                       "validation_free_run_rmse": record["validation_free_run_rmse"]})
+        if best is None or score < best_score:
+            best, best_score = result, score
+    seconds = time.perf_counter() - started
+    best.record.update(starts=starts, start_seconds=best.record["seconds"], seconds=round(seconds, 3))
+    return FitResult(best.model, best.spec, seconds, best.record)
+
+
+def _fit_once(dd: DirectionData, split: Split, na: int, nb: int, hidden: tuple[int, ...], form: str,
+              activation: str, options: TrainOptions, progress, per_output: bool, output_map, input_play: float,
+              input_dead_band: float) -> FitResult:
+    """One training from options.seed's initial weights (fit)."""
     limit_threads(options.threads)
     (tu, ty), (vu, vy), _ = _blocks(dd, split)
     if output_map is not None:

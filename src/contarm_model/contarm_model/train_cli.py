@@ -89,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one network per output (MISO per axis) instead of one shared network")
     p.add_argument("--restarts", type=int, default=1,
                    help="with --per-output: initialisations per output network, the best validation kept")
+    p.add_argument("--starts", type=int, default=1,
+                   help="whole trainings from the initial weights of --seed, --seed + 1, ...; the model of the "
+                        "least validation error kept (free run for a model trained on it, else one step)")
     p.add_argument("--grid", nargs="+", metavar="KEY=V1,V2", help="model selection grid, e.g. hidden=10,20 na=1,2")
     p.add_argument("--optimiser", choices=["lm", "adam"], default="lm")
     p.add_argument("--epochs", type=int, default=500)
@@ -162,9 +165,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.na < 1 or args.nb < 0 or args.epochs < 1 or args.simulation_epochs < 1 \
-                or args.simulation_horizon < 1:
+                or args.simulation_horizon < 1 or args.starts < 1:
             raise ValueError("need --na >= 1, --nb >= 0, --epochs >= 1, --simulation-epochs >= 1, "
-                             "--simulation-horizon >= 1")
+                             "--simulation-horizon >= 1, --starts >= 1")
         for flag, value in (("--input-play", args.input_play), ("--input-dead-band", args.input_dead_band)):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{flag} must be a half-width >= 0, got {value}")
@@ -188,7 +191,8 @@ def main(argv=None) -> int:
     options = TrainOptions(optimiser=args.optimiser, epochs=args.epochs, max_fail=args.max_fail,
                            weight_decay=args.weight_decay, restarts=args.restarts,
                            training=args.training, simulation_horizon=args.simulation_horizon,
-                           simulation_epochs=args.simulation_epochs, seed=args.seed, time_limit=args.time_limit,
+                           simulation_epochs=args.simulation_epochs, seed=args.seed, starts=args.starts,
+                           time_limit=args.time_limit,
                            threads=args.threads)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
     say(f"train: {len(data)} samples of {data.meta.get('source', args.data)}: train {split.train.stop}, "
@@ -245,6 +249,9 @@ def main(argv=None) -> int:
     free = metrics["test"]["free_run"]
     scale, unit = (1000.0, "mm") if args.direction == "forward" else (1.0, "N")
     say(f"train: {best.spec.to_json()} in {best.seconds:.1f} s ({time.perf_counter() - started:.1f} s in all)")
+    if "starts" in best.record:
+        say(f"train: kept the start of seed {best.record['seed']} of {len(best.record['starts'])} by validation ("
+            + ", ".join(f"seed {r['seed']} {r['score'] * scale:.4f}" for r in best.record["starts"]) + f" {unit})")
     say("train: test free-run RMSE " + ", ".join(f"{k} {v['rmse'] * scale:.4f} {unit}" for k, v in free.items()))
     say(f"train: wrote {out}")
     return 0

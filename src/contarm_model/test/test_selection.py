@@ -49,3 +49,36 @@ def test_the_grid_ranks_each_direction_by_its_own_criterion(arm_data, direction,
     assert chosen[0][criterion] == min(row[criterion] for row in rows)
     assert all(row["score"] == row[criterion] for row in rows if not row["validation_free_run_failed"]
                or direction == "inverse")
+
+
+@pytest.mark.parametrize("direction, nb, criterion", [("forward", 1, "validation_free_run_rmse"),
+                                                      ("forward", 0, "validation_one_step_rmse")])
+def test_starts_keep_the_seed_of_the_least_validation_error(arm_data, direction, nb, criterion):
+    """--starts N: the whole training from N seeds' initial weights, the model kept the one the same
+    training from that seed alone gives, chosen by the validation free run when it was trained on it
+    (nb > 0) and one step ahead otherwise."""
+    import numpy as np
+
+    data, split = arm_data
+    dd = direction_data(data, direction)
+    options = TrainOptions(epochs=30, max_fail=4, simulation_epochs=4, seed=5)
+    alone = [fit(dd, split, 2, nb, (4,), options=TrainOptions(**{**options.__dict__, "seed": s})) for s in (5, 6, 7)]
+    scores = [r.record[criterion] for r in alone]
+    chosen = fit(dd, split, 2, nb, (4,), options=TrainOptions(**{**options.__dict__, "starts": 3}))
+    k = int(np.argmin(scores))
+    assert chosen.record["seed"] == 5 + k
+    assert [s["seed"] for s in chosen.record["starts"]] == [5, 6, 7]
+    assert [s["score"] for s in chosen.record["starts"]] == pytest.approx(scores, rel=1e-9)
+    test = slice(split.test.start, split.test.stop)
+    u = dd.inputs[test]
+    assert np.allclose(chosen.model.free_run(u, dd.outputs[test][:2]), alone[k].model.free_run(u, dd.outputs[test][:2]))
+    with pytest.raises(ValueError, match="starts"):
+        fit(dd, split, 2, nb, (4,), options=TrainOptions(starts=0))
+
+
+def test_train_refuses_starts_below_one(tmp_path, capsys):
+    from contarm_model.train_cli import main as train_main
+
+    assert train_main(["--data", str(tmp_path / "none.npz"), "--direction", "forward", "--out", str(tmp_path / "m"),
+                       "--starts", "0"]) == 2
+    assert "--starts >= 1" in capsys.readouterr().err
