@@ -365,10 +365,11 @@ def compare(name: str, data, applied_inputs=None) -> dict:
     return out
 
 
-def seed_study(data) -> dict:
+def seed_study(data, trained: dict) -> dict:
     """The twin's default recipe and the recipe with the play alone, each trained from SEEDS' initial
     weights: one seed's test figures differ by up to 0.4 % L from another's, more than the recipes do, so
-    the two are compared by their mean and worst over the seeds."""
+    the two are compared by their mean and worst over the seeds. `trained`: compare's methods, whose
+    rows of the two recipes are their seed 0 (contarm_fit's default), not trained again."""
     from contarm_model.data import contiguous_split
     from contarm_model.identify import direction_data
 
@@ -378,13 +379,16 @@ def seed_study(data) -> dict:
                            ("contarm_default_with_the_play_alone", play_alone())):
         runs = []
         for seed in SEEDS:
-            print(f"[identification] twin: seeds, {key}, seed {seed}", file=sys.stderr, flush=True)
-            result = contarm_fit(dd, split, recipe["na"], recipe["nb"], recipe["hidden"], recipe["per_output"],
-                                 recipe["weight_decay"], "auto", operators, seed=seed)
-            test = contarm_test(result, dd, split, data.arm_length)
+            if seed == 0:
+                test = trained[key]
+            else:
+                print(f"[identification] twin: seeds, {key}, seed {seed}", file=sys.stderr, flush=True)
+                result = contarm_fit(dd, split, recipe["na"], recipe["nb"], recipe["hidden"],
+                                     recipe["per_output"], recipe["weight_decay"], "auto", operators, seed=seed)
+                test = contarm_test(result, dd, split, data.arm_length)
             runs.append({"seed": seed, "test_free_run_max_pct_L": test["test_free_run_max_pct_L"],
                          "test_free_run_rmse": test["test_free_run_rmse"],
-                         "validation_free_run_rmse": result.record["validation_free_run_rmse"]})
+                         "validation_free_run_rmse": test["training"]["validation_free_run_rmse"]})
         peaks = np.array([r["test_free_run_max_pct_L"] for r in runs])
         rmses = np.array([r["test_free_run_rmse"] for r in runs])
         chosen = min(runs, key=lambda r: r["validation_free_run_rmse"])   # what `train --starts 4` keeps
@@ -434,7 +438,7 @@ def run() -> dict:
     results = {name: compare(name, d, applied) for name, (d, applied) in data.items()}
     limit_threads(1)
     results["twin"]["methods"].update(diagnostics_without_friction(*frictionless))
-    results["twin"]["seeds"] = seed_study(data["twin"][0])
+    results["twin"]["seeds"] = seed_study(data["twin"][0], results["twin"]["methods"])
     duffing, twin = results["duffing"]["methods"], results["twin"]["methods"]
 
     def rmse(entry):

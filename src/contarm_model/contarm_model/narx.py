@@ -123,60 +123,56 @@ class NarxSpec:
         return cls(**data)
 
 
-def play_operator(u: np.ndarray, half_width: float, initial=None) -> np.ndarray:
-    """The play (backlash) operator along axis 0 of u (N, channels), module doc: each row moves the
-    output only as far as keeps it within `half_width` of the input. `initial` (channels,): the output
-    before row 0 (None: u[0], the input at rest there)."""
+def _scan(u: np.ndarray, initial, step) -> np.ndarray:
+    """Each row's output of a hysteresis operator along axis 0 of u (N, channels): state = step(state,
+    u[k]), starting from `initial` (None: u[0], the input at rest there)."""
     u = np.asarray(u, float)
     out = np.empty_like(u)
     if not len(u):
         return out
     state = u[0] if initial is None else np.asarray(initial, float)
     for k in range(len(u)):
-        state = np.minimum(np.maximum(state, u[k] - half_width), u[k] + half_width)
+        state = step(state, u[k])
         out[k] = state
     return out
+
+
+def _scan_torch(u: torch.Tensor, step) -> torch.Tensor:
+    """_scan on a tensor (N, r) or (B, N, r), starting at rest at the first row (differentiable)."""
+    batched = u.dim() == 3
+    x = u if batched else u[None]
+    rows, state = [], x[:, 0]
+    for k in range(x.shape[1]):
+        state = step(state, x[:, k])
+        rows.append(state)
+    out = torch.stack(rows, dim=1)
+    return out if batched else out[0]
+
+
+def play_operator(u: np.ndarray, half_width: float, initial=None) -> np.ndarray:
+    """The play (backlash) operator along axis 0 of u (N, channels), module doc: each row moves the
+    output only as far as keeps it within `half_width` of the input. `initial` (channels,): the output
+    before row 0 (None: u[0], the input at rest there)."""
+    return _scan(u, initial, lambda p, x: np.minimum(np.maximum(p, x - half_width), x + half_width))
 
 
 def play_operator_torch(u: torch.Tensor, half_width: float) -> torch.Tensor:
     """play_operator (initial u[0]) on a tensor (N, r) or (B, N, r), differentiable: d p(k) / d u(k) is 1
     while the input pushes the output and 0 inside the play."""
-    batched = u.dim() == 3
-    x = u if batched else u[None]
-    rows, state = [], x[:, 0]
-    for k in range(x.shape[1]):
-        state = torch.minimum(torch.maximum(state, x[:, k] - half_width), x[:, k] + half_width)
-        rows.append(state)
-    out = torch.stack(rows, dim=1)
-    return out if batched else out[0]
+    return _scan_torch(u, lambda p, x: torch.minimum(torch.maximum(p, x - half_width), x + half_width))
 
 
 def dead_band_operator(u: np.ndarray, half_width: float, initial=None) -> np.ndarray:
     """The dead band (stop-and-go) operator along axis 0 of u (N, channels), module doc: each output
     holds until its input is more than `half_width` from it, then takes the input. `initial`
     (channels,): the output before row 0 (None: u[0])."""
-    u = np.asarray(u, float)
-    out = np.empty_like(u)
-    if not len(u):
-        return out
-    state = u[0] if initial is None else np.asarray(initial, float)
-    for k in range(len(u)):
-        state = np.where(np.abs(u[k] - state) > half_width, u[k], state)
-        out[k] = state
-    return out
+    return _scan(u, initial, lambda h, x: np.where(np.abs(x - h) > half_width, x, h))
 
 
 def dead_band_operator_torch(u: torch.Tensor, half_width: float) -> torch.Tensor:
     """dead_band_operator (initial u[0]) on a tensor (N, r) or (B, N, r), differentiable: d h(k) / d u(k)
     is 1 on a row where the output takes the input and 0 where it holds."""
-    batched = u.dim() == 3
-    x = u if batched else u[None]
-    rows, state = [], x[:, 0]
-    for k in range(x.shape[1]):
-        state = torch.where(torch.abs(x[:, k] - state) > half_width, x[:, k], state)
-        rows.append(state)
-    out = torch.stack(rows, dim=1)
-    return out if batched else out[0]
+    return _scan_torch(u, lambda h, x: torch.where(torch.abs(x - h) > half_width, x, h))
 
 
 def input_operators(spec: "NarxSpec", u: np.ndarray, state=None) -> tuple[np.ndarray, np.ndarray]:
