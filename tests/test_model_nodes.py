@@ -194,25 +194,30 @@ def test_the_estimate_carries_the_input_operators_state_through_the_stream(proce
     stream = load_npz(data_path).u[300:360]
     reversals = int(np.sum(np.diff(np.sign(np.diff(stream, axis=0)), axis=0) != 0))
     assert reversals > 5, reversals
+    config = load_config(CONFIG)
+    rest = np.full(3, config.actuation.pretension)
+    # the rest command until the node answers: its reader drops what comes before it has matched our
+    # writer (ros_harness.publish_until); those it took are rows of the free run below, at rest
+    probe.publish_until(pub, commands([rest])[0], lambda: len(estimates) > 0, 20, "an estimate of the rest")
+    probe.spin_for(0.5)
+    held = len(estimates)
     for msg in commands(stream):
         pub.publish(msg)
         probe.spin_for(0.01)
-    probe.spin_until(lambda: len(estimates) == len(stream), 20, "an estimate per command")
-    got = np.array([[e.point.x, e.point.y, e.point.z] for e in estimates])
+    probe.spin_until(lambda: len(estimates) == held + len(stream), 20, "an estimate per command")
+    got = np.array([[e.point.x, e.point.y, e.point.z] for e in estimates[held:]])
     # the node starts at rest (pretension held, its steady state) and predicts where each command takes the arm
-    config = load_config(CONFIG)
-    rest = np.full(3, config.actuation.pretension)
     start = Ik(model, np.full(3, 0.05), np.full(3, 4.0), np.asarray(meta["workspace_points"])).steady_state(rest)[0]
     lag = model.spec.max_lag
-    inputs = np.vstack([np.repeat(rest[None], lag - 1, axis=0), stream, stream[-1:]])
-    expected = model.free_run(inputs, np.repeat(start[None], lag, axis=0))[lag:lag + len(stream)]
-    assert np.allclose(got, expected, atol=1e-12), np.abs(got - expected).max()
+    inputs = np.vstack([np.repeat(rest[None], lag - 1 + held, axis=0), stream, stream[-1:]])
+    expected = model.free_run(inputs, np.repeat(start[None], lag, axis=0))[lag:lag + held + len(stream)]
+    assert np.allclose(got, expected[held:], atol=1e-12), np.abs(got - expected[held:]).max()
     # a window started afresh at each command (the operators at rest at its first row) is not what the node gives
     fresh = []
-    for k in range(len(stream)):
-        window = inputs[k:k + lag + 1]
-        fresh.append(model.free_run(window, expected[k - lag:k] if k >= lag else np.vstack(
-            [np.repeat(start[None], lag - k, axis=0), expected[:k]]))[-1])
+    for j in range(held, held + len(stream)):
+        window = inputs[j:j + lag + 1]
+        fresh.append(model.free_run(window, expected[j - lag:j] if j >= lag else np.vstack(
+            [np.repeat(start[None], lag - j, axis=0), expected[:j]]))[-1])
     assert np.abs(np.array(fresh) - got).max() > 1e-6
 
 
