@@ -72,6 +72,10 @@ def test_a_cut_link_between_two_hosts_recovers_and_executes_no_stale_command(pro
             started["sim"].wait_for_log("simulating")
             started["narx"].wait_for_log("serving", 60.0)
             started["planner"].wait_for_log("planning for", 60.0)
+            # the arm side's witness must hear host b's commands before the cut: the recorder subscribes to
+            # /tendon_command once it has discovered the planner's publisher across the link, which took 9 s
+            # in one CI run (its bag then began after the cut, and no queued command could be seen arriving)
+            started["recorder"].wait_for_log(r"recording /tendon_command", 60.0)
             pids = {name: p.pid for name, p in started.items()}
             first = track(processes, hosts, env, workspace, 150, "first")
             first.wait_for_log("goal accepted", 90.0)
