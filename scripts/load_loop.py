@@ -17,7 +17,8 @@ is the bound on any compensation (the rod's own response, the servos' speed); th
 
     scripts/with_env.sh python scripts/load_loop.py [--config roboarm_twin] [--mass 0.01] [--tensions T1 .. T6]
         [--rows 60] [--put 10] [--consecutive 1] [--allowed-error 0.004] [--repeatability 0.001] [--mu 0.03]
-        [--reach 2] [--mode HZ ZETA] [--known] [--free-fit] [--scaled-rate] [--json out.json] [--trace]
+        [--reach 2] [--mode HZ ZETA] [--known] [--free-fit] [--scaled-rate] [--offset-free] [--json out.json]
+        [--trace]
 
 The default pose: the clock demo's circle half way round, where the demo puts the load on (load_oracle's).
 The largest error per axis from 5 rows after the detection, as issue 17's goal [% L]. The arm holds still here;
@@ -109,13 +110,14 @@ def arm_at_pose(config, tensions, mass: float, dt: float, substeps: int) -> dict
 def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, allowed_error: float,
         repeatability: float, mu: float, reach: float, known: bool, dt: float = 0.03, trace=None,
         mode: tuple[float, float] | None = None, free_fit: bool = False, scaled_rate: bool = False,
-        latency: int = 0) -> dict:
+        latency: int = 0, offset_free: bool = False) -> dict:
     """One case (module doc); `mode` (frequency [Hz], damping ratio) in place of the free arm's as measured here
     (e.g. the one the planner logged from its ring-down); `latency`: the rows a measurement reaches the watch
     after the one it was taken on (0: before the next command, as the clock-pace planner aligns it). As planner_node by default; `free_fit`: the load's
     displacement, mode and gain fitted apart (no pendulum_length: the planner before 2026-12-24's
     eighteenth session), `scaled_rate`: a compensation over the servos' speed scaled back along its
-    direction (command_within_rate without allocate)."""
+    direction (command_within_rate without allocate), `offset_free`: the plan anchored at the latest measured
+    row's misfit (LoadOnRepeatedRun's)."""
     substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
     arm = arm_at_pose(config, tensions, mass, dt, substeps)
     if mode is not None:
@@ -127,7 +129,7 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
     learner.delay = 0                        # estimate_delay's answer on the twin (README, planning)
     frequency = arm["free_mode"][0]
     watch = learned_run_watch(learner, points, np.zeros((n, 3)), allowed_error, consecutive, mu, repeatability,
-                              config, free_fit=free_fit)
+                              config, free_fit=free_fit, offset_free=offset_free)
     watch.reach = float(reach)
     if known:
         fraction = arm["loaded_mode"][0] / frequency
@@ -173,7 +175,7 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
     held = twin.run(twin.rod, np.repeat(np.asarray(tensions, float)[None], n - put, axis=0), mass)
     uncompensated = np.abs(np.vstack([np.repeat(twin.rest[None], put, axis=0), held]) - twin.rest) / config.length * 100
     out = {"mass_kg": mass, "put_row": put, "known": known, "mu": mu, "consecutive": consecutive, "reach": reach,
-           "free_fit": free_fit, "scaled_rate": scaled_rate, "latency": latency,
+           "free_fit": free_fit, "scaled_rate": scaled_rate, "latency": latency, "offset_free": offset_free,
            "free_mode": arm["free_mode"], "loaded_mode": arm["loaded_mode"],
            "displacement_mm": (arm["displacement_m"] * 1000).tolist(), "correction_gain": arm["correction_gain"],
            "detected_after_samples": None if detected is None else detected - put + 1,
@@ -206,6 +208,8 @@ def main(argv=None) -> int:
                    help="the load's displacement, mode and gain fitted apart (no pendulum: the fit before)")
     p.add_argument("--scaled-rate", action="store_true",
                    help="a compensation over the servos' speed scaled back along its direction (before)")
+    p.add_argument("--offset-free", action="store_true",
+                   help="the plan anchored at the latest measured row's misfit (LoadOnRepeatedRun offset_free)")
     p.add_argument("--trace", action="store_true", help="print each row after the load: error, fit, sent [mm]")
     p.add_argument("--json", help="write the result here")
     args = p.parse_args(argv)
@@ -222,7 +226,8 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     out = run(config, args.tensions, args.mass, args.rows, args.put, args.consecutive, args.allowed_error,
               args.repeatability, args.mu, args.reach, args.known, trace=trace, mode=args.mode,
-              free_fit=args.free_fit, scaled_rate=args.scaled_rate, latency=args.latency)
+              free_fit=args.free_fit, scaled_rate=args.scaled_rate, latency=args.latency,
+              offset_free=args.offset_free)
     out["seconds"] = round(time.perf_counter() - started, 1)
     print(json.dumps(out, indent=1))
     if args.json:

@@ -11,7 +11,7 @@ IterativeLearning.command_within_rate). What scripts/load_loop.py does for an ar
 arm moves along, with the forward model's Jacobians the graph's learning used.
 
     scripts/with_env.sh python scripts/load_replay.py RECORD [--config NAME] [--mass 0.01] [--put ROW]
-        [--mu 0.03] [--free-fit] [--scaled-rate] [--rod-jacobians] [--trace] [--json out.json]
+        [--mu 0.03] [--free-fit] [--scaled-rate] [--rod-jacobians] [--offset-free] [--trace] [--json out.json]
 
 `--rod-jacobians`: the compensation mapped through the rod's own static Jacobians at the run's commands (the
 learned commands unchanged): what the forward model's Jacobian error costs. Largest error per axis from 5 rows
@@ -69,7 +69,7 @@ def rod_learner(config, record: dict, learner: IterativeLearning) -> IterativeLe
 
 
 def replay(config, record: dict, mass: float, put: int, mu: float | None = None, free_fit: bool = False,
-           scaled_rate: bool = False, rod_jacobians: bool = False, trace=None) -> dict:
+           scaled_rate: bool = False, rod_jacobians: bool = False, trace=None, offset_free: bool = False) -> dict:
     """One case (module doc)."""
     dt = record["dt"]
     substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
@@ -98,7 +98,7 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
     free = run(lambda k: commands[k])
     watch = learned_run_watch(learner, free, np.zeros((rows, 3)), record["allowed_error"], record["consecutive"],
                               record["cancel_ringing"] if mu is None else mu, record["repeatability"], config,
-                              free_fit=free_fit)
+                              free_fit=free_fit, offset_free=offset_free)
     state = {"last": commands[0].copy(), "detected": None}
 
     def command_of(k: int) -> np.ndarray:
@@ -129,6 +129,7 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
     seen = np.all(np.isfinite(measured), axis=1)
     out = {"mass_kg": mass, "put_row": put, "mu": watch.cancel_ringing, "free_fit": free_fit,
            "scaled_rate": scaled_rate, "rod_jacobians": rod_jacobians,
+           "offset_free": offset_free,
            "replay_off_the_record_before_the_load_mm": float(np.max(np.linalg.norm(free[:put][seen] - measured[seen],
                                                                                   axis=1)) * 1000),
            "detected_after_samples": None if state["detected"] is None else state["detected"] - put + 1,
@@ -153,6 +154,8 @@ def main(argv=None) -> int:
                    help="a compensation over the servos' speed scaled back along its direction")
     p.add_argument("--rod-jacobians", action="store_true",
                    help="the compensation through the rod's own static Jacobians at the run's commands")
+    p.add_argument("--offset-free", action="store_true",
+                   help="the plan anchored at the latest measured row's misfit (LoadOnRepeatedRun offset_free)")
     p.add_argument("--trace", action="store_true", help="print each row after the load: error, fit [mm]")
     p.add_argument("--json", help="write the result here")
     args = p.parse_args(argv)
@@ -178,7 +181,8 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     try:
         out = replay(config, record, args.mass, put, mu=args.mu, free_fit=args.free_fit,
-                     scaled_rate=args.scaled_rate, rod_jacobians=args.rod_jacobians, trace=trace)
+                     scaled_rate=args.scaled_rate, rod_jacobians=args.rod_jacobians, trace=trace,
+                     offset_free=args.offset_free)
     except ValueError as error:
         p.error(str(error))
     out["seconds"] = round(time.perf_counter() - started, 1)

@@ -535,7 +535,8 @@ class LoadOnRepeatedRun:
                  repeatability: float = 0.0, first_row: int = 0, reach: float = 2.0, carried=None,
                  mode: tuple[float, float, int, float] | None = None,
                  loaded_frequencies=LOADED_FREQUENCY_FRACTIONS, correction_gains=(0.3, 1.0),
-                 pendulum: bool = False, pendulum_length: float | None = None, gravity: float = 9.81) -> None:
+                 pendulum: bool = False, pendulum_length: float | None = None, gravity: float = 9.81,
+                 offset_free: bool = False) -> None:
         self.expected = np.asarray(expected, float)
         self.points = np.asarray(points, float)
         n = len(self.points)
@@ -639,6 +640,7 @@ class LoadOnRepeatedRun:
             self.onsets, self.steps = [CARRIED], np.asarray(carried, float).reshape(1, 3).copy()
             self._reported = True
         self.cancel_ringing = float(cancel_ringing)
+        self.offset_free = bool(offset_free)
         if not (np.isfinite(self.cancel_ringing) and self.cancel_ringing >= 0):
             raise ValueError(f"cancel_ringing must be >= 0, got {cancel_ringing}")
 
@@ -701,11 +703,39 @@ class LoadOnRepeatedRun:
         gain = self.correction_gain if self.plan_at_gain else 1.0
         static = static / gain
         a = self._model(rows) + self.correction_gain * (self._H[rows] @ sent)
+        if self.offset_free and len(self._impulses) > 1 and len(self.onsets) == 1 and self.loaded:
+            a = a + self._latest_misfit(k)
         H = gain * self._H[np.ix_(rows, rows)]
         A = H.T @ H
         mu = self.cancel_ringing * float(np.max(np.diag(A))) + 1e-12
         c = np.linalg.solve(A + mu * np.eye(len(rows)), -H.T @ a + mu * static)
         return c[0]
+
+    def _latest_misfit(self, k: int) -> np.ndarray:
+        """(3,) the deviation the fit leaves at the latest row before k that has a measurement, since the
+        latest change [m] (zero without one): the plan's offset-free prediction carries it over the rest
+        of the run as a constant disturbance, as dynamic matrix control does (Cutler & Ramaker 1980; every
+        offset-free MPC's output-disturbance estimate), so that a plan starts from where the tip is, not
+        from where the fit of the swing so far puts it. Only while one load is on (a later change, a removal
+        among them, has a transient of its own) and its mode is fitted (`mode`): through a mode the watch
+        does not fit the misfit rings at the difference, and a plan fed it grows (the unit tests' arm,
+        carrying a mass that lowers its mode to 0.94 Hz, planned through the free arm's 1.3 Hz: 20 -> 58 mm
+        of ringing a second on). On the twin's 10 g (scripts/load_loop.py, held at
+        the demo's half-way pose) 1.60 / 0.32 / 0.35 -> 1.50 / 0.35 / 0.27 % L, with the samples 2 rows late
+        (--latency 2) 18.2 / 0.75 / 4.7 -> 3.7 / 0.97 / 1.2; on the demo's circle replayed
+        (scripts/load_replay.py tests/data/twin_learning_record.npz) 1.61 / 0.95 / 0.35 -> 1.56 / 0.60 / 0.35.
+        Off by default (`offset_free`), not a planner_node setting: in the demo's twin graph (2026-12-24
+        23:32) it rang up once, the plan asking 3198 mm at point 105 (static 294) and the static fallback
+        left 15 / 30 / 11 % L, where the harnesses and the replay, whose samples come exactly a row after
+        their command, did not: the anchor feeds the latest sample back through a plan regularised for
+        the fit (mu 0.03), a high gain through the arm's mode, and in the graph a sample can come a row
+        late. Without the single-load and fitted-mode conditions the same graph gave 1.42 / 0.70 / 0.30
+        (one run)."""
+        first = max(self.onsets[-1], 0) if self.onsets else k
+        for j in range(k - 1, first - 1, -1):
+            if np.all(np.isfinite(self.deviation[j])):
+                return self.deviation[j] - self._model(np.array([j]))[0]
+        return np.zeros(3)
 
     def _regressor(self, onset: int, rows: np.ndarray) -> np.ndarray:
         """(len(rows), 3, 3) M(k) of a unit load step from `onset` on at these rows (0 before it); a
@@ -985,14 +1015,15 @@ class LoadOnRepeatedRun:
 
 def learned_run_watch(learner: IterativeLearning, expected, change, allowed_error: float, consecutive: int,
                       cancel_ringing: float, repeatability: float, config, carried=None,
-                      free_fit: bool = False) -> LoadOnRepeatedRun:
+                      free_fit: bool = False, offset_free: bool = False) -> LoadOnRepeatedRun:
     """The load watch of a learned run as planner_node builds it (LoadOnRepeatedRun): the tip expected
     where the last run put it (`expected`), moved by what the learning changed (`change`: its
     expected_change), within the `repeatability` the runs showed; a change judged over a period of the
     learned mode (without one: the consecutive samples), the loaded mode fitted; on an arm that hangs
     (`config`'s gravity and base rotation: `hanging`) with a learned mode, the mass fitted as a pendulum
     of PENDULUM_LENGTH times the arm's length for its first half period (`free_fit`: not, the watch
-    before 2026-12-24's eighteenth session) and its compensation planned at the correction gain."""
+    before 2026-12-24's eighteenth session) and its compensation planned at the correction gain
+    (`offset_free`: LoadOnRepeatedRun's, not planner_node's)."""
     mode, dt = learner.mode, learner.dt
     window = int(round(1.0 / (mode[0] * dt))) if mode is not None else None
     hangs = hanging(config.gravity, config.base_rotation)
@@ -1003,7 +1034,8 @@ def learned_run_watch(learner: IterativeLearning, expected, change, allowed_erro
                              pendulum_length=PENDULUM_LENGTH * config.length
                              if mode is not None and hangs and not free_fit else None,
                              gravity=float(np.linalg.norm(config.gravity)) or 9.81,
-                             mode=(*mode, learner.delay or 0, dt) if mode is not None else None)
+                             mode=(*mode, learner.delay or 0, dt) if mode is not None else None,
+                             offset_free=offset_free)
 
 
 # -- a learned run with a load, recorded for replay (scripts/load_replay.py) ------------------------------

@@ -194,14 +194,14 @@ def learned(runs: int = 4) -> IterativeLearning:
 
 def loaded_run(learning: IterativeLearning, compensate: bool, off: int | None = None, cancel_ringing: float = 1.0,
                drop_every: int = 0, on: int = LOAD_ON, carried=None, loaded_frequency=None, fit_mode=False,
-               slew=np.inf, rate=None, hanging_scale=None, pendulum=False):
+               slew=np.inf, rate=None, hanging_scale=None, pendulum=False, offset_free=False):
     """One run with the load put on at row `on` (-1: on the arm at rest before the run, the watch told of
     it as `carried`), taken off at `off`: (measured, events, watch, commands). `loaded_frequency` [Hz]:
     the arm's mode while it carries the load; `fit_mode`: the watch told the learning's mode, to fit the
     loaded one; `slew` the arm's actuators' speed [input unit/s]; `rate` [input unit a sample]: the
     compensation sent within it (command_within_rate, the watch told what went out); `hanging_scale`: the load
     a mass that scales the tip's distance from the axis by this (ResonantArm's scale) instead of LOAD;
-    `pendulum`: the watch's."""
+    `pendulum`, `offset_free`: the watch's."""
     points = learning.points
     azimuth = np.arctan2(points[:, 1] - ORIGIN[1], points[:, 0] - ORIGIN[0])
     watch = LoadOnRepeatedRun(learning.expected_positions(), points, learning.step_response(), 0.004, 3,
@@ -209,7 +209,7 @@ def loaded_run(learning: IterativeLearning, compensate: bool, off: int | None = 
                               cancel_ringing=cancel_ringing, expected_change=learning.expected_change(),
                               first_row=RUN_UP_MODE, carried=carried,
                               mode=(*learning.mode, learning.delay or 0, DT) if fit_mode else None,
-                              pendulum=pendulum)
+                              pendulum=pendulum, offset_free=offset_free)
     planned = learning.commands()
     arm = ResonantArm(planned[0], dt=DT, loaded_frequency=loaded_frequency, slew=slew)
     if on < 0:
@@ -287,8 +287,10 @@ def test_cancelling_the_ringing_beats_the_static_offset_alone_and_a_dropped_fram
 def test_a_load_that_lowers_the_mode_is_compensated_through_the_loaded_mode():
     """The mass lowers the arm's mode (1.3 Hz -> 0.94, as 10 g on the twin): compensated through the free
     arm's mode the tip still rings a second after the detection; with the loaded mode fitted (its
-    frequency found within 5 % of the true one) the ringing left is at most half of that, the first
-    swing smaller, and a load that leaves the mode as it was keeps the free arm's."""
+    frequency found within 5 % of the true one by a plan from the fit alone) the ringing left is at most
+    half of that, the first swing smaller, and a load that leaves the mode as it was keeps the free arm's.
+    The offset-free plan feeds the fit's misfit back, and the fit, reading a loop that takes up what it
+    misses, settles lower (0.60 for 0.69 here): the ringing left is smaller still."""
     learning = learned()
     clean, _, _, _ = loaded_run(learning, compensate=True, off=0)
     free, events, _, _ = loaded_run(learning, compensate=True, loaded_frequency=0.94)
@@ -304,11 +306,40 @@ def test_a_load_that_lowers_the_mode_is_compensated_through_the_loaded_mode():
         return np.linalg.norm(late - late.mean(axis=0), axis=1).max()
 
     assert ringing(fitted) < 0.5 * ringing(free), (ringing(fitted), ringing(free))      # 7.0 against 20.4 mm
+    anchored, anchored_events, _, anchored_sent = loaded_run(learning, compensate=True, loaded_frequency=0.94,
+                                                             fit_mode=True, offset_free=True)
+    assert anchored_events == fitted_events
+    assert ringing(anchored) < ringing(fitted), (ringing(anchored), ringing(fitted))     # 6.1 against 7.0 mm
+    assert np.all(anchored_sent >= LOW) and np.all(anchored_sent <= HIGH)
     first_free = np.linalg.norm(free - clean, axis=1)[detected + 5:].max()
     assert np.linalg.norm(fitted - clean, axis=1)[detected + 5:].max() < first_free    # 14.0 against 23.9 mm
     assert np.all(sent >= LOW) and np.all(sent <= HIGH)
     _, _, same, _ = loaded_run(learning, compensate=True, fit_mode=True)     # the mode unchanged by the load
     assert same.frequency_fraction >= 0.9, same.frequency_fraction
+
+
+def test_the_offset_free_plan_starts_from_where_the_tip_is_and_only_through_a_fitted_mode():
+    """A mass hanging at the tip, its pendulum and loaded mode fitted (mu 0.03): the plan anchored at the
+    latest row's misfit leaves less than half the swing a second on that the plan from the fit alone does
+    (5.7 against 27.0 mm) and a smaller first swing (9.9 against 27.0); without a mode to fit the watch
+    plans through the learning's step response, and the anchor would feed a misfit ringing at the mode's
+    error back: the plan is the fit's alone, the same either way."""
+    learning = learned()
+    clean, _, _, _ = loaded_run(learning, compensate=True, off=0)
+    runs = {flag: loaded_run(learning, compensate=True, hanging_scale=0.55, pendulum=True, fit_mode=True,
+                             cancel_ringing=0.03, offset_free=flag) for flag in (True, False)}
+    detected = runs[True][1][0][0]
+    assert runs[False][1][0][0] == detected
+
+    def error(flag, start):
+        return np.linalg.norm(runs[flag][0] - clean, axis=1)[detected + start:].max()
+
+    assert error(True, 30) < 0.5 * error(False, 30), (error(True, 30), error(False, 30))
+    assert error(True, 5) < error(False, 5), (error(True, 5), error(False, 5))
+    assert not runs[True][2].static_only and np.all(runs[True][3] >= LOW) and np.all(runs[True][3] <= HIGH)
+    through_lag = [loaded_run(learning, compensate=True, loaded_frequency=0.94, offset_free=flag)[3]
+                   for flag in (True, False)]
+    assert np.array_equal(through_lag[0], through_lag[1])
 
 
 def test_a_compensation_sent_no_faster_than_the_actuators_turn_is_modelled_as_the_arm_gets_it():
