@@ -477,7 +477,8 @@ class LoadOnRepeatedRun:
     a the fitted steps' and the sent corrections' response: the arm's ringing is cancelled as well
     as its offset, with corrections up to about twice the offset (mu = 1; 0.1 cancels faster with
     three times as much). A removed load (the sum back under `allowed_error`) takes the correction
-    back to zero the same way.
+    back to zero the same way. With `offset_free` (off by default) a plan starts from the misfit at the
+    latest measured row (_latest_misfit).
 
     The first samples of a change say little of its size: the displacement is held to `reach` times the
     largest deviation seen since (a glitch taken for a load is not answered with many times its size).
