@@ -12,6 +12,7 @@ arm moves along, with the forward model's Jacobians the graph's learning used.
 
     scripts/with_env.sh python scripts/load_replay.py RECORD [--config NAME] [--mass 0.01] [--put ROW]
         [--mu 0.03] [--free-fit] [--scaled-rate] [--rod-jacobians] [--offset-free] [--trace] [--json out.json]
+    scripts/with_env.sh python scripts/load_replay.py RECORD --rod-check    # the record's commands on the rod
 
 `--rod-jacobians`: the compensation mapped through the rod's own static Jacobians at the run's commands (the
 learned commands unchanged): what the forward model's Jacobian error costs. Largest error per axis from 5 rows
@@ -142,6 +143,36 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
     return out
 
 
+def rod_check(config, record: dict, mass: float, put: int, off_mm: float = 3.0) -> dict:
+    """The record's own commands re-run on the rod (its servos, `mass` hung on at row `put`), against the tip
+    the graph measured, row by row: |rod(k) - measured(k)| and |rod(k + 1) - measured(k)| [mm]. A row whose
+    sample is more than `off_mm` from the rod's state at its row and under half as far from the next row's
+    is one the graph paired with a sample a row late (on the demo's circle the tip moves 6.3 mm a row): the
+    first such row after the load is `first_late_row` (None: none)."""
+    dt = record["dt"]
+    substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
+    commands, measured = record["commands"], record["measured"]
+    if not 0 < put < len(commands):
+        raise ValueError(f"put must be within (0, {len(commands)}), got {put}")
+    twin = Twin(config, commands[0], dt, substeps)
+    rod, servo = copy.deepcopy(twin.rod), ServoActuator(config, commands[0])
+    tips = np.zeros((len(commands), 3))
+    for k in range(len(commands)):
+        acting = servo.step(commands[k], dt)
+        for _ in range(substeps):
+            state = rod.step(_loads(acting, mass if k >= put else 0.0))
+        tips[k] = state.tip_position
+    same = np.linalg.norm(tips - measured, axis=1) * 1000
+    late = np.full(len(commands), np.nan)
+    late[:-1] = np.linalg.norm(tips[1:] - measured[:-1], axis=1) * 1000
+    flagged = [k for k in range(put, len(commands) - 1)
+               if np.isfinite(same[k]) and same[k] > off_mm and late[k] < 0.5 * same[k]]
+    seen = np.isfinite(same[:put])
+    return {"mass_kg": mass, "put_row": put, "before_the_load_max_mm": float(np.max(same[:put][seen])),
+            "first_late_row": flagged[0] if flagged else None,
+            "rod_vs_measured_mm": np.round(same, 2).tolist(), "next_row_vs_measured_mm": np.round(late, 2).tolist()}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("record", help="a planner learning_record .npz")
@@ -156,6 +187,9 @@ def main(argv=None) -> int:
                    help="the compensation through the rod's own static Jacobians at the run's commands")
     p.add_argument("--offset-free", action="store_true",
                    help="the plan anchored at the latest measured row's misfit (LoadOnRepeatedRun offset_free)")
+    p.add_argument("--rod-check", action="store_true",
+                   help="instead: the record's own commands re-run on the rod against the tip the graph measured "
+                        "(rod_check: a sample paired a row late)")
     p.add_argument("--trace", action="store_true", help="print each row after the load: error, fit [mm]")
     p.add_argument("--json", help="write the result here")
     args = p.parse_args(argv)
@@ -179,6 +213,20 @@ def main(argv=None) -> int:
                   f"{np.round(watch.sent[k] * 1000, 1).tolist()} mm", file=sys.stderr)
 
     started = time.perf_counter()
+    if args.rod_check:
+        try:
+            out = rod_check(config, record, args.mass, put)
+        except ValueError as error:
+            p.error(str(error))
+        print(json.dumps({k: v for k, v in out.items() if not k.endswith("_mm") or k == "before_the_load_max_mm"}))
+        rows = range(max(0, put - 2), min(len(record["commands"]), put + 20))
+        for k in rows:
+            print(f"row {k}: rod {out['rod_vs_measured_mm'][k]} mm off the sample, the next row's rod "
+                  f"{out['next_row_vs_measured_mm'][k]} mm", file=sys.stderr)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(out, f, indent=1)
+        return 0
     try:
         out = replay(config, record, args.mass, put, mu=args.mu, free_fit=args.free_fit,
                      scaled_rate=args.scaled_rate, rod_jacobians=args.rod_jacobians, trace=trace,

@@ -4,6 +4,8 @@ on the twin's rod with the planner's load watch (no ROS, no clock).
 tests/data/twin_learning_record.npz: `contarm demo --clock only --clock-graphs twin` with the planner's
 `learning_record` set (2026-12-24): the 100 mm circle's 8th learned run (its 30-row run-up and 100 points),
 the forward model's Jacobians, the commands sent and the tip measured, the 10 g put on at point 50 (row 80).
+tests/data/twin_learning_record_offset_free_rang_up.npz: the same graph with the watch's offset-free plan, a run
+that rang up (the last test).
 """
 from __future__ import annotations
 
@@ -60,3 +62,22 @@ def test_a_replay_through_the_rods_own_jacobians_and_a_bad_row_are_told_apart(ca
                   < np.array(model["max_pct_L_from_5_after_detection"]) + 0.5), (rod, model)
     with pytest.raises(ValueError, match="put"):
         load_replay.replay(config, record, 0.01, len(record["points"]) - 3)
+
+
+def test_the_rod_check_finds_the_sample_a_row_late_that_rang_the_offset_free_plan_up(case):
+    """tests/data/twin_learning_record_offset_free_rang_up.npz: the demo's twin graph with the watch's
+    offset-free plan (2026-12-25 00:04, `offset_free` and the planner's `learning_record` set by hand), the 10 g
+    from row 80, detected at 82, rung up (17.3 / 28.3 / 11.5 % L). The graph's own commands re-run on the rod
+    follow its measured tip within 2.2 mm before the load in both records; in that one, row 84's sample is the
+    rod's state a row later (1.3 mm from it, 7.5 from its own row's), where the run that held (the committed
+    record) has no such row."""
+    config, record = case
+    held = load_replay.rod_check(config, record, 0.01, 80)
+    assert held["before_the_load_max_mm"] < 3.0 and held["first_late_row"] is None, held["first_late_row"]
+    rang_up = load_learning_record(RECORD.parent / "twin_learning_record_offset_free_rang_up.npz")
+    out = load_replay.rod_check(config, rang_up, 0.01, 80)
+    assert out["before_the_load_max_mm"] < 3.0
+    assert out["first_late_row"] == 84
+    assert out["next_row_vs_measured_mm"][84] < 2.0 < 6.0 < out["rod_vs_measured_mm"][84]
+    with pytest.raises(ValueError, match="put"):
+        load_replay.rod_check(config, rang_up, 0.01, 0)
