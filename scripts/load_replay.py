@@ -69,6 +69,23 @@ def rod_learner(config, record: dict, learner: IterativeLearning) -> IterativeLe
     return out
 
 
+def on_the_rod(config, twin, first_command, command_of, rows: int, dt: float, mass: float, put: int,
+               observe=None) -> np.ndarray:
+    """(rows, 3) the tip [m] of the twin's rod (at rest at `first_command`) driven through its servos by
+    command_of(k) each row, `mass` [kg] hung on from row `put`; observe(k, tip) after each row."""
+    substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
+    rod, servo = copy.deepcopy(twin.rod), ServoActuator(config, first_command)
+    tips = np.zeros((rows, 3))
+    for k in range(rows):
+        acting = servo.step(command_of(k), dt)
+        for _ in range(substeps):
+            state = rod.step(_loads(acting, mass if k >= put else 0.0))
+        tips[k] = state.tip_position
+        if observe is not None:
+            observe(k, tips[k])
+    return tips
+
+
 def replay(config, record: dict, mass: float, put: int, mu: float | None = None, free_fit: bool = False,
            scaled_rate: bool = False, rod_jacobians: bool = False, trace=None, offset_free: bool = False) -> dict:
     """One case (module doc)."""
@@ -85,16 +102,7 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
     twin = Twin(config, commands[0], dt, substeps)
 
     def run(command_of, observe=None, load: float = 0.0) -> np.ndarray:
-        rod, servo = copy.deepcopy(twin.rod), ServoActuator(config, commands[0])
-        tips = np.zeros((rows, 3))
-        for k in range(rows):
-            acting = servo.step(command_of(k), dt)
-            for _ in range(substeps):
-                state = rod.step(_loads(acting, load if k >= put else 0.0))
-            tips[k] = state.tip_position
-            if observe is not None:
-                observe(k, tips[k])
-        return tips
+        return on_the_rod(config, twin, commands[0], command_of, rows, dt, load, put, observe)
 
     free = run(lambda k: commands[k])
     watch = learned_run_watch(learner, free, np.zeros((rows, 3)), record["allowed_error"], record["consecutive"],
@@ -154,14 +162,8 @@ def rod_check(config, record: dict, mass: float, put: int, off_mm: float = 3.0) 
     commands, measured = record["commands"], record["measured"]
     if not 0 < put < len(commands):
         raise ValueError(f"put must be within (0, {len(commands)}), got {put}")
-    twin = Twin(config, commands[0], dt, substeps)
-    rod, servo = copy.deepcopy(twin.rod), ServoActuator(config, commands[0])
-    tips = np.zeros((len(commands), 3))
-    for k in range(len(commands)):
-        acting = servo.step(commands[k], dt)
-        for _ in range(substeps):
-            state = rod.step(_loads(acting, mass if k >= put else 0.0))
-        tips[k] = state.tip_position
+    tips = on_the_rod(config, Twin(config, commands[0], dt, substeps), commands[0], lambda k: commands[k],
+                      len(commands), dt, mass, put)
     same = np.linalg.norm(tips - measured, axis=1) * 1000
     late = np.full(len(commands), np.nan)
     late[:-1] = np.linalg.norm(tips[1:] - measured[:-1], axis=1) * 1000
@@ -218,9 +220,9 @@ def main(argv=None) -> int:
             out = rod_check(config, record, args.mass, put)
         except ValueError as error:
             p.error(str(error))
-        print(json.dumps({k: v for k, v in out.items() if not k.endswith("_mm") or k == "before_the_load_max_mm"}))
-        rows = range(max(0, put - 2), min(len(record["commands"]), put + 20))
-        for k in rows:
+        per_row = ("rod_vs_measured_mm", "next_row_vs_measured_mm")
+        print(json.dumps({key: value for key, value in out.items() if key not in per_row}))
+        for k in range(max(0, put - 2), min(len(record["commands"]), put + 20)):
             print(f"row {k}: rod {out['rod_vs_measured_mm'][k]} mm off the sample, the next row's rod "
                   f"{out['next_row_vs_measured_mm'][k]} mm", file=sys.stderr)
         if args.json:
