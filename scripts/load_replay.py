@@ -69,16 +69,14 @@ def rod_learner(config, record: dict, learner: IterativeLearning) -> IterativeLe
     return out
 
 
-def on_the_rod(config, twin, first_command, command_of, rows: int, dt: float, mass: float, put: int,
-               observe=None) -> np.ndarray:
+def on_the_rod(twin, first_command, command_of, rows: int, mass: float, put: int, observe=None) -> np.ndarray:
     """(rows, 3) the tip [m] of the twin's rod (at rest at `first_command`) driven through its servos by
     command_of(k) each row, `mass` [kg] hung on from row `put`; observe(k, tip) after each row."""
-    substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
-    rod, servo = copy.deepcopy(twin.rod), ServoActuator(config, first_command)
+    rod, servo = copy.deepcopy(twin.rod), ServoActuator(twin.config, first_command)
     tips = np.zeros((rows, 3))
     for k in range(rows):
-        acting = servo.step(command_of(k), dt)
-        for _ in range(substeps):
+        acting = servo.step(command_of(k), twin.dt)
+        for _ in range(twin.substeps):
             state = rod.step(_loads(acting, mass if k >= put else 0.0))
         tips[k] = state.tip_position
         if observe is not None:
@@ -102,7 +100,7 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
     twin = Twin(config, commands[0], dt, substeps)
 
     def run(command_of, observe=None, load: float = 0.0) -> np.ndarray:
-        return on_the_rod(config, twin, commands[0], command_of, rows, dt, load, put, observe)
+        return on_the_rod(twin, commands[0], command_of, rows, load, put, observe)
 
     free = run(lambda k: commands[k])
     watch = learned_run_watch(learner, free, np.zeros((rows, 3)), record["allowed_error"], record["consecutive"],
@@ -162,8 +160,8 @@ def rod_check(config, record: dict, mass: float, put: int, off_mm: float = 3.0) 
     commands, measured = record["commands"], record["measured"]
     if not 0 < put < len(commands):
         raise ValueError(f"put must be within (0, {len(commands)}), got {put}")
-    tips = on_the_rod(config, Twin(config, commands[0], dt, substeps), commands[0], lambda k: commands[k],
-                      len(commands), dt, mass, put)
+    tips = on_the_rod(Twin(config, commands[0], dt, substeps), commands[0], lambda k: commands[k], len(commands),
+                      mass, put)
     same = np.linalg.norm(tips - measured, axis=1) * 1000
     late = np.full(len(commands), np.nan)
     late[:-1] = np.linalg.norm(tips[1:] - measured[:-1], axis=1) * 1000
