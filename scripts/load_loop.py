@@ -161,8 +161,8 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
                                                                  last, rate, allocate=not scaled_rate)
                 watch.deliver(k, delivered)
         last = command
-        acting = servo.step(command, dt)
-        for _ in range(substeps):
+        for _ in range(substeps):   # the servos with the rod's sub-steps, as cosserat_node steps them
+            acting = servo.step(command, dt / substeps)
             state = rod.step(_loads(acting, mass if k >= put else 0.0))
         tips[k] = state.tip_position
         if k >= latency:     # the measurement of row k - latency reaches the watch now

@@ -75,8 +75,9 @@ def on_the_rod(twin, first_command, command_of, rows: int, mass: float, put: int
     rod, servo = copy.deepcopy(twin.rod), ServoActuator(twin.config, first_command)
     tips = np.zeros((rows, 3))
     for k in range(rows):
-        acting = servo.step(command_of(k), twin.dt)
-        for _ in range(twin.substeps):
+        command = command_of(k)
+        for _ in range(twin.substeps):   # the servos with the rod's sub-steps, as cosserat_node steps them
+            acting = servo.step(command, twin.dt / twin.substeps)
             state = rod.step(_loads(acting, mass if k >= put else 0.0))
         tips[k] = state.tip_position
         if observe is not None:

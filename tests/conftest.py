@@ -108,11 +108,13 @@ SMALL_ARM = "roboarm_1section"
 def small_dynamic_forward_model(tmp_path_factory):
     """A small forward model with output feedback (na = nb = 2, contarm's default simulation-error
     training) of the one-section arm's dynamic rod (datagen --dynamics), trained once per session:
-    its free run rings as the rod does. Returns the model directory."""
+    its free run rings as the rod does. The excitation reaches 5 Hz, past the rod's 4 Hz mode: with the
+    default 0.5 Hz the mode is barely in the data, and the models of seeds 4-6 rang at 4.5-6.1 Hz (5.1-5.8
+    once datagen stepped the actuator with the rod), with 5 Hz at 3.87-3.95. Returns the model directory."""
     base = tmp_path_factory.mktemp("small_dynamic_models")
     data = base / "data.npz"
     run_tool("contarm_sim", "datagen", "--config", SMALL_ARM, "--dynamics", "--samples", 1500, "--seed", 4,
-             "--out", data, "--quiet")
+             "--f-max", 5.0, "--out", data, "--quiet")
     run_tool("contarm_model", "train", "--data", data, "--direction", "forward", "--out", base / "forward",
              "--na", 2, "--nb", 2, "--hidden", 8, "--quiet")
     return base / "forward"

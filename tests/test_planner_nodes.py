@@ -442,7 +442,7 @@ def test_input_shaping_leaves_less_vibration_after_a_fast_move_on_the_dynamic_ro
                                                                                    small_dynamic_forward_model):
     """The one-section twin (cosserat_node's default dynamic rod, lockstep) with a forward model with
     output feedback: a tendon stepped over 3 samples. With input_shaping zvd the planner identifies
-    the mode from the model (within 15 % of the rod's own ringing, counted in this test: 4.30 against 3.99 Hz), the move
+    the mode from the model (within 15 % of the rod's own ringing, counted in this test: 3.95 against 3.99 Hz), the move
     ends the ZVD shaper's length later (its closed form, the damped period), and the vibration left
     over the 2 s after it is under a third of the unshaped move's (run second, after a return to
     rest)."""

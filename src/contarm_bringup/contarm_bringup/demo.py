@@ -87,9 +87,11 @@ def step(text: str) -> None:
 # -- models ------------------------------------------------------------------------------------
 def model_key(config_text: str, data: DataRecipe, training: TrainingRecipe) -> str:
     from contarm_sim.actuation import Excitation
+    from contarm_sim.datagen import DATA_VERSION
 
     recipe = {"config": config_text, "data": data.to_json(), "train": training.to_json(),
-              "excitation": [Excitation.n_sines, Excitation.f_min, Excitation.f_max, Excitation.amplitude]}
+              "excitation": [Excitation.n_sines, Excitation.f_min, Excitation.f_max, Excitation.amplitude],
+              "data_version": DATA_VERSION}
     return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:12]
 
 

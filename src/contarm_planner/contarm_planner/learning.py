@@ -1048,11 +1048,38 @@ RECORD_SCALARS = ("dt", "gain", "regularisation", "damping", "lead_in", "delay",
                   "frequency_fraction")
 
 
+RECORD_TIMING = ("watched", "command_stamps", "sample_stamps", "sample_positions")
+
+
+def _checked_timing(timing: dict, n: int, where: str) -> dict:
+    """A record's optional timing: `watched` (n, 3) [m] each row as the load watch saw it (NaN: none in
+    time), `command_stamps` (n,) [ns] each row's command stamp, `sample_stamps` (m,) [ns] and
+    `sample_positions` (m, 3) [m] every ee_position sample of the run as it came."""
+    missing = [key for key in RECORD_TIMING if key not in timing]
+    if missing:
+        raise ValueError(f"{where}: timing without {', '.join(missing)}")
+    out = {"watched": np.asarray(timing["watched"], float),
+           "command_stamps": np.asarray(timing["command_stamps"], np.int64),
+           "sample_stamps": np.asarray(timing["sample_stamps"], np.int64),
+           "sample_positions": np.asarray(timing["sample_positions"], float)}
+    m = len(out["sample_stamps"])
+    shapes = {"watched": (n, 3), "command_stamps": (n,), "sample_stamps": (m,), "sample_positions": (m, 3)}
+    for key, shape in shapes.items():
+        if out[key].shape != shape:
+            raise ValueError(f"{where}: timing's {key} has shape {out[key].shape}, not {shape}")
+    if np.any(np.diff(out["command_stamps"]) <= 0):
+        raise ValueError(f"{where}: timing's command_stamps do not increase")
+    if not np.all(np.isfinite(out["sample_positions"])):
+        raise ValueError(f"{where}: timing's sample_positions are not finite")
+    return out
+
+
 def save_learning_record(path, learner: IterativeLearning, watch: LoadOnRepeatedRun, commands, measured,
-                         config_name: str) -> None:
+                         config_name: str, timing: dict | None = None) -> None:
     """Write what a learned run with a load watch had (the learner's path, references, Jacobians and
     corrections, the run's commands and measured tip, the watch's settings and what it fitted and sent) to
-    an .npz file, so that its compensation can be replayed on a simulated arm (scripts/load_replay.py)."""
+    an .npz file, so that its compensation can be replayed on a simulated arm (scripts/load_replay.py).
+    `timing` (optional; _checked_timing): what the watch saw and the stamped samples it was paired from."""
     if learner.mode is None or learner.dt is None:
         raise ValueError("a learning record needs the learner's mode and sample time")
     commands, measured = np.asarray(commands, float), np.asarray(measured, float)
@@ -1060,7 +1087,8 @@ def save_learning_record(path, learner: IterativeLearning, watch: LoadOnRepeated
     if commands.shape != learner.references.shape or measured.shape != (n, 3):
         raise ValueError(f"commands {learner.references.shape} and measured ({n}, 3) expected, got "
                          f"{commands.shape} and {measured.shape}")
-    np.savez(path, version=RECORD_VERSION, config=str(config_name), points=learner.points,
+    timing = {} if timing is None else _checked_timing(timing, n, str(path))
+    np.savez(path, version=RECORD_VERSION, config=str(config_name), **timing, points=learner.points,
              references=learner.references, jacobians=learner.jacobians, offsets=learner.offsets,
              low=learner.low, high=learner.high, expected=watch.expected, measured=measured, commands=commands,
              sent=watch.sent, onsets=np.asarray(watch.onsets, int), steps=watch.steps, dt=float(learner.dt),
@@ -1102,4 +1130,6 @@ def load_learning_record(path) -> dict:
     out.update({key: float(record[key]) for key in RECORD_SCALARS})
     out["lead_in"], out["delay"], out["consecutive"] = int(out["lead_in"]), int(out["delay"]), int(out["consecutive"])
     out["config"] = str(record["config"])
+    if any(key in record for key in RECORD_TIMING):   # records from before the timing have none
+        out.update(_checked_timing(record, n, str(path)))
     return out

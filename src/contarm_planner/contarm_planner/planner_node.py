@@ -49,7 +49,7 @@ from contarm_planner.shaping import (SHAPERS, Shaper, identification_step, ident
                                      residual_amplitude, shape_path)
 from contarm_planner import tracking
 from contarm_planner.tracking import (LOAD_COMPENSATIONS, InverseUnavailable, TrackingSession, TrackingSettings,
-                                      finite_jacobians, perturbation_steps, tracking_errors)
+                                      fill_by_stamp, finite_jacobians, perturbation_steps, tracking_errors)
 
 PACES = ("clock", "measurement")
 # TrackingEvent kind -> ArmEvent kind and severity
@@ -63,27 +63,6 @@ TRACKING_EVENTS = {
 
 
 RESULT_AFTER_FEEDBACK = 0.05   # [s] between a goal's last feedback and its result (_let_feedback_go)
-
-
-def fill_by_stamp(measured: np.ndarray, log: list, starts, ends, rows, latest: bool = False) -> list[int]:
-    """Rows of `measured` (n, 3) without a measurement get the latest logged sample (stamp [ns], xyz)
-    stamped in [starts[k], ends[k]): the state the row's command produced (DESIGN.md's stamp rule);
-    with `latest` every row does (a row measured in time may have taken an earlier sample of its
-    interval: an arm sampled faster than the commands, e.g. roboarm_node's 100 Hz). Returns the rows
-    that had none."""
-    log = sorted(log, key=lambda item: item[0])
-    times = np.array([stamp for stamp, _ in log])
-    filled = []
-    for k in rows:
-        missing = not np.all(np.isfinite(measured[k]))
-        if not (missing or latest) or not len(times):
-            continue
-        last = int(np.searchsorted(times, ends[k], side="left")) - 1
-        if last >= 0 and times[last] >= starts[k]:
-            measured[k] = log[last][1]
-            if missing:
-                filled.append(k)
-    return filled
 
 
 class PlanError(RuntimeError):
@@ -331,6 +310,7 @@ class PlannerNode(Node):
         self._position_stamp = -1  # [ns] header stamp of the latest ee_position
         self._measurement_log: list | None = None   # (stamp [ns], position) of every ee_position of a goal
         self._point_stamps: list[int] = []          # [ns] each path point's command stamp, in order
+        self._row_period_ns: int | None = None      # [ns] the goal's sample time: how long a row measures
         self._marker_ids: list[str] = []
         self._send_times: list[float] | None = None   # [s] monotonic send time of each command of a goal
         self._replans = ThreadPoolExecutor(1, thread_name_prefix="replan")   # load re-plans beside the loop
@@ -768,6 +748,7 @@ class PlannerNode(Node):
             return result
         self._publish_plan(plan.points, obstacles)
         self._send_times, self._schedule_slips = [], 0
+        self._row_period_ns = int(round(dt * 1e9))
         with self._position_cv:
             self._measurement_log, self._point_stamps = [], []
         if learning:
@@ -977,9 +958,14 @@ class PlannerNode(Node):
                                            np.array([xyz for _, xyz in ring]).reshape(-1, 3), dt)
                     self._learning_mode(learner, ring, dt, result)
                 missing = ~np.all(np.isfinite(measured), axis=1)
+                recording = self.p["learning_record"] and watch is not None and watch.onsets and learner.mode is not None
+                if recording:   # what the watch saw and the samples it was paired from, before the match by stamp
+                    with self._position_cv:
+                        timing = {"watched": measured.copy(), "command_stamps": list(self._point_stamps),
+                                  "samples": list(self._measurement_log or [])}
                 self._late_measurements(measured, len(points))
-                if self.p["learning_record"] and watch is not None and watch.onsets and learner.mode is not None:
-                    self._record_learning(learner, watch, run_commands, measured)
+                if recording:
+                    self._record_learning(learner, watch, run_commands, measured, timing)
                 filled = np.zeros(len(points), bool)
                 filled[list(filled_late)] = True       # matched late already, for the load watch
                 learned["late"] = int(np.sum(((missing & np.all(np.isfinite(measured), axis=1)) | filled)[run_up:]))
@@ -1052,7 +1038,8 @@ class PlannerNode(Node):
         with self._position_cv:
             log = list(self._measurement_log[-3 * (k + 2 - observed) - 3:]) if self._measurement_log else []
         stamps = self._point_stamps
-        filled_late.update(fill_by_stamp(measured, log, stamps, stamps[1:], range(observed, min(k, len(stamps) - 1))))
+        filled_late.update(fill_by_stamp(measured, log, stamps, stamps[1:], range(observed, min(k, len(stamps) - 1)),
+                                         period=self._row_period_ns))
         while observed <= k:
             if not np.all(np.isfinite(measured[observed])) and observed >= k - 1:
                 break    # its sample may still come
@@ -1074,12 +1061,18 @@ class PlannerNode(Node):
         return learned_run_watch(learner, expected, change, self.p["load_allowed_error"], self.p["load_consecutive"],
                                  self.p["learning_load_regularisation"], repeatability, self.config, carried=carried)
 
-    def _record_learning(self, learner: IterativeLearning, watch: LoadOnRepeatedRun, commands, measured) -> None:
+    def _record_learning(self, learner: IterativeLearning, watch: LoadOnRepeatedRun, commands, measured,
+                         timing: dict) -> None:
         """A learned run with a load, written to the `learning_record` directory for replay
-        (scripts/load_replay.py); in the worker beside the hold, never in the command stream."""
+        (scripts/load_replay.py), with its timing (save_learning_record); in the worker beside the hold,
+        never in the command stream."""
         path = os.path.join(self.p["learning_record"], f"learning_record_{time.time_ns()}.npz")
+        samples = timing["samples"]
         try:
-            save_learning_record(path, learner, watch, commands, measured, self.config.name)
+            save_learning_record(path, learner, watch, commands, measured, self.config.name, timing={
+                "watched": timing["watched"], "command_stamps": np.array(timing["command_stamps"], np.int64),
+                "sample_stamps": np.array([stamp for stamp, _ in samples], np.int64),
+                "sample_positions": np.array([xyz for _, xyz in samples], float).reshape(-1, 3)})
         except (OSError, ValueError) as error:
             self.get_logger().error(f"learning_record: {path} not written: {error}")
             return
@@ -1216,7 +1209,8 @@ class PlannerNode(Node):
             return 0
         # the last point's interval as long as the one before it (what follows is the hold after the path)
         ends = stamps[1:] + [stamps[-1] + (stamps[-1] - stamps[-2] if len(stamps) > 1 else 10 ** 9)]
-        return len(fill_by_stamp(measured, log, stamps, ends, range(len(stamps)), latest=True))
+        return len(fill_by_stamp(measured, log, stamps, ends, range(len(stamps)), latest=True,
+                                 period=self._row_period_ns))
 
     def _fill_result(self, result, plan: Plan, measured: np.ndarray, count: int, late: int | None = None) -> None:
         """late: the points measured late when the caller matched them already (None: matched here)."""

@@ -340,3 +340,30 @@ class TrackingSession:
         offset = self.compensator.compensate(sent, equivalent[0])
         events.append(TrackingEvent(LOAD_COMPENSATED, "tendon offset dT = T_sent - IK(X_real) added to every "
                                     "later command", tuple(offset)))
+
+
+def fill_by_stamp(measured: np.ndarray, log: list, starts, ends, rows, latest: bool = False,
+                  period: int | None = None) -> list[int]:
+    """Rows of `measured` (n, 3) without a measurement get the latest logged sample (stamp [ns], xyz)
+    stamped in [starts[k], ends[k]): the state the row's command produced (DESIGN.md's stamp rule);
+    with `latest` every row does (a row measured in time may have taken an earlier sample of its
+    interval: an arm sampled faster than the commands, e.g. roboarm_node's 100 Hz). `period` [ns]: a
+    row's interval ends at most that long after its start (the command sample time): after a stall
+    the next command went out late and its row's interval is longer, but what a row measures is the
+    state one sample after its command acted (the next sample, the same command held, is the state
+    a row later: taken for the row, the load watch saw the tip 6-8 mm off on the twin and rang up).
+    Returns the rows that had none."""
+    log = sorted(log, key=lambda item: item[0])
+    times = np.array([stamp for stamp, _ in log])
+    filled = []
+    for k in rows:
+        missing = not np.all(np.isfinite(measured[k]))
+        if not (missing or latest) or not len(times):
+            continue
+        end = ends[k] if period is None else min(ends[k], starts[k] + period)
+        last = int(np.searchsorted(times, end, side="left")) - 1
+        if last >= 0 and times[last] >= starts[k]:
+            measured[k] = log[last][1]
+            if missing:
+                filled.append(k)
+    return filled

@@ -567,6 +567,21 @@ def test_a_learning_record_round_trips_and_a_damaged_one_is_refused(tmp_path):
     assert record["mode_frequency"] == learning.mode[0] and record["allowed_error"] == watch.allowed_error
     with pytest.raises(ValueError, match="commands"):
         save_learning_record(tmp_path / "short.npz", learning, watch, sent[:-1], measured, "test_arm")
+    assert "command_stamps" not in record     # the timing is optional (records written before it had none)
+    # with its timing: the stamps and samples come back as written; a damaged one is refused
+    n = len(measured)
+    timing = {"watched": measured, "command_stamps": np.arange(n, dtype=np.int64) * 30_000_000,
+              "sample_stamps": np.arange(n, dtype=np.int64) * 30_000_000 + 5_000_000, "sample_positions": measured}
+    save_learning_record(tmp_path / "timed.npz", learning, watch, sent, measured, "test_arm", timing=timing)
+    timed = load_learning_record(tmp_path / "timed.npz")
+    for key, value in timing.items():
+        np.testing.assert_array_equal(timed[key], value)
+    with pytest.raises(ValueError, match="command_stamps do not increase"):
+        save_learning_record(tmp_path / "t2.npz", learning, watch, sent, measured, "test_arm",
+                             timing={**timing, "command_stamps": timing["command_stamps"][::-1].copy()})
+    with pytest.raises(ValueError, match="sample_positions has shape"):
+        save_learning_record(tmp_path / "t3.npz", learning, watch, sent, measured, "test_arm",
+                             timing={**timing, "sample_positions": measured[:-1]})
 
     def damaged(name, **changes):
         with np.load(path) as data:

@@ -222,3 +222,28 @@ def test_an_asynchronous_replan_carries_the_path_on_and_switches_the_tail_in_whe
     for k in range(13):
         outcome = failing.observe(arm(k, failing.command()))
     assert [e.kind for e in failing.replan_failed(outcome.replan, "outside")] == [tracking.COMPENSATION_FAILED]
+
+
+def test_a_row_measures_one_sample_of_its_command_even_when_the_next_went_out_late():
+    """fill_by_stamp by DESIGN.md's stamp rule: a sample stamped t shows the arm after the command due at t
+    acted for a sample, so row k's measurement is the last sample stamped in [stamp_k, stamp_k + dt). A 33 Hz
+    arm ticking 5 ms after the commands, the third command sent 20 ms late (a stall): the second row's interval
+    holds two ticks, 35 ms (its command for one sample) and 65 ms (held a sample more, the state a row later);
+    the row takes 35. An arm sampled at 100 Hz: the latest of the three samples within the sample time."""
+    ms = 1_000_000
+    stamps = [0, 30 * ms, 80 * ms, 110 * ms]
+    ticks = [(t * ms, np.array([t, 0.0, 0.0])) for t in (5, 35, 65, 95, 125)]
+    measured = np.full((4, 3), np.nan)
+    measured[0] = [5.0, 0.0, 0.0]            # in time; the rest came too late for their deadlines
+    ends = stamps[1:] + [140 * ms]
+    filled = tracking.fill_by_stamp(measured, ticks, stamps, ends, range(4), period=30 * ms)
+    assert filled == [1, 2, 3]
+    np.testing.assert_array_equal(measured[:, 0], [5, 35, 95, 125])
+    # without the period the stalled row took the tick a row later: what the load watch had taken on the twin
+    late = np.full((4, 3), np.nan)
+    tracking.fill_by_stamp(late, ticks, stamps, ends, range(4))
+    np.testing.assert_array_equal(late[:, 0], [5, 65, 95, 125])
+    fast = [(t * ms, np.array([t, 0.0, 0.0])) for t in range(0, 140, 10)]
+    every = np.zeros((4, 3))                  # all measured in time, each re-matched (latest)
+    assert tracking.fill_by_stamp(every, fast, stamps, ends, range(4), latest=True, period=30 * ms) == []
+    np.testing.assert_array_equal(every[:, 0], [20, 50, 100, 130])

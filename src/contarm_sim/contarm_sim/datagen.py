@@ -11,6 +11,7 @@ for the applied tensions at every sample: y[k] is the tip at t_k, when commands
 up to u[k-1] have acted (the command u[k] sent at t_k shows from y[k+1] on).
 Writes the dataset file of DESIGN.md (t, u = commanded tensions [N],
 y = tip position [m], meta JSON) plus u_applied (the tensions acting at t_k).
+With --dynamics the dynamic rod, the actuator stepped with its sub-steps as cosserat_node does.
 Deterministic for a seed (and a worker count).
 """
 from __future__ import annotations
@@ -31,6 +32,9 @@ from contarm_sim.actuation import ActuatorLag, Excitation, MomentDistributor, Se
 from contarm_sim.solver import ConvergenceError, Loads, StaticSolver
 
 CHUNK = 100  # samples per work item (progress granularity)
+# what the data of a seed are: raised whenever the same arguments give other samples (a cache of models
+# trained on them is then stale). 2: the dynamic rod's actuator sub-stepped with the rod (generate_dynamic)
+DATA_VERSION = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -97,26 +101,35 @@ def _solve_chunk(args) -> tuple[int, np.ndarray, list]:
     return start, tips, backbones
 
 
-def generate_dynamic(config: ArmConfig, applied: np.ndarray, dt: float, gravity: bool, tip_mass: float,
-                     with_backbone: bool, progress=None) -> tuple[np.ndarray, list]:
+def generate_dynamic(config: ArmConfig, commands: np.ndarray, actuator, dt: float, gravity: bool, tip_mass: float,
+                     with_backbone: bool, progress=None) -> tuple[np.ndarray, list, np.ndarray]:
     """Tips (and backbones) of the dynamic rod (contarm_sim.dynamics, the arm file's dynamics and
-    damping) from rest at the first tensions: sample k is the state after applied[k] acted for one
-    sample, as cosserat_node -p dynamics:=true -p lockstep:=true answers command k."""
+    damping) from rest at the actuator's tensions, and the tensions acting at each sample's end:
+    over sample k the actuator (ServoActuator or ActuatorLag) runs toward command k - 1 and the rod
+    follows it, sub-step by sub-step (as cosserat_node and simulate step them: a servo at its speed
+    limit winds the tension up over the whole sample; its end state held over the sample instead acts
+    half a sample early, and the rod of a load compensation drifted 1-7 mm from cosserat_node's); sample
+    0 is the rod at rest held a sample. Sample k answers command k - 1 as cosserat_node -p dynamics:=true
+    -p lockstep:=true answers it."""
     from contarm_sim.dynamics import DynamicRod, DynamicsSettings
 
     substeps = max(1, math.ceil(dt / config.dynamics.time_step - 1e-9))
     rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=dt / substeps))
+    applied = np.empty_like(commands)
+    applied[0] = actuator.state
     rod.rest(Loads(applied[0], tip_mass=tip_mass, gravity=gravity))
-    tips, backbones = np.empty((len(applied), 3)), []
-    for k, tau in enumerate(applied):
+    tips, backbones = np.empty((len(commands), 3)), []
+    for k in range(len(commands)):
         for _ in range(substeps):
-            state = rod.step(Loads(tau, tip_mass=tip_mass, gravity=gravity))
+            acting = actuator.step(commands[k - 1], dt / substeps) if k > 0 else applied[0]
+            state = rod.step(Loads(acting, tip_mass=tip_mass, gravity=gravity))
+        applied[k] = acting
         tips[k] = state.tip_position
         if with_backbone:
             backbones.append(state.positions[np.concatenate([[0], state.spacer_index])].copy())
-        if progress and (k % 50 == 0 or k == len(applied) - 1):
-            progress(k + 1, len(applied))
-    return tips, backbones
+        if progress and (k % 50 == 0 or k == len(commands) - 1):
+            progress(k + 1, len(commands))
+    return tips, backbones, applied
 
 
 def generate(config: ArmConfig, samples: int, dt: float, seed: int, excitation: Excitation,
@@ -126,12 +139,14 @@ def generate(config: ArmConfig, samples: int, dt: float, seed: int, excitation: 
     t = np.arange(samples) * dt
     commands = excitation_tensions(config, t, seed, excitation)
     # the arm file's servo dynamics if it has them (as cosserat_node), else the first-order lag
-    servo = ServoActuator(config, np.full(config.n_tendons, config.actuation.pretension)) \
-        if config.actuation.servo else None
-    applied = applied_tensions(commands, dt, time_constant, config.actuation.pretension, servo)
+    pre = config.actuation.pretension
+    actuator = ServoActuator(config, np.full(config.n_tendons, pre)) if config.actuation.servo \
+        else ActuatorLag(time_constant, np.full(config.n_tendons, pre))
     if dynamics:
-        tips, backbones = generate_dynamic(config, applied, dt, gravity, tip_mass, with_backbone, progress)
+        tips, backbones, applied = generate_dynamic(config, commands, actuator, dt, gravity, tip_mass, with_backbone,
+                                                    progress)
         return t, commands, applied, tips, backbones
+    applied = applied_tensions(commands, dt, time_constant, pre, actuator)
     items = [(s, applied[s:s + CHUNK], gravity, tip_mass, with_backbone) for s in range(0, samples, CHUNK)]
     tips = np.empty((samples, 3))
     backbones: list = [None] * samples
@@ -263,6 +278,7 @@ def main(argv=None) -> int:
         "output_unit": "m",
         "arm_length": config.length,
         "source": "contarm_sim datagen",
+        "data_version": DATA_VERSION,
         "config_name": config.name,
         "config_path": config.path,
         "config": config.source,

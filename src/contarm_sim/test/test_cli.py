@@ -175,19 +175,32 @@ def test_simulate_drives_the_twin_through_its_servos(tmp_path, capsys):
 
 
 def test_datagen_dynamics_is_the_dynamic_rods_answer_to_each_sample(tmp_path):
-    """--dynamics: sample k is the dynamic rod after the lagged tensions of sample k acted for 0.03 s
-    (what cosserat_node -p dynamics:=true -p lockstep:=true answers); the quasi-static data differ."""
-    from contarm_sim.datagen import generate_dynamic
-
+    """--dynamics: sample k is the dynamic rod after command k - 1 acted for 0.03 s through the arm's servos,
+    sub-step by sub-step (what cosserat_node -p dynamics:=true -p lockstep:=true answers): the same samples
+    as `simulate` driven by the same commands (a second tool, stepping the servos with the rod as the node
+    does), within 10 um (the two solve to their tolerances: 1.4 um apart after 25 samples of this large
+    excitation); the quasi-static data differ. With the servos' end state held over each sample instead (the
+    earlier datagen) the same samples came 13-16 mm apart: a servo at its speed limit acts half a sample early."""
     out, static_out = tmp_path / "dyn.npz", tmp_path / "static.npz"
     for path, extra in ((out, ["--dynamics"]), (static_out, [])):
-        result = run("datagen", "--config", "roboarm_1section", "--samples", 30, "--seed", 2, "--out", path,
-                     "--quiet", *extra)
+        result = run("datagen", "--config", "roboarm_twin", "--samples", 25, "--seed", 2, "--out", path,
+                     "--quiet", "--amplitude", 0.9, *extra)
         assert result.returncode == 0, result.stderr
     data, static = np.load(out), np.load(static_out)
     assert json.loads(str(data["meta"]))["model"] == "dynamic"
     assert np.array_equal(data["u"], static["u"])
-    config = load_config("roboarm_1section")
-    tips, _ = generate_dynamic(config, data["u_applied"], 0.03, True, 0.0, False)
-    assert np.allclose(data["y"], tips, rtol=0, atol=1e-12)
+    table = tmp_path / "commands.csv"
+    np.savetxt(table, np.column_stack([data["t"], data["u"]]), delimiter=",", fmt="%.17g",
+               header="t," + ",".join(f"T{i}" for i in range(data["u"].shape[1])), comments="")
+    result = run("simulate", "--config", "roboarm_twin", "--duration", 24 * 0.03, "--input", table,
+                 "--out", tmp_path / "sim.npz", "--quiet")
+    assert result.returncode == 0, result.stderr
+    simulated = np.load(tmp_path / "sim.npz")
+    assert simulated["y"].shape == data["y"].shape
+    assert np.abs(simulated["y"] - data["y"]).max() < 1e-5
+    np.testing.assert_allclose(simulated["u_applied"], data["u_applied"], rtol=0, atol=1e-12)
+    # the servos ran at their speed limit in some sample (else the test could not tell the stepping apart)
+    rate = load_config("roboarm_twin").actuation.tension_rate * 0.03
+    assert np.abs(np.diff(data["u_applied"], axis=0)).max() > 0.99 * rate
     assert np.abs(data["y"] - static["y"]).max() > 1e-4        # the rod lags and rings [m]
+
