@@ -53,7 +53,8 @@ def test_the_watch_detects_and_compensates_in_the_loop(twin):
     first half period, the compensation planned at the correction gain and allocated within the servos'
     speed tendon by tendon) against the same watch fitting displacement, mode and gain apart with the
     compensation scaled back to the speed (the planner before): detected within 3 samples, and from 5 samples
-    after it within 2 % L where the free fit leaves over 2.5 (1.60 against 2.83 % L, 2026-12-24); on the
+    after it within 2 % L where the free fit leaves over 2.5 (1.63 against 3.04 % L, 2026-12-25, the servos
+    stepped with the rod's sub-steps; 1.60 against 2.83 stepped once a sample); on the
     load's 4th row (the pendulum fit's first) the displacement within 20 % of the rod's static sag, where the
     free fit, held to twice the deviation seen, has under 60 % of it."""
     from contarm_planner.learning import LOADED_MODE_MIN_ROWS

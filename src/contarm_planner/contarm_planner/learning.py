@@ -78,8 +78,11 @@ def lower_toeplitz(h: np.ndarray) -> np.ndarray:
     """(n, n) the response of row i to a unit input change at row j <= i, h(i - j), for the impulse
     response h (n,) (lower-triangular Toeplitz)."""
     h = np.asarray(h, float)
-    index = np.arange(len(h))[:, None] - np.arange(len(h))[None, :]
-    return np.where(index >= 0, h[np.clip(index, 0, len(h) - 1)], 0.0)
+    n = len(h)
+    # row i of the windows of [0 (n - 1), h] reversed: padded[n - 1 + i - j] = h(i - j), 0 for j > i (a view
+    # copied: a tenth of the time of indexing, which the load watch's fit paid for each of its 47 modes)
+    padded = np.concatenate([np.zeros(max(n - 1, 0)), h])
+    return np.ascontiguousarray(np.lib.stride_tricks.sliding_window_view(padded, n)[:, ::-1])
 
 
 def lifted_response(n: int, dt: float, frequency: float, damping: float, delay: int = 0) -> np.ndarray:
@@ -437,6 +440,22 @@ def hanging(gravity, base_rotation, within_deg: float = 18.0) -> bool:
     return float(axis @ gravity) / (size * float(np.linalg.norm(axis))) >= np.cos(np.radians(within_deg))
 
 
+def _least_squares_2(M: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(2,) the least-squares solution of M x = y for M (m, 2): the normal equations solved in closed
+    form (Cramer) where they are well conditioned (condition number of M^T M under 1e12, from its two
+    eigenvalues), else lstsq. The tied fit solves it 60 times a row (np.linalg.cond and solve took
+    most of its 12 ms at a detection)."""
+    a, b, c = float(M[:, 0] @ M[:, 0]), float(M[:, 0] @ M[:, 1]), float(M[:, 1] @ M[:, 1])
+    det = a * c - b * b
+    half_trace = 0.5 * (a + c)
+    spread = float(np.sqrt(max(half_trace * half_trace - det, 0.0)))
+    smallest, largest = half_trace - spread, half_trace + spread
+    if smallest > 0 and largest < 1e12 * smallest and det > 0:
+        p, q = float(M[:, 0] @ y), float(M[:, 1] @ y)
+        return np.array([(c * p - b * q) / det, (a * q - b * p) / det])
+    return np.linalg.lstsq(M, y, rcond=None)[0]
+
+
 def causal_response(h: np.ndarray, u: np.ndarray) -> np.ndarray:
     """(n, m) the response to inputs u (n, m) through the impulse response h (n,): lower_toeplitz(h) @ u."""
     n = len(u)
@@ -521,13 +540,16 @@ class LoadOnRepeatedRun:
     twin's own rod within the servos' speed (scripts/load_oracle.py: the load known at the detection, the
     arm at rest at the demo's half-way pose) 0.32 % L, and 0.46 where the compensation cannot tell 7.5, 10
     and 15 g apart for 3 rows (the first rows of a swing say little of the size; it costs little): the 1 %
-    L is the twin's to reach. In closed loop on the twin's rod, detected after 3 samples, mu 0.03, from 5
-    samples after the detection (2026-12-24): held at that pose (scripts/load_loop.py) this watch as the
-    planner builds it (learned_run_watch) leaves 1.60 % L (0.82 with the load handed to it at the
-    detection), and on the demo's moving circle replayed from a planner record (scripts/load_replay.py)
-    1.61 / 0.95 / 0.35 (1.39 / 0.60 through the rod's own Jacobians), where fitting displacement, mode
-    and gain apart left 2.83 and 2.71 / 0.75. What is left is the first swing, before the fit can tell
-    the size, and the forward model's Jacobian errors.
+    L is the twin's to reach (the oracle holds each row's acting tension over the row: a servo at its
+    speed limit winds it over the row). In closed loop on the twin's rod through its servos (stepped with
+    the rod's sub-steps, as cosserat_node steps them), detected after 3 samples, mu 0.03, from 5 samples
+    after the detection (2026-12-25): held at that pose (scripts/load_loop.py) this watch as the planner
+    builds it (learned_run_watch) leaves 1.63 % L (1.42 with the load handed to it at the detection; 1.60
+    and 0.82 with the servos stepped once a row, which acted half a row early), and on the demo's moving
+    circle replayed from a planner record (scripts/load_replay.py) 1.60 / 0.98 / 0.31 (1.27 / 0.76
+    through the rod's own Jacobians), where fitting displacement, mode and gain apart left 3.04 and 2.81
+    / 0.77. What is left is the first swing, before the fit can tell the size, and the forward model's
+    Jacobian errors; a row of measurement latency costs 1.3 % L (2.91 at `--latency 1`).
     """
 
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
@@ -722,9 +744,10 @@ class LoadOnRepeatedRun:
         does not fit the misfit rings at the difference, and a plan fed it grows (the unit tests' arm,
         carrying a mass that lowers its mode to 0.94 Hz, planned through the free arm's 1.3 Hz: 20 -> 58 mm
         of ringing a second on). On the twin's 10 g (scripts/load_loop.py, held at
-        the demo's half-way pose) 1.60 / 0.32 / 0.35 -> 1.50 / 0.35 / 0.27 % L, with the samples 2 rows late
-        (--latency 2) 18.2 / 0.75 / 4.7 -> 3.7 / 0.97 / 1.2; on the demo's circle replayed
-        (scripts/load_replay.py tests/data/twin_learning_record.npz) 1.61 / 0.95 / 0.35 -> 1.56 / 0.60 / 0.35.
+        the demo's half-way pose) 1.63 / 0.31 / 0.34 -> 1.36 / 0.37 / 0.35 % L, with the samples 2 rows late
+        (--latency 2) 20.6 / 2.8 / 7.5 -> 4.1 / 0.62 / 1.06; on the demo's circle replayed
+        (scripts/load_replay.py tests/data/twin_learning_record.npz) 1.60 / 0.98 / 0.31 -> 1.50 / 0.72 / 0.29
+        (2026-12-25, the servos stepped with the rod's sub-steps).
         Off by default (`offset_free`), not a planner_node setting: in the demo's twin graph (2026-12-24
         23:32) it rang up once, the plan asking 3198 mm at point 105 (static 294) and the static fallback
         left 15 / 30 / 11 % L, where the harnesses and the replay, whose samples come exactly a row after
@@ -747,9 +770,7 @@ class LoadOnRepeatedRun:
         if key not in self._regressors:
             n = len(self.h)
             M = np.zeros((n, 9))
-            R = self._R[onset:].reshape(-1, 9)
-            for e in range(9):
-                M[onset:, e] = np.convolve(self.h[:n - onset], R[:, e])[:n - onset]
+            M[onset:] = self._toeplitz()[:n - onset, :n - onset] @ self._R[onset:].reshape(-1, 9)
             self._regressors[key] = M.reshape(n, 3, 3)
         return self._regressors[key][rows]
 
@@ -772,8 +793,8 @@ class LoadOnRepeatedRun:
         frequency, the deviations recomputed through it (`matrix`: its lifted H too, for the plan)."""
         self.frequency_fraction, self.h = fraction, self._impulses[fraction]
         if matrix and self._H_fraction != fraction:
-            self._H, self._H_fraction = lower_toeplitz(self.h), fraction
-        self.deviation = self.measured_offset - self.correction_gain * causal_response(self.h, self.sent)
+            self._H, self._H_fraction = self._toeplitz(), fraction
+        self.deviation = self.measured_offset - self.correction_gain * (self._toeplitz() @ self.sent)
 
     def _refit(self, k: int) -> None:
         if not self.onsets:
@@ -826,9 +847,7 @@ class LoadOnRepeatedRun:
             for onset in onsets if len(seen) else ():
                 M = self._regressor(onset, seen)[:, :, 1:].reshape(-1, 2)      # the tangential and axial steps
                 y = (self.deviation[seen] - self._pendulum_response(onset, seen, gain)).reshape(-1)
-                normal = M.T @ M
-                rest = np.linalg.solve(normal, M.T @ y) if np.linalg.cond(normal) < 1e12 else \
-                    np.linalg.lstsq(M, y, rcond=None)[0]
+                rest = _least_squares_2(M, y)
                 sse = float(np.sum((y - M @ rest) ** 2))
                 if out is None or sse < out[0]:
                     out = (sse, fraction, gain, onset, rest)
@@ -916,12 +935,19 @@ class LoadOnRepeatedRun:
             n = len(self.h)
             M = np.zeros((n, 2, 3))
             pull = self._R[onset:, :, 0] * self._radius[onset:, None]
-            for e in range(3):
-                M[onset:, 0, e] = np.convolve(self.h[:n - onset], pull[:, e])[:n - onset]
-                M[onset:, 1, e] = np.convolve(self.h[:n - onset], self._acceleration[onset:, e])[:n - onset]
+            T = self._toeplitz()[:n - onset, :n - onset]
+            M[onset:, 0], M[onset:, 1] = T @ pull, T @ self._acceleration[onset:]
             self._regressors[key] = M
         M = self._regressors[key][rows]
         return M[:, 0] * (gain - 1.0) - self._inertia.get(self.frequency_fraction, 0.0) * M[:, 1]
+
+    def _toeplitz(self) -> np.ndarray:
+        """(n, n) lower_toeplitz(h) of the mode in use (cached per fraction): a convolution with h as one
+        matrix product (the regressors' 9 convolutions per onset and mode were most of a row's fit)."""
+        key = (self.frequency_fraction, "toeplitz")
+        if key not in self._regressors:
+            self._regressors[key] = lower_toeplitz(self.h)
+        return self._regressors[key]
 
     def _model(self, rows: np.ndarray) -> np.ndarray:
         """(len(rows), 3) the fitted steps' response at these rows [m]."""
@@ -1048,22 +1074,27 @@ RECORD_SCALARS = ("dt", "gain", "regularisation", "damping", "lead_in", "delay",
                   "frequency_fraction")
 
 
-RECORD_TIMING = ("watched", "command_stamps", "sample_stamps", "sample_positions")
+RECORD_TIMING = ("watched", "command_stamps", "send_lateness", "in_time", "sample_stamps", "sample_positions")
 
 
 def _checked_timing(timing: dict, n: int, where: str) -> dict:
     """A record's optional timing: `watched` (n, 3) [m] each row as the load watch saw it (NaN: none in
     time), `command_stamps` (n,) [ns] each row's command stamp, `sample_stamps` (m,) [ns] and
-    `sample_positions` (m, 3) [m] every ee_position sample of the run as it came."""
+    `sample_positions` (m, 3) [m] every ee_position sample of the run as it came, `send_lateness` (n,) [s]
+    how long after its schedule each row's command went out, `in_time` (n,) whether its sample had come by
+    its deadline (clock pace)."""
     missing = [key for key in RECORD_TIMING if key not in timing]
     if missing:
         raise ValueError(f"{where}: timing without {', '.join(missing)}")
     out = {"watched": np.asarray(timing["watched"], float),
            "command_stamps": np.asarray(timing["command_stamps"], np.int64),
+           "send_lateness": np.asarray(timing["send_lateness"], float),
+           "in_time": np.asarray(timing["in_time"], bool),
            "sample_stamps": np.asarray(timing["sample_stamps"], np.int64),
            "sample_positions": np.asarray(timing["sample_positions"], float)}
     m = len(out["sample_stamps"])
-    shapes = {"watched": (n, 3), "command_stamps": (n,), "sample_stamps": (m,), "sample_positions": (m, 3)}
+    shapes = {"watched": (n, 3), "command_stamps": (n,), "send_lateness": (n,), "in_time": (n,),
+              "sample_stamps": (m,), "sample_positions": (m, 3)}
     for key, shape in shapes.items():
         if out[key].shape != shape:
             raise ValueError(f"{where}: timing's {key} has shape {out[key].shape}, not {shape}")

@@ -193,6 +193,11 @@ class PlannerNode(Node):
                          "to subscribe tendon_command [s]", (0.0, 600.0)),
             "measurement_timeout": (2.0, "longest wait for a point's ee_position with pace=measurement [s]",
                                     (0.001, 10.0)),
+            "measurement_grace": (0.006, "clock pace: how long past a point's deadline (the next point's schedule) "
+                                  "its ee_position is still waited for before the next command goes out without it "
+                                  "[s], at most a fifth of the sample time (the command must still reach the arm's "
+                                  "tick, half a sample after the schedule; the twin's samples come after the "
+                                  "deadline when a load slows its solve)", (0.0, 0.05)),
             "ik_tolerance": (0.0005, "position tolerance asked of inverse_kinematics [m]", (1e-6, 0.1)),
             "ik_max_error": (0.002, "largest predicted error of a planned command the planner accepts when "
                              "inverse_kinematics could not refine to ik_tolerance [m]", (1e-6, 0.1)),
@@ -307,12 +312,16 @@ class PlannerNode(Node):
         self._tracking = threading.Lock()
         self._position_cv = threading.Condition()
         self._position = np.full(3, np.nan)
+        # [ns] the shortest interval between two ee_position stamps seen: the arm's sample period, at most
+        # (a lost sample only lengthens an interval); None until two samples came
+        self._arm_period_ns: int | None = None
         self._position_stamp = -1  # [ns] header stamp of the latest ee_position
         self._measurement_log: list | None = None   # (stamp [ns], position) of every ee_position of a goal
         self._point_stamps: list[int] = []          # [ns] each path point's command stamp, in order
         self._row_period_ns: int | None = None      # [ns] the goal's sample time: how long a row measures
         self._marker_ids: list[str] = []
         self._send_times: list[float] | None = None   # [s] monotonic send time of each command of a goal
+        self._send_lateness = 0.0   # [s] how long after its schedule the latest command went out
         self._replans = ThreadPoolExecutor(1, thread_name_prefix="replan")   # load re-plans beside the loop
         self._schedule_slips = 0
         # last: its thread spins at once, and an ee_position already on the wire is handled before this
@@ -356,6 +365,9 @@ class PlannerNode(Node):
         with self._position_cv:
             if self._measurement_log is not None:
                 self._measurement_log.append((stamp, _xyz(msg.point)))
+            if stamp > self._position_stamp >= 0 and (self._arm_period_ns is None or
+                                                      stamp - self._position_stamp < self._arm_period_ns):
+                self._arm_period_ns = stamp - self._position_stamp
             if stamp >= self._position_stamp:  # a late, older sample never replaces a newer one
                 self._position, self._position_stamp = _xyz(msg.point), stamp
                 self._position_cv.notify_all()
@@ -595,6 +607,7 @@ class PlannerNode(Node):
         sent = time.monotonic()
         if self._send_times is not None:   # taken with the stamp: a slow publish must not shift it
             self._send_times.append(sent)
+        self._send_lateness = 0.0 if scheduled is None else sent - scheduled
         if self.p["pace"] == "clock":
             ahead = self.p["command_lead"] - (0.0 if scheduled is None else max(0.0, sent - scheduled))
             now = now + rclpy.duration.Duration(nanoseconds=int(round(ahead * 1e9)))
@@ -614,16 +627,31 @@ class PlannerNode(Node):
 
     def _measure(self, sent_ns: int, deadline: float, pace: str) -> np.ndarray:
         """The latest ee_position stamped at or after the command (a lockstep simulator stamps its
-        answer with the command's stamp): wait until the deadline (clock pace) or
-        for the first one (measurement pace). NaN when none came; a late sample of an earlier
-        command is never taken for this one."""
+        answer with the command's stamp): wait for the first one (measurement pace) or, in clock pace,
+        until the deadline or the row's last sample, whichever comes first: one stamped within an arm
+        sample period of the row's end (sent_ns + the goal's sample time; no later one can fall in the
+        row, fill_by_stamp), so that what the row's measurement feeds (the load watch's fit: up to 12 ms
+        on the twin at a detection) runs as the sample comes, not after the deadline in the 15 ms before
+        the next command's tick (on the twin's graph a command computed there came after its tick once,
+        acted a sample late, and the compensation rang up); with none by the deadline, up to
+        `measurement_grace` more for the first fresh one (a load slows the twin's solve: its first rows'
+        samples came after the deadline, and a compensation planned without them went out a row stale,
+        3.5 % L). NaN when none came; a late sample of an earlier command is never taken for this one."""
         with self._position_cv:
             if pace == "measurement":
                 self._position_cv.wait_for(lambda: self._position_stamp >= sent_ns,
                                            timeout=max(0.0, deadline - time.monotonic()))
             else:
+                row_end = sent_ns + self._row_period_ns if self._row_period_ns else None
                 while time.monotonic() < deadline:
+                    if row_end is not None and self._arm_period_ns is not None and \
+                            self._position_stamp >= max(sent_ns, row_end - self._arm_period_ns):
+                        break
                     self._position_cv.wait(timeout=max(0.0, deadline - time.monotonic()))
+                if self._position_stamp < sent_ns and self._row_period_ns:   # none yet: a grace past the deadline
+                    grace = min(self.p["measurement_grace"], 0.2 * self._row_period_ns * 1e-9)
+                    self._position_cv.wait_for(lambda: self._position_stamp >= sent_ns,
+                                               timeout=max(0.0, deadline + grace - time.monotonic()))
             fresh = self._position_stamp >= sent_ns
             return self._position.copy() if fresh else np.full(3, np.nan)
 
@@ -900,35 +928,63 @@ class PlannerNode(Node):
             watch = self._load_watch(learner, expected, change, repeatability, carried) \
                 if compensate_load and repeatability is not None else None
             observed, filled_late = 0, set()   # the rows the watch has seen, and those it had filled late
-            run_commands = []   # what went out, row by row (a learning record's)
+            # what went out row by row, how late [s], and whether its sample came in time (a learning record's)
+            run_commands, run_lateness, run_in_time = [], [], []
+
+            def row_command(k: int, commands=commands, watch=watch) -> np.ndarray:
+                """Row k's command: the learned one, with a load seen in this run compensated from then on."""
+                if watch is None or not watch.onsets:
+                    return commands[k]
+                wanted = watch.compensation(k)
+                if rate is None:
+                    return learner.command_at(k, wanted)
+                # no faster than the servos turn (from the command before it): the watch counts what the arm gets
+                command, delivered = learner.command_within_rate(
+                    k, wanted, watch.sent[k - 1] if k > 0 else np.zeros(3), self.last_command, rate, allocate=True)
+                watch.deliver(k, delivered)
+                return command
+
+            upcoming_row = None   # the next row's command, worked out in the slack of the row before
+            deferred = False      # the watch's rows left for after the next command went out
+            watch_seconds = 0.0   # [s] the latest in-time row's watch work and next command (an estimate of the next)
             t0 = due if settle > 0 else time.monotonic()
             for k in range(len(points)):
                 if goal_handle.is_cancel_requested:
                     self._late_measurements(measured, k)
                     return self._finish_canceled(goal_handle, result, plan, measured[run_up:],
                                                  max(0, k - run_up), late=0)
-                command = commands[k]
-                if watch is not None and watch.onsets:   # a load seen in this run: compensated from now on
-                    wanted = watch.compensation(k)
-                    if rate is None:
-                        command = learner.command_at(k, wanted)
-                    else:   # no faster than the servos turn: the watch counts what the arm gets
-                        command, delivered = learner.command_within_rate(
-                            k, wanted, watch.sent[k - 1] if k > 0 else np.zeros(3), self.last_command, rate,
-                            allocate=True)
-                        watch.deliver(k, delivered)
+                command = row_command(k) if upcoming_row is None else upcoming_row
                 if pace == "clock":
                     t0 = self._on_schedule(t0, k, dt)
                 run_commands.append(np.array(command, float))
                 sent_ns = self._send(command, scheduled=t0 + k * dt)
+                run_lateness.append(self._send_lateness)
                 self._point_stamps.append(sent_ns)
+                if watch is not None and deferred:   # the row before's sample came after its deadline: seen now
+                    observed = self._watch_rows(watch, measured, k, observed, filled_late, waiting=2)
                 deadline = t0 + (k + 1) * dt if pace == "clock" else time.monotonic() + self.p["measurement_timeout"]
                 measured[k] = self._measure(sent_ns, deadline, pace)
-                if watch is not None:
+                # a sample not there by the deadline (and its grace: the twin's solve slows with a load on), or
+                # one whose watch work would not be done by `command_lead` after it (the work of the row before
+                # as the estimate: the next command must reach the arm's tick, half a sample after its schedule),
+                # leaves the watch's rows for after the next command: done here, their fit (up to 12 ms at a
+                # detection) delayed the command past its tick, and a late row shifted every later one a tick
+                came = bool(np.all(np.isfinite(measured[k])))
+                run_in_time.append(came)
+                deferred = pace == "clock" and (
+                    not came or time.monotonic() + watch_seconds > deadline + self.p["command_lead"])
+                started = time.monotonic()
+                if watch is not None and not deferred:
                     observed = self._watch_rows(watch, measured, k, observed, filled_late)
                 if k >= run_up:
                     self._publish_feedback(goal_handle, k - run_up, n, plan, measured[run_up:], command,
                                            sent_ns, watch is not None and watch.loaded, False)
+                # the next row's command worked out now, in the sample's slack, so that at its schedule it
+                # only goes out (worked out there, after the watch's fit, a command went 3-15 ms late at a
+                # load and once came after its tick on the twin)
+                upcoming_row = row_command(k + 1) if k + 1 < len(points) else None
+                if not deferred:
+                    watch_seconds = time.monotonic() - started
                 if pace == "clock":
                     delay = deadline - time.monotonic()
                     if delay > 0:
@@ -942,14 +998,17 @@ class PlannerNode(Node):
             learned: dict = {}
 
             def learn(run=run, measured=measured, rest_from=rest_from, learned=learned, watch=watch,
-                      expected=expected, change=change, filled_late=filled_late, run_commands=run_commands):
+                      expected=expected, change=change, filled_late=filled_late, run_commands=run_commands,
+                      run_lateness=run_lateness, run_in_time=run_in_time):
                 started = time.perf_counter()
                 try:
-                    learn_now(run, measured, rest_from, learned, watch, expected, change, filled_late, run_commands)
+                    learn_now(run, measured, rest_from, learned, watch, expected, change, filled_late, run_commands,
+                              run_lateness, run_in_time)
                 finally:
                     learned["seconds"] = time.perf_counter() - started
 
-            def learn_now(run, measured, rest_from, learned, watch, expected, change, filled_late, run_commands):
+            def learn_now(run, measured, rest_from, learned, watch, expected, change, filled_late, run_commands,
+                          run_lateness, run_in_time):
                 if run == 0 and runs > 1 and self.p["learning_mode"] == "measured":
                     with self._position_cv:
                         ring = [(stamp, xyz) for stamp, xyz in (self._measurement_log or []) if stamp >= rest_from]
@@ -962,6 +1021,7 @@ class PlannerNode(Node):
                 if recording:   # what the watch saw and the samples it was paired from, before the match by stamp
                     with self._position_cv:
                         timing = {"watched": measured.copy(), "command_stamps": list(self._point_stamps),
+                                  "send_lateness": list(run_lateness), "in_time": list(run_in_time),
                                   "samples": list(self._measurement_log or [])}
                 self._late_measurements(measured, len(points))
                 if recording:
@@ -1029,19 +1089,20 @@ class PlannerNode(Node):
                                       f"{result.learning_lead} samples)")
 
     def _watch_rows(self, watch: LoadOnRepeatedRun, measured: np.ndarray, k: int, observed: int,
-                    filled_late: set) -> int:
+                    filled_late: set, waiting: int = 1) -> int:
         """Rows observed..k to the load watch, in order, their events published: a row without a
         measurement at its deadline gets the sample stamped in its interval if that came since (the
         dynamic twin's samples arrive late by a few ms when a load slows its solve; the row goes into
-        `filled_late`); a row still without one a sample later is observed as missing. Returns the rows
-        seen so far."""
+        `filled_late`); a row still without one `waiting` rows before k is observed as missing (called at
+        row k's deadline: 1, a sample later; right after row k's command, a row earlier: 2). Returns the
+        rows seen so far."""
         with self._position_cv:
             log = list(self._measurement_log[-3 * (k + 2 - observed) - 3:]) if self._measurement_log else []
         stamps = self._point_stamps
         filled_late.update(fill_by_stamp(measured, log, stamps, stamps[1:], range(observed, min(k, len(stamps) - 1)),
                                          period=self._row_period_ns))
         while observed <= k:
-            if not np.all(np.isfinite(measured[observed])) and observed >= k - 1:
+            if not np.all(np.isfinite(measured[observed])) and observed >= k - waiting:
                 break    # its sample may still come
             for kind, message, values in watch.observe(observed, measured[observed]):
                 self._event(*TRACKING_EVENTS[kind], message, values=values)
@@ -1071,6 +1132,8 @@ class PlannerNode(Node):
         try:
             save_learning_record(path, learner, watch, commands, measured, self.config.name, timing={
                 "watched": timing["watched"], "command_stamps": np.array(timing["command_stamps"], np.int64),
+                "send_lateness": np.array(timing["send_lateness"], float),
+                "in_time": np.array(timing["in_time"], bool),
                 "sample_stamps": np.array([stamp for stamp, _ in samples], np.int64),
                 "sample_positions": np.array([xyz for _, xyz in samples], float).reshape(-1, 3)})
         except (OSError, ValueError) as error:

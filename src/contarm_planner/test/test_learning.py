@@ -571,6 +571,7 @@ def test_a_learning_record_round_trips_and_a_damaged_one_is_refused(tmp_path):
     # with its timing: the stamps and samples come back as written; a damaged one is refused
     n = len(measured)
     timing = {"watched": measured, "command_stamps": np.arange(n, dtype=np.int64) * 30_000_000,
+              "send_lateness": np.full(n, 0.001), "in_time": np.arange(n) % 7 != 3,
               "sample_stamps": np.arange(n, dtype=np.int64) * 30_000_000 + 5_000_000, "sample_positions": measured}
     save_learning_record(tmp_path / "timed.npz", learning, watch, sent, measured, "test_arm", timing=timing)
     timed = load_learning_record(tmp_path / "timed.npz")
