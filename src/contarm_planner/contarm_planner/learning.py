@@ -456,12 +456,6 @@ def _least_squares_2(M: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(M, y, rcond=None)[0]
 
 
-def causal_response(h: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """(n, m) the response to inputs u (n, m) through the impulse response h (n,): lower_toeplitz(h) @ u."""
-    n = len(u)
-    return np.stack([np.convolve(h, u[:, i])[:n] for i in range(u.shape[1])], axis=1)
-
-
 class LoadOnRepeatedRun:
     """A carried load detected and compensated within a run of a learned path (no ROS, no clock).
 
