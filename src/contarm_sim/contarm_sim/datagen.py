@@ -33,7 +33,7 @@ from contarm_sim.solver import ConvergenceError, Loads, StaticSolver
 
 CHUNK = 100  # samples per work item (progress granularity)
 # what the data of a seed are: raised whenever the same arguments give other samples (a cache of models
-# trained on them is then stale). 2: the dynamic rod's actuator sub-stepped with the rod (generate_dynamic)
+# trained on them is then stale). 2: the dynamic rod's actuator sub-stepped with the rod (generate_actuated)
 DATA_VERSION = 2
 
 
@@ -101,16 +101,38 @@ def _solve_chunk(args) -> tuple[int, np.ndarray, list]:
     return start, tips, backbones
 
 
-def generate_dynamic(config: ArmConfig, commands: np.ndarray, actuator, dt: float, gravity: bool, tip_mass: float,
-                     with_backbone: bool, progress=None) -> tuple[np.ndarray, list, np.ndarray]:
+def generate_dynamic(config: ArmConfig, applied: np.ndarray, dt: float, gravity: bool, tip_mass: float,
+                     with_backbone: bool, progress=None) -> tuple[np.ndarray, list]:
     """Tips (and backbones) of the dynamic rod (contarm_sim.dynamics, the arm file's dynamics and
-    damping) from rest at the actuator's tensions, and the tensions acting at each sample's end:
-    over sample k the actuator (ServoActuator or ActuatorLag) runs toward command k - 1 and the rod
-    follows it, sub-step by sub-step (as cosserat_node and simulate step them: a servo at its speed
-    limit winds the tension up over the whole sample; its end state held over the sample instead acts
-    half a sample early, and the rod of a load compensation drifted 1-7 mm from cosserat_node's); sample
-    0 is the rod at rest held a sample. Sample k answers command k - 1 as cosserat_node -p dynamics:=true
-    -p lockstep:=true answers it."""
+    damping) from rest at the first tensions, driven by acting tensions given per sample: sample k is the
+    state after applied[k] acted for one sample (held over its sub-steps). The arm's own actuator between
+    commands and tendons: generate_actuated."""
+    from contarm_sim.dynamics import DynamicRod, DynamicsSettings
+
+    substeps = max(1, math.ceil(dt / config.dynamics.time_step - 1e-9))
+    rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=dt / substeps))
+    rod.rest(Loads(applied[0], tip_mass=tip_mass, gravity=gravity))
+    tips, backbones = np.empty((len(applied), 3)), []
+    for k, tau in enumerate(applied):
+        for _ in range(substeps):
+            state = rod.step(Loads(tau, tip_mass=tip_mass, gravity=gravity))
+        tips[k] = state.tip_position
+        if with_backbone:
+            backbones.append(state.positions[np.concatenate([[0], state.spacer_index])].copy())
+        if progress and (k % 50 == 0 or k == len(applied) - 1):
+            progress(k + 1, len(applied))
+    return tips, backbones
+
+
+def generate_actuated(config: ArmConfig, commands: np.ndarray, actuator, dt: float, gravity: bool,
+                      tip_mass: float, with_backbone: bool, progress=None) -> tuple[np.ndarray, list, np.ndarray]:
+    """Tips (and backbones) of the dynamic rod from rest at the actuator's tensions driven by commands
+    through the actuator (ServoActuator or ActuatorLag), and the tensions acting at each sample's end:
+    over sample k the actuator runs toward command k - 1 and the rod follows it, sub-step by sub-step (as
+    cosserat_node and simulate step them: a servo at its speed limit winds the tension up over the whole
+    sample; its end state held over the sample instead acts half a sample early, and the rod of a load
+    compensation drifted 1-7 mm from cosserat_node's); sample 0 is the rod at rest held a sample. Sample
+    k answers command k - 1 as cosserat_node -p dynamics:=true -p lockstep:=true answers it."""
     from contarm_sim.dynamics import DynamicRod, DynamicsSettings
 
     substeps = max(1, math.ceil(dt / config.dynamics.time_step - 1e-9))
@@ -143,8 +165,8 @@ def generate(config: ArmConfig, samples: int, dt: float, seed: int, excitation: 
     actuator = ServoActuator(config, np.full(config.n_tendons, pre)) if config.actuation.servo \
         else ActuatorLag(time_constant, np.full(config.n_tendons, pre))
     if dynamics:
-        tips, backbones, applied = generate_dynamic(config, commands, actuator, dt, gravity, tip_mass, with_backbone,
-                                                    progress)
+        tips, backbones, applied = generate_actuated(config, commands, actuator, dt, gravity, tip_mass, with_backbone,
+                                                     progress)
         return t, commands, applied, tips, backbones
     applied = applied_tensions(commands, dt, time_constant, pre, actuator)
     items = [(s, applied[s:s + CHUNK], gravity, tip_mass, with_backbone) for s in range(0, samples, CHUNK)]
