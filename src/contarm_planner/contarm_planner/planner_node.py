@@ -319,6 +319,7 @@ class PlannerNode(Node):
         self._measurement_log: list | None = None   # (stamp [ns], position) of every ee_position of a goal
         self._point_stamps: list[int] = []          # [ns] each path point's command stamp, in order
         self._row_period_ns: int | None = None      # [ns] the goal's sample time: how long a row measures
+        self._samples_timely = True
         self._marker_ids: list[str] = []
         self._send_times: list[float] | None = None   # [s] monotonic send time of each command of a goal
         self._send_lateness = 0.0   # [s] how long after its schedule the latest command went out
@@ -636,7 +637,8 @@ class PlannerNode(Node):
         acted a sample late, and the compensation rang up); with none by the deadline, up to
         `measurement_grace` more for the first fresh one (a load slows the twin's solve: its first rows'
         samples came after the deadline, and a compensation planned without them went out a row stale,
-        3.5 % L). NaN when none came; a late sample of an earlier command is never taken for this one."""
+        3.5 % L), while the row before's came by then. NaN when none came; a late sample of an earlier
+        command is never taken for this one."""
         with self._position_cv:
             if pace == "measurement":
                 self._position_cv.wait_for(lambda: self._position_stamp >= sent_ns,
@@ -648,10 +650,13 @@ class PlannerNode(Node):
                             self._position_stamp >= max(sent_ns, row_end - self._arm_period_ns):
                         break
                     self._position_cv.wait(timeout=max(0.0, deadline - time.monotonic()))
-                if self._position_stamp < sent_ns and self._row_period_ns:   # none yet: a grace past the deadline
+                # none yet: a grace past the deadline, while the arm's samples come within it (a camera's,
+                # 50 ms late, never do: waited for every row, it only made each next command later)
+                if self._position_stamp < sent_ns and self._row_period_ns and self._samples_timely:
                     grace = min(self.p["measurement_grace"], 0.2 * self._row_period_ns * 1e-9)
                     self._position_cv.wait_for(lambda: self._position_stamp >= sent_ns,
                                                timeout=max(0.0, deadline + grace - time.monotonic()))
+                self._samples_timely = self._position_stamp >= sent_ns
             fresh = self._position_stamp >= sent_ns
             return self._position.copy() if fresh else np.full(3, np.nan)
 
@@ -777,6 +782,7 @@ class PlannerNode(Node):
         self._publish_plan(plan.points, obstacles)
         self._send_times, self._schedule_slips = [], 0
         self._row_period_ns = int(round(dt * 1e9))
+        self._samples_timely = True   # the latest row's sample came by its deadline or within the grace
         with self._position_cv:
             self._measurement_log, self._point_stamps = [], []
         if learning:
