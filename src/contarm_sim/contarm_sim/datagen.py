@@ -101,26 +101,27 @@ def _solve_chunk(args) -> tuple[int, np.ndarray, list]:
     return start, tips, backbones
 
 
+class _Held:
+    """An actuator that delivers each command as given, held over the sample (generate_dynamic)."""
+
+    def __init__(self, initial) -> None:
+        self.state = np.asarray(initial, float).copy()
+
+    def step(self, command, dt: float) -> np.ndarray:
+        self.state = np.asarray(command, float).copy()
+        return self.state
+
+
 def generate_dynamic(config: ArmConfig, applied: np.ndarray, dt: float, gravity: bool, tip_mass: float,
                      with_backbone: bool, progress=None) -> tuple[np.ndarray, list]:
     """Tips (and backbones) of the dynamic rod (contarm_sim.dynamics, the arm file's dynamics and
     damping) from rest at the first tensions, driven by acting tensions given per sample: sample k is the
     state after applied[k] acted for one sample (held over its sub-steps). The arm's own actuator between
-    commands and tendons: generate_actuated."""
-    from contarm_sim.dynamics import DynamicRod, DynamicsSettings
-
-    substeps = max(1, math.ceil(dt / config.dynamics.time_step - 1e-9))
-    rod = DynamicRod(config, DynamicsSettings.from_config(config, time_step=dt / substeps))
-    rod.rest(Loads(applied[0], tip_mass=tip_mass, gravity=gravity))
-    tips, backbones = np.empty((len(applied), 3)), []
-    for k, tau in enumerate(applied):
-        for _ in range(substeps):
-            state = rod.step(Loads(tau, tip_mass=tip_mass, gravity=gravity))
-        tips[k] = state.tip_position
-        if with_backbone:
-            backbones.append(state.positions[np.concatenate([[0], state.spacer_index])].copy())
-        if progress and (k % 50 == 0 or k == len(applied) - 1):
-            progress(k + 1, len(applied))
+    commands and tendons: generate_actuated (whose sample k answers command k - 1)."""
+    applied = np.asarray(applied, float)
+    following = np.vstack([applied[1:], applied[-1:]])
+    tips, backbones, _ = generate_actuated(config, following, _Held(applied[0]), dt, gravity, tip_mass,
+                                           with_backbone, progress)
     return tips, backbones
 
 
