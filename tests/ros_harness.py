@@ -26,7 +26,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 
 def run_tool(package: str, name: str, *args, timeout: float = 600.0) -> subprocess.CompletedProcess:
-    """Run an installed command-line tool to completion; fail the test with its stderr.
+    """Run an installed command-line tool to completion; fail the test with the end of its output.
 
     Past `timeout`, or when the test is interrupted (pytest-timeout), the tool first gets SIGTERM,
     so that it stops what it started itself (`report` stops its graph's nodes, which run in
@@ -43,7 +43,8 @@ def run_tool(package: str, name: str, *args, timeout: float = 600.0) -> subproce
                                      f"{stdout[-3000:]}\n{stderr[-3000:]}") from None
             raise
     result = subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
-    assert result.returncode == 0, result.stderr
+    # a tool's progress goes to stdout and its errors to stderr: the end of both
+    assert result.returncode == 0, f"{name} exited with {result.returncode}:\n{stdout[-3000:]}\n{stderr[-3000:]}"
     return result
 
 

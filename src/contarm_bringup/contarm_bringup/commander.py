@@ -240,22 +240,35 @@ class Commander:
 
         if not self._track_client.wait_for_server(timeout_sec=timeout):
             raise TimeoutError("planner_node's track_path action did not appear")
+        from rcl_interfaces.srv import SetParameters
+
         for client in (self._plan_client, self._arm_parameters, self._planner_parameters):
             if not client.wait_for_service(timeout_sec=timeout):
                 raise TimeoutError(f"service {client.srv_name} did not appear")
-        # a goal the planner refuses at once, until its response arrives: rmw_fastrtps drops responses
-        # while the server has not matched this client's response reader, and a first real goal hangs
-        refused = TrackPath.Goal(spec=PathSpec(type=PathSpec.TYPE_CIRCLE, radius=-1.0))
+        # a request that changes nothing, until its response arrives: rmw_fastrtps drops responses while
+        # the server has not matched this client's response reader, and a first real request hangs (seen
+        # in CI on a loaded machine: "set cosserat tip_mass: no answer within 10 s")
         deadline = time.monotonic() + timeout
-        while True:
-            try:
-                handle = self._wait(self._track_client.send_goal_async(refused), 3.0, "track_path goal")
-                break
-            except TimeoutError:
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"track_path answered no goal within {timeout:g} s") from None
+        for client in (self._arm_parameters, self._planner_parameters):
+            self._until_answered(lambda: client.call_async(SetParameters.Request(parameters=[])), deadline,
+                                 f"{client.srv_name}")
+        # the same for the action: a goal the planner refuses at once
+        refused = TrackPath.Goal(spec=PathSpec(type=PathSpec.TYPE_CIRCLE, radius=-1.0))
+        handle = self._until_answered(lambda: self._track_client.send_goal_async(refused), deadline,
+                                      "track_path goal")
         if handle.accepted:
             self._wait(handle.get_result_async(), timeout, "track_path result")
+
+    def _until_answered(self, request, deadline: float, what: str):
+        """The answer to `request()` (a future), sent again every 3 s until one comes or `deadline`."""
+        import time
+
+        while True:
+            try:
+                return self._wait(request(), 3.0, what)
+            except TimeoutError:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"{what}: no answer by the deadline") from None
 
     @staticmethod
     def _parameter_request(name: str, value):
@@ -279,7 +292,11 @@ class Commander:
 
         client = self._arm_parameters if node == "cosserat" else self._planner_parameters if node == "planner" else \
             self.node.create_client(SetParameters, f"{node}/set_parameters")
-        result = self._wait(client.call_async(self._parameter_request(name, value)), 10.0, f"set {node} {name}")
+        import time
+
+        # sent again once if unanswered: setting a parameter to a value twice is setting it once
+        result = self._until_answered(lambda: client.call_async(self._parameter_request(name, value)),
+                                      time.monotonic() + 10.0, f"set {node} {name}")
         if not result.results[0].successful:
             raise RuntimeError(f"{node} refused {name} = {value}: {result.results[0].reason}")
 

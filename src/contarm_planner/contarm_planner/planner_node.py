@@ -384,7 +384,9 @@ class PlannerNode(Node):
     def _call(self, client, request, what: str):
         """A model service call from a worker thread; one resend on timeout (the calls are idempotent)."""
         timeout = self.p["service_timeout"]
-        if not client.wait_for_service(timeout_sec=min(timeout, 10.0)):
+        # as long as a call may take: on a loaded machine discovery of a node started beside this one took
+        # over 10 s (CI: "not available" 1 s after narx_node said it was serving)
+        if not client.wait_for_service(timeout_sec=timeout):
             raise PlanError(f"{what}: service {client.srv_name} is not available (is narx_node running?)")
         for attempt in range(2):
             done = threading.Event()
