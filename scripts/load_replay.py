@@ -11,11 +11,15 @@ IterativeLearning.command_within_rate). What scripts/load_loop.py does for an ar
 arm moves along, with the forward model's Jacobians the graph's learning used.
 
     scripts/with_env.sh python scripts/load_replay.py RECORD [--config NAME] [--mass 0.01] [--put ROW]
-        [--mu 0.03] [--free-fit] [--scaled-rate] [--rod-jacobians] [--offset-free] [--trace] [--json out.json]
+        [--put-substep S] [--mu 0.03] [--free-fit] [--scaled-rate] [--rod-jacobians] [--offset-free] [--trace]
+        [--json out.json]
     scripts/with_env.sh python scripts/load_replay.py RECORD --rod-check    # the record's commands on the rod
 
 `--rod-jacobians`: the compensation mapped through the rod's own static Jacobians at the run's commands (the
-learned commands unchanged): what the forward model's Jacobian error costs. Largest error per axis from 5 rows
+learned commands unchanged): what the forward model's Jacobian error costs. `--put-substep S`: the mass goes
+on at the rod's sub-step S of row --put (of 6 on the twin: dt / time_step), as the graph's does at any instant
+within a row (tests/data/twin_learning_record.npz: 1.60 / 0.98 / 0.31 at S 0, 1.49 / 1.06 / 0.32 at 2, 2.26 /
+0.96 / 0.42 at 4, detected a sample later). Largest error per axis from 5 rows
 after the detection [% L], against the path's points, beside the replay's own without a load.
 """
 from __future__ import annotations
@@ -69,16 +73,18 @@ def rod_learner(config, record: dict, learner: IterativeLearning) -> IterativeLe
     return out
 
 
-def on_the_rod(twin, first_command, command_of, rows: int, mass: float, put: int, observe=None) -> np.ndarray:
+def on_the_rod(twin, first_command, command_of, rows: int, mass: float, put: int, observe=None,
+               put_substep: int = 0) -> np.ndarray:
     """(rows, 3) the tip [m] of the twin's rod (at rest at `first_command`) driven through its servos by
-    command_of(k) each row, `mass` [kg] hung on from row `put`; observe(k, tip) after each row."""
+    command_of(k) each row, `mass` [kg] hung on from row `put`'s sub-step `put_substep` (of twin.substeps:
+    the graph's mass goes on at any instant within a row); observe(k, tip) after each row."""
     rod, servo = copy.deepcopy(twin.rod), ServoActuator(twin.config, first_command)
     tips = np.zeros((rows, 3))
     for k in range(rows):
         command = command_of(k)
-        for _ in range(twin.substeps):   # the servos with the rod's sub-steps, as cosserat_node steps them
+        for i in range(twin.substeps):   # the servos with the rod's sub-steps, as cosserat_node steps them
             acting = servo.step(command, twin.dt / twin.substeps)
-            state = rod.step(_loads(acting, mass if k >= put else 0.0))
+            state = rod.step(_loads(acting, mass if (k, i) >= (put, put_substep) else 0.0))
         tips[k] = state.tip_position
         if observe is not None:
             observe(k, tips[k])
@@ -86,7 +92,8 @@ def on_the_rod(twin, first_command, command_of, rows: int, mass: float, put: int
 
 
 def replay(config, record: dict, mass: float, put: int, mu: float | None = None, free_fit: bool = False,
-           scaled_rate: bool = False, rod_jacobians: bool = False, trace=None, offset_free: bool = False) -> dict:
+           scaled_rate: bool = False, rod_jacobians: bool = False, trace=None, offset_free: bool = False,
+           put_substep: int = 0) -> dict:
     """One case (module doc)."""
     dt = record["dt"]
     substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
@@ -99,9 +106,11 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
         raise ValueError(f"put must be within (0, {rows - JUDGED_FROM - 2}), got {put}")
     rate = config.actuation.tension_rate * dt if config.actuation.tension_rate else None
     twin = Twin(config, commands[0], dt, substeps)
+    if not 0 <= put_substep < substeps:
+        raise ValueError(f"put_substep must be within [0, {substeps - 1}] (the rod's sub-steps a row), got {put_substep}")
 
     def run(command_of, observe=None, load: float = 0.0) -> np.ndarray:
-        return on_the_rod(twin, commands[0], command_of, rows, load, put, observe)
+        return on_the_rod(twin, commands[0], command_of, rows, load, put, observe, put_substep)
 
     free = run(lambda k: commands[k])
     watch = learned_run_watch(learner, free, np.zeros((rows, 3)), record["allowed_error"], record["consecutive"],
@@ -180,6 +189,8 @@ def main(argv=None) -> int:
     p.add_argument("--config", help="the arm file (default: the record's)")
     p.add_argument("--mass", type=float, default=0.01, help="[kg] hung on the tip at row --put")
     p.add_argument("--put", type=int, help="the row the mass goes on (default: the recorded load's onset)")
+    p.add_argument("--put-substep", type=int, default=0,
+                   help="the rod sub-step of row --put the mass goes on at (0: the row's start)")
     p.add_argument("--mu", type=float, help="the watch's cancel_ringing (default: the record's)")
     p.add_argument("--free-fit", action="store_true", help="the load's displacement, mode and gain fitted apart")
     p.add_argument("--scaled-rate", action="store_true",
@@ -231,7 +242,7 @@ def main(argv=None) -> int:
     try:
         out = replay(config, record, args.mass, put, mu=args.mu, free_fit=args.free_fit,
                      scaled_rate=args.scaled_rate, rod_jacobians=args.rod_jacobians, trace=trace,
-                     offset_free=args.offset_free)
+                     offset_free=args.offset_free, put_substep=args.put_substep)
     except ValueError as error:
         p.error(str(error))
     out["seconds"] = round(time.perf_counter() - started, 1)

@@ -81,3 +81,27 @@ def test_the_rod_check_finds_the_sample_a_row_late_that_rang_the_offset_free_pla
     assert out["next_row_vs_measured_mm"][84] < 2.0 < 6.0 < out["rod_vs_measured_mm"][84]
     with pytest.raises(ValueError, match="put"):
         load_replay.rod_check(config, rang_up, 0.01, 0)
+
+
+def test_a_mass_put_on_later_within_its_row_has_moved_the_tip_less_by_the_rows_end(case):
+    """on_the_rod's put_substep: the graph's mass goes on at any instant within a row. Hung on at the last
+    of the row's sub-steps, the tip at the row's end has moved less from where it is without the mass than
+    hung on at the row's start, and from the next row on both have moved it; before the row, neither. A
+    sub-step outside the row is refused."""
+    config, record = case
+    commands = record["commands"]
+    dt = float(record["dt"])
+    substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
+    twin = load_replay.Twin(config, commands[0], dt, substeps)
+
+    def tips(mass, put_substep=0):
+        return load_replay.on_the_rod(twin, commands[0], lambda k: commands[k], 83, mass, 80,
+                                      put_substep=put_substep)
+
+    free, early, late = tips(0.0), tips(0.01), tips(0.01, substeps - 1)
+    moved_early, moved_late = (np.linalg.norm(t - free, axis=1) for t in (early, late))
+    assert moved_early[:80].max() == moved_late[:80].max() == 0.0
+    assert 0.0 < moved_late[80] < 0.5 * moved_early[80], (moved_late[80], moved_early[80])
+    assert moved_late[82] > 0.2 * moved_early[82] > 0.0
+    with pytest.raises(ValueError, match="put_substep"):
+        load_replay.replay(config, record, 0.01, 80, put_substep=substeps)

@@ -347,13 +347,16 @@ def test_clock_pace_reports_its_gaps_never_bursts_and_never_holds_the_arm_for_a_
     assert result.max_command_gap <= 1.5 * 0.03 or result.schedule_slips >= 1
     # each command stamped command_lead (10 ms by default) after the instant its schedule sent it at: the
     # path's stamps lie on the schedule's 30 ms grid whatever the sends' jitter (off it only where the
-    # schedule slipped), never more than the lead ahead of their arrival here, and most arrive before
+    # schedule slipped, by whole samples), never more than the lead ahead of their arrival here (but the
+    # point a slip re-timed, sent now for its new slot: up to half a sample more), and most arrive before
     # their stamp (CI, loaded: a median of 4.8 ms ahead), so delivery jitter does not decide which of
     # the arm's samples acts on them
     path = np.diff(np.sort(stamps)[-40:])
     assert np.sum(np.abs(path - 0.03) > 2e-4) <= result.schedule_slips, (path, result.schedule_slips)
     ahead = np.array([stamp - arrival for arrival, stamp in arrivals]) * 1e-6   # [ms]
-    assert len(ahead) >= 40 and np.all(ahead <= 10.0) and np.median(ahead) > 0.0, np.percentile(ahead, [0, 50, 100])
+    assert len(ahead) >= 40 and np.all(ahead <= 10.0 + 15.0) and np.median(ahead) > 0.0, \
+        np.percentile(ahead, [0, 50, 100])
+    assert np.sum(ahead > 10.0) <= result.schedule_slips, (np.sort(ahead)[-5:], result.schedule_slips)
     measured = np.array([[p.x, p.y, p.z] for p in result.measured])
     assert result.points_unmeasured == int(np.sum(np.isnan(measured[:, 0])))
     # every point's measurement is the simulator's sample stamped between its command and the next

@@ -225,28 +225,25 @@ class IterativeLearning:
 
     def _row_inputs(self, k: int, correction: np.ndarray) -> np.ndarray:
         """du of row k for the task-space correction (3,): damped least squares over the inputs that are
-        free; an input the correction would push past a limit is held at that limit (its column dropped,
-        its move there taken off the correction) and the rest solved again for what is left (an active
-        set, at most r passes). The least-tension references sit at the lower limit on each section's
-        slackest tendon: a correction spread onto it would be clipped away, and the arm would get less of
-        it than the learning assumed."""
+        free; an input the correction would push past a limit is held there (its column dropped) and
+        the rest solved again (an active set, at most r passes). The least-tension references sit at
+        the lower limit on each section's slackest tendon: a correction spread onto it would be
+        clipped away, and the arm would get less of it than the learning assumed."""
         J, c = self.jacobians[k], np.asarray(correction, float)
         ref = np.clip(self.references[k], self.low, self.high)
         free = np.ones(len(ref), bool)
-        held = np.zeros(len(ref))                 # the held inputs' moves to their limits
         du = np.zeros(len(ref))
         for _ in range(len(ref)):
             Jf = J[:, free]
             lam = self.damping * float(np.trace(Jf @ Jf.T)) + 1e-18
-            du = held.copy()
-            du[free] = Jf.T @ np.linalg.solve(Jf @ Jf.T + lam * np.eye(3), c - J @ held)
-            below, above = free & (ref + du < self.low - 1e-12), free & (ref + du > self.high + 1e-12)
-            if not np.any(below | above):
+            du = np.zeros(len(ref))
+            du[free] = Jf.T @ np.linalg.solve(Jf @ Jf.T + lam * np.eye(3), c)
+            past = free & ((ref + du < self.low - 1e-12) | (ref + du > self.high + 1e-12))
+            if not np.any(past):
                 break
-            held[below], held[above] = (self.low - ref)[below], (self.high - ref)[above]
-            free &= ~(below | above)
+            free &= ~past
             if not np.any(free):
-                du = held.copy()
+                du = np.zeros(len(ref))
                 break
         return np.clip(ref + du, self.low, self.high) - ref
 
@@ -277,7 +274,7 @@ class IterativeLearning:
 
         ok, command = within(1.0)
         if ok:
-            return command, self.delivered_extra(k, extra, command)
+            return command, extra.copy()
         if allocate:
             return self._allocated_within_rate(k, command, extra, previous, rate)
         low, high = 0.0, 1.0
@@ -287,31 +284,16 @@ class IterativeLearning:
                 low = middle
             else:
                 high = middle
-        asked = before + low * (extra - before)
-        command = self.command_at(k, asked)
-        return command, self.delivered_extra(k, asked, command)
-
-    def delivered_extra(self, k: int, extra: np.ndarray, command: np.ndarray) -> np.ndarray:
-        """(3,) [m] what `command` (r,), row k's inputs asked for the learned correction plus `extra`, carries
-        of `extra` through row k's Jacobian: `extra` less what the input limits took away, J (u_free - u)
-        with u_free the damped least-squares inputs without limits (command_at holds an input at its limit
-        and moves the others; where they cannot make the correction up, the arm gets less of it, and a
-        load watch that counted the whole would read the shortfall as more load: on the twin the watch's
-        plans asked 500-1200 mm past the tensions' floor, counted as sent, with the samples 2 rows late).
-        Within the limits u = u_free and this is `extra`."""
-        extra = np.asarray(extra, float)
-        J = self.jacobians[k]
-        lam = self.damping * float(np.trace(J @ J.T)) + 1e-18
-        ref = np.clip(self.references[k], self.low, self.high)
-        free = ref + J.T @ np.linalg.solve(J @ J.T + lam * np.eye(3), self.offsets[k] + extra)
-        return extra + J @ (np.asarray(command, float) - free)
+        delivered = before + low * (extra - before)
+        return self.command_at(k, delivered), delivered
 
     def _allocated_within_rate(self, k: int, wanted: np.ndarray, extra: np.ndarray, previous: np.ndarray,
                                rate: float) -> tuple[np.ndarray, np.ndarray]:
         """The inputs within `rate` of `previous` and within the limits whose move through row k's Jacobian
         comes nearest the wanted command's, |J (u - wanted)|^2 + lam |u - wanted|^2 (lam the damped least
         squares' own): every input at its own rate where that helps, where scaling the whole step along one
-        direction stops at the first input to reach its rate. Returns (u, the extra delivered: delivered_extra)."""
+        direction stops at the first input to reach its rate. Returns (u, extra delivered = extra + J (u -
+        wanted))."""
         J = self.jacobians[k]
         lam = self.damping * float(np.trace(J @ J.T)) / J.shape[1] + 1e-18
         lower = np.maximum(self.low, previous - rate)
@@ -321,7 +303,7 @@ class IterativeLearning:
         b = np.concatenate([J @ wanted, np.sqrt(lam) * wanted])
         u = lsq_linear(A, b, bounds=(lower, upper), method="bvls").x
         u = np.clip(u, lower, upper)
-        return u, self.delivered_extra(k, extra, u)
+        return u, extra + J @ (u - wanted)
 
     def step_response(self) -> np.ndarray:
         """(n,) s(m): the tip's move m samples after a unit task-space correction is sent from a row on

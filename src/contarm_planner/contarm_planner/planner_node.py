@@ -49,7 +49,8 @@ from contarm_planner.shaping import (SHAPERS, Shaper, identification_step, ident
                                      residual_amplitude, shape_path)
 from contarm_planner import tracking
 from contarm_planner.tracking import (LOAD_COMPENSATIONS, InverseUnavailable, TrackingSession, TrackingSettings,
-                                      fill_by_stamp, finite_jacobians, perturbation_steps, tracking_errors)
+                                      fill_by_stamp, finite_jacobians, perturbation_steps, schedule_origin,
+                                      tracking_errors)
 
 PACES = ("clock", "measurement")
 # TrackingEvent kind -> ArmEvent kind and severity
@@ -604,28 +605,34 @@ class PlannerNode(Node):
     def _send(self, values: np.ndarray, scheduled: float | None = None) -> int:
         """Publish a command; returns its stamp [ns]: only an ee_position stamped later measures it. In
         clock pace the stamp is `command_lead` after the instant the schedule sent it at (`scheduled`,
-        monotonic [s]; default now): the instant it is to act, whether this send came on time or a few
-        ms late (a late send stamped from its own time would land a sample later on the arm)."""
+        monotonic [s]; default now): the instant it is to act, whether this send came on time, a few
+        ms late (a late send stamped from its own time would land a sample later on the arm) or early (a
+        point re-timed after a stall, _on_schedule)."""
         now = self.get_clock().now()
         sent = time.monotonic()
         if self._send_times is not None:   # taken with the stamp: a slow publish must not shift it
             self._send_times.append(sent)
         self._send_lateness = 0.0 if scheduled is None else sent - scheduled
-        if self.p["pace"] == "clock":
-            ahead = self.p["command_lead"] - (0.0 if scheduled is None else max(0.0, sent - scheduled))
+        if self.p["pace"] == "clock":   # stamped for its schedule, sent late or (re-timed, _on_schedule) early
+            ahead = self.p["command_lead"] - (0.0 if scheduled is None else sent - scheduled)
             now = now + rclpy.duration.Duration(nanoseconds=int(round(ahead * 1e9)))
         self.command_pub.publish(self._command_msg(values, now))
         self.last_command = np.asarray(values, float).copy()
         return now.nanoseconds
 
     def _on_schedule(self, t0: float, k: int, dt: float) -> float:
-        """The schedule's origin for sending point k at t0 + k dt: moved on when a stall has put the
-        loop more than half a sample behind it (the late point goes now, the rest follow at dt),
-        so that a stall is never caught up by commands sent back to back."""
-        now = time.monotonic()
-        if now > t0 + (k + 0.5) * dt:
-            self._schedule_slips += 1
-            return now - k * dt
+        """The schedule's origin for sending point k at t0 + k dt (tracking.schedule_origin: moved on by
+        whole samples after a stall of over half a sample, counted in the result's schedule_slips), so that
+        a stall is never caught up by commands sent back to back and the commands keep their phase to the
+        arm's sample instants. Moved to `now` instead (before 2026-12-25), a stall of half a sample (the
+        twin's graph, two rows after a load's detection: its fit beside the slower loaded solve) left every
+        later command stamped just after an instant of the twin's, acting at the next: their samples came
+        after each next command's deadline, 46 rows of one run, and the load watch saw each of them a row
+        late. Re-timed by whole samples, one row's. Either way the arm holds a command a tick longer than
+        the watch's rows say (the rows then lag the load's swing by a tick): of three runs with such a
+        slip, two rang up (the plan over 4 times the static correction: 5.0 and 4.1 % L in x)."""
+        t0, slipped = schedule_origin(t0, k, dt, time.monotonic())
+        self._schedule_slips += int(slipped)
         return t0
 
     def _measure(self, sent_ns: int, deadline: float, pace: str) -> np.ndarray:

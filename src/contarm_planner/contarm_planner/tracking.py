@@ -367,3 +367,16 @@ def fill_by_stamp(measured: np.ndarray, log: list, starts, ends, rows, latest: b
             if missing:
                 filled.append(k)
     return filled
+
+
+def schedule_origin(t0: float, k: int, dt: float, now: float) -> tuple[float, bool]:
+    """(origin, slipped): the origin of a clock-paced schedule that sends point k at origin + k dt [s],
+    given the time `now` the loop is ready to send it. More than half a sample behind, the origin moves on
+    by the whole number of samples nearest the delay: the late point goes now, within half a sample of
+    its new slot (stamped for that slot), the next one 0.5 to 1.5 samples after it, and every command keeps
+    its phase to the arm's sample instants (a schedule moved on to `now` leaves its commands stamped at
+    an arbitrary offset from them: just after one, each acts at the next, a sample after its stamp)."""
+    late = now - (t0 + k * dt)
+    if late > 0.5 * dt:
+        return t0 + round(late / dt) * dt, True
+    return t0, False

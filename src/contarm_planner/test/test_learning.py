@@ -396,16 +396,12 @@ def test_a_mass_hanging_at_the_tip_is_fitted_as_the_stiffer_arm_it_makes():
 
 
 def test_a_compensation_plan_that_rings_up_falls_back_to_the_held_static_correction():
-    """A plan through the wrong mode (the arm carrying the load rings at 0.7 Hz, the watch not told to fit
-    the loaded mode plans through the free arm's 1.37 Hz) with almost no regularisation (mu 1e-4): its
-    corrections grow from sample to sample; once it asks more than PLAN_DIVERGED times the static correction
-    a period after the onset, the static one alone, its displacement and gain held, is sent for the rest of
-    the load (an event says so), not a plan that keeps growing. (Through the right mode the same mu holds
-    since the inputs held at their limits deliver what they can: the plan rang up from the shortfall of
-    inputs held at their references.)"""
+    """With almost no regularisation (mu 1e-4) the plan's corrections grow from sample to sample; once it
+    asks more than PLAN_DIVERGED times the static correction a period after the onset, the static one alone,
+    its displacement and gain held, is sent for the rest of the load (an event says so), not a plan that
+    keeps growing."""
     learning = learned()
-    _, events, watch, _ = loaded_run(learning, compensate=True, hanging_scale=0.55, cancel_ringing=1e-4, pendulum=True,
-                                     loaded_frequency=0.7)
+    _, events, watch, _ = loaded_run(learning, compensate=True, hanging_scale=0.55, cancel_ringing=1e-4, pendulum=True)
     tripped = watch.static_from
     assert watch.static_only and (tripped, LOAD_COMPENSATED) in events, (tripped, events)
     assert tripped - events[0][0] >= watch.change_window
@@ -611,24 +607,3 @@ def test_a_learning_record_round_trips_and_a_damaged_one_is_refused(tmp_path):
     (tmp_path / "e.npz").write_bytes(b"not a record")
     with pytest.raises(ValueError, match="not a learning record"):
         load_learning_record(tmp_path / "e.npz")
-
-
-def test_what_the_input_limits_take_from_a_compensation_is_not_counted_as_delivered():
-    """A compensation the inputs cannot make within their limits: the arm gets only what the limit lets the
-    input move (closed form: one input per axis, J = I, the input 0.5 N from its limit moves the tip
-    0.5 m), with and without the rate, so a load watch does not read the shortfall as more load; within the
-    limits, all of it."""
-    points = np.zeros((3, 3))
-    learning = IterativeLearning(points, np.full((3, 3), 0.5), np.repeat(np.eye(3)[None], 3, axis=0),
-                                 np.zeros(3), np.ones(3), damping=1e-12)
-    asked = np.array([0.8, -0.2, 0.0])                      # x past the upper limit 1.0, y within
-    previous = learning.command_at(1, np.zeros(3))
-    for rate, allocate in ((10.0, False), (0.6, False), (0.6, True)):
-        command, delivered = learning.command_within_rate(1, asked, np.zeros(3), previous, rate, allocate=allocate)
-        assert np.all(command <= 1.0) and np.all(command >= 0.0)
-        np.testing.assert_allclose(delivered, command - 0.5, atol=1e-9)   # J (u - reference), J = I
-    np.testing.assert_allclose(learning.command_within_rate(1, asked, np.zeros(3), previous, 10.0)[1][0], 0.5,
-                               atol=1e-9)
-    small = np.array([0.1, -0.2, 0.05])
-    np.testing.assert_allclose(learning.command_within_rate(1, small, np.zeros(3), previous, 10.0)[1], small,
-                               atol=1e-9)

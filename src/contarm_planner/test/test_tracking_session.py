@@ -247,3 +247,23 @@ def test_a_row_measures_one_sample_of_its_command_even_when_the_next_went_out_la
     every = np.zeros((4, 3))                  # all measured in time, each re-matched (latest)
     assert tracking.fill_by_stamp(every, fast, stamps, ends, range(4), latest=True, period=30 * ms) == []
     np.testing.assert_array_equal(every[:, 0], [20, 50, 100, 130])
+
+
+def test_a_schedule_moves_on_after_a_stall_by_whole_samples():
+    """schedule_origin: on time or less than half a sample late, the origin stays; later, it moves on by the
+    whole samples nearest the delay, so the late point goes within half a sample of its new slot, the
+    next one 0.5 to 1.5 samples after it (never back to back), and every slot stays on the first schedule's
+    grid (t0 + j dt: in phase with the arm's sample instants)."""
+    from contarm_planner.tracking import schedule_origin
+
+    dt, t0, k = 0.03, 100.0, 7
+    assert schedule_origin(t0, k, dt, t0 + k * dt + 0.014) == (t0, False)
+    assert schedule_origin(t0, k, dt, t0 + k * dt - 0.010) == (t0, False)      # early: waits for its slot
+    for late in (0.0153, 0.029, 0.044, 0.046, 0.1, 1.0):                       # [s] behind point k's slot
+        now = t0 + k * dt + late
+        origin, slipped = schedule_origin(t0, k, dt, now)
+        assert slipped
+        shift = (origin - t0) / dt
+        assert shift >= 1 and abs(shift - round(shift)) < 1e-9                 # whole samples
+        assert abs(now - (origin + k * dt)) <= 0.5 * dt + 1e-12                # the late point near its slot
+        assert 0.5 * dt - 1e-12 <= origin + (k + 1) * dt - now <= 1.5 * dt + 1e-12
