@@ -18,8 +18,8 @@ arm moves along, with the forward model's Jacobians the graph's learning used.
 `--rod-jacobians`: the compensation mapped through the rod's own static Jacobians at the run's commands (the
 learned commands unchanged): what the forward model's Jacobian error costs. `--put-substep S`: the mass goes
 on at the rod's sub-step S of row --put (of 6 on the twin: dt / time_step), as the graph's does at any instant
-within a row (tests/data/twin_learning_record.npz: 1.60 / 0.98 / 0.31 at S 0, 1.49 / 1.06 / 0.32 at 2, 2.26 /
-0.96 / 0.42 at 4, detected a sample later). Largest error per axis from 5 rows
+within a row (tests/data/twin_learning_record.npz: 1.60 / 0.90 / 0.31 at S 0, 1.49 / 0.66 / 0.32 at 2, 2.26 /
+0.69 / 0.42 at 4, detected a sample later). Largest error per axis from 5 rows
 after the detection [% L], against the path's points, beside the replay's own without a load.
 """
 from __future__ import annotations

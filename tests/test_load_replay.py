@@ -34,7 +34,7 @@ def test_the_replay_follows_the_recorded_run_and_the_watch_holds_the_load_on_the
     """Without the load the replayed rod comes within 3 mm of the tip the graph measured (the graph's runs
     repeat to about 1 mm; the replay starts at rest at the run's first command): the replay is the graph's
     run. With the 10 g hung on where the graph put it, the planner's watch detects it within 3 samples and
-    holds every axis under 2 % L from 5 samples after (1.60 / 0.98 / 0.31, the servos stepped with the rod's
+    holds every axis under 2 % L from 5 samples after (1.60 / 0.90 / 0.31, the servos stepped with the rod's
     sub-steps as cosserat_node steps them; the graph itself 1.42 / 0.96 / 0.29), where the watch before
     (displacement, mode and gain fitted apart, a compensation over the servos' speed scaled back along its
     direction) leaves over 2.5 in x (2.81 / 0.77 / 0.46; the demo's table had 3.06 / 0.69 / 0.48)."""

@@ -515,7 +515,8 @@ class LoadOnRepeatedRun:
     dX/dT 0.53-0.55 of the free arm's at every pose tried). Its correction gain g = 1 + D_r / r (D_r the
     radial displacement fitted, r the row's expected distance from the axis) scales the response to what
     was sent; without it the corrections' shortfall read as more load (the twin: 74-87 mm fitted for a
-    45 mm sag). `deliver` records a compensation that went out smaller than asked (the actuators' speed,
+    45 mm sag). The deviations the free fit reads are taken at the gain that fit gives (_fit_at_own_gain;
+    at the row before's, the pair alternated from row to row and the plan rang up). `deliver` records a compensation that went out smaller than asked (the actuators' speed,
     IterativeLearning.command_within_rate).
 
     With `pendulum_length` L_e (and `mode`), one load on a hanging arm is fitted as the pendulum it is,
@@ -540,8 +541,8 @@ class LoadOnRepeatedRun:
     after the detection (2026-12-25): held at that pose (scripts/load_loop.py) this watch as the planner
     builds it (learned_run_watch) leaves 1.63 % L (1.42 with the load handed to it at the detection; 1.60
     and 0.82 with the servos stepped once a row, which acted half a row early), and on the demo's moving
-    circle replayed from a planner record (scripts/load_replay.py) 1.60 / 0.98 / 0.31 (1.27 / 0.76
-    through the rod's own Jacobians), where fitting displacement, mode and gain apart left 3.04 and 2.81
+    circle replayed from a planner record (scripts/load_replay.py) 1.60 / 0.90 / 0.31 (1.60 / 0.98 / 0.31
+    before the gain was fitted at its own deviations; 1.27 / 0.76 through the rod's own Jacobians), where fitting displacement, mode and gain apart left 3.04 and 2.81
     / 0.77. What is left is the first swing, before the fit can tell the size, and the forward model's
     Jacobian errors; a row of measurement latency costs 1.3 % L (2.91 at `--latency 1`).
     """
@@ -805,9 +806,9 @@ class LoadOnRepeatedRun:
                 and loaded_rows >= LOADED_MODE_MIN_ROWS:
             # the loaded mode: the frequency whose fitted steps leave the least residual
             residuals = {}
-            for fraction in self._impulses:
+            for fraction in self._impulses:      # each at the correction gain its own fit gives
                 self._use_mode(fraction, matrix=False)
-                residuals[fraction] = self._fit(self.onsets, k)[1]
+                residuals[fraction] = self._fit_at_own_gain(self.onsets, k)[1]
             self._use_mode(min(residuals, key=residuals.get))
         self._fit_steps(k)
 
@@ -875,11 +876,14 @@ class LoadOnRepeatedRun:
             # every candidate judged over the same rows, from the earliest on: a later onset fitted over
             # fewer rows would leave a smaller residual for that alone (and, on one row, any size)
             start = self._candidates[0] if len(self.onsets) == 1 else None
-            fits = [(self._fit(self.onsets[:-1] + [c], k, start), c) for c in self._candidates]
-            (steps, _), onset = min(fits, key=lambda item: item[0][1])
+            fits = [(self._fit_at_own_gain(self.onsets[:-1] + [c], k, start), c) for c in self._candidates]
+            (steps, _, gain), onset = min(fits, key=lambda item: item[0][1])
             self.onsets[-1], self.steps = onset, steps
         else:
-            self.steps, _ = self._fit(self.onsets, k)
+            self.steps, _, gain = self._fit_at_own_gain(self.onsets, k)
+        if gain != self.correction_gain:       # the deviations at the gain the fit was made at
+            self.correction_gain = gain
+            self._use_mode(self.frequency_fraction, matrix=False)
         # the first samples of a step say little of its size (D = d / s, s small): the displacement is
         # held to `reach` times the largest deviation seen since the first change, so that a glitch taken
         # for a load is not answered with a correction many times its size
@@ -889,7 +893,49 @@ class LoadOnRepeatedRun:
         size = float(np.linalg.norm(self.displacement))
         if size > bound:
             self.steps = self.steps * (bound / size)
-        self._update_correction_gain(k)
+            self._update_correction_gain(k)     # the gain of the displacement held (the deviations: next row)
+
+    def _gain_radius(self, k: int) -> float | None:
+        """[m] row k's expected distance from the axis where the fitted radial displacement sets the correction
+        gain (_update_correction_gain: `pendulum`, a load come in this run and on, at least PENDULUM_MIN_RADIUS
+        from the axis); None where the gain is not the fit's."""
+        if not self.pendulum or self.onsets[0] == CARRIED or self._load_gone:
+            return None
+        radius = float(np.linalg.norm(self.expected[k, :2] - self._axis_xy))
+        return radius if np.isfinite(radius) and radius >= PENDULUM_MIN_RADIUS else None
+
+    def _fit_at_own_gain(self, onsets: list[int], upto: int, start: int | None = None):
+        """The steps D (m, 3), the residual's sum of squares and the correction gain g, for these onsets over
+        rows onsets[0]..upto (as _fit), the deviations d = X_meas - X_expected - g (H c) taken at the gain the
+        fit itself gives, g = 1 + D_r / r (_update_correction_gain; r row `upto`'s distance from the axis).
+        The fit is linear in d, so D(g) = D0 - g D1 (D0 the fit of the offsets, D1 of the corrections'
+        response) and the fixed point is g = (1 + D0_r / r) / (1 + D1_r / r), within `correction_gains`.
+        Fitted at the gain of the row before, as until 2026-12-25, the gain and the fit were one step of
+        the iteration g <- 1 + D_r(g) / r, whose slope is -D1_r / r: once the corrections' response is as
+        large as the tip's distance from the axis it no longer converges but alternates from row to row
+        (the twin graph's 10 g: 0.39 and 0.54, the static correction 160 and 88 mm on alternate rows), and
+        the plan fed with it rang up (asking 1400 mm). Where the gain is not the fit's (_gain_radius), the
+        deviations at the gain as it is."""
+        radius = self._gain_radius(upto)
+        if radius is None:
+            steps, sse = self._fit(onsets, upto, start)
+            return steps, sse, self.correction_gain
+        rows = np.arange(max(onsets[0] if start is None else min(start, onsets[0]), 0), upto + 1)
+        rows = rows[np.all(np.isfinite(self.measured_offset[rows]), axis=1)]
+        if len(rows) == 0:
+            return np.zeros((len(onsets), 3)), 0.0, self.correction_gain
+        A = np.concatenate([self._regressor(o, rows) for o in onsets], axis=2).reshape(3 * len(rows), -1)
+        if not np.any(A):
+            return np.zeros((len(onsets), 3)), 0.0, self.correction_gain
+        offsets = self.measured_offset[rows].reshape(-1)
+        response = (self._toeplitz()[rows] @ self.sent).reshape(-1)
+        both, *_ = np.linalg.lstsq(A, np.stack([offsets, response], axis=1), rcond=None)
+        denominator = 1.0 + float(np.sum(both[0::3, 1])) / radius
+        gain = self.correction_gain if denominator <= 1e-6 else \
+            float(np.clip((1.0 + float(np.sum(both[0::3, 0])) / radius) / denominator, *self.correction_gains))
+        steps = both[:, 0] - gain * both[:, 1]
+        sse = float(np.sum((offsets - gain * response - A @ steps) ** 2))
+        return steps.reshape(len(onsets), 3), sse, gain
 
     def _update_correction_gain(self, k: int) -> None:
         """A mass at the tip of a hanging arm pulls the tip toward the axis by a fraction of
@@ -900,10 +946,8 @@ class LoadOnRepeatedRun:
         the free arm's at the same poses; a stiffer arm, so at most 1).
         Only with `pendulum` and where r is at least PENDULUM_MIN_RADIUS (nearer the axis the ratio says
         little); the deviations follow at the next row."""
-        if not self.pendulum or self.onsets[0] == CARRIED or self._load_gone:
-            return
-        radius = float(np.linalg.norm(self.expected[k, :2] - self._axis_xy))
-        if not np.isfinite(radius) or radius < PENDULUM_MIN_RADIUS:
+        radius = self._gain_radius(k)
+        if radius is None:
             return
         self.correction_gain = float(np.clip(1.0 + self.displacement[0] / radius, *self.correction_gains))
 

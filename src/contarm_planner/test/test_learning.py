@@ -395,13 +395,50 @@ def test_a_mass_hanging_at_the_tip_is_fitted_as_the_stiffer_arm_it_makes():
     assert np.all(sent >= LOW) and np.all(sent <= HIGH)
 
 
+def test_the_hanging_mass_is_fitted_at_the_gain_its_own_fit_gives_not_the_row_befores():
+    """The deviations a fit reads depend on the correction gain (d = X_meas - X_expected - g H c) and the
+    gain on the fit (g = 1 + D_r / r). Fitted at the row before's gain, the two were one step of an
+    iteration whose slope is -(1 - g) / g under the static correction: below g = 0.5 a gain off the data's
+    (as the tied fit's hand-over left it on the twin's graph, 0.38 for 0.54) alternated from row to row
+    (the twin graph's ring-ups, 2026-12-25; here, the rows before keeping the deviations of their own gain,
+    it crept back, 0.34, 0.35, 0.37 ...). Data made here with a known gain and displacement, through
+    the watch's own response model (noise-free), the gain set off it at one row: the next row's fit gives
+    both back exactly, and the static correction -R D / g goes out from then on."""
+    n, radius, true_gain, put = 70, 0.06, 0.4, 12
+    azimuth = np.pi * np.arange(n) / n                     # half a circle about the axis
+    points = np.c_[radius * np.cos(azimuth), radius * np.sin(azimuth), np.full(n, -0.5)]
+    step = 1.0 - 0.6 ** np.arange(n)                       # the arm's step response (first order, s(0) = 0)
+    load = np.array([(true_gain - 1.0) * radius, 0.003, 0.002])   # [m] azimuth frame: radial, tangential, axial
+    watch = LoadOnRepeatedRun(points, points, step, allowed_error=0.002, consecutive=2, cancel_ringing=0.0,
+                              pendulum=True, correction_gains=(0.3, 1.0))
+    h = np.diff(np.concatenate([[0.0], step]))
+    load_response = np.zeros((n, 3))                       # the load's step from `put` on, through h
+    for k in range(put, n):
+        load_response[k] = sum(h[k - j] * rotate_about_z(load, azimuth[j]) for j in range(put, k + 1))
+    gains = []
+    for k in range(n):
+        if watch.onsets:
+            watch.compensation(k)
+        sent_response = sum(h[k - j] * watch.sent[j] for j in range(k + 1))
+        watch.observe(k, points[k] + load_response[k] + true_gain * sent_response)
+        if k == put + 8:
+            watch.correction_gain = 0.7
+        gains.append(watch.correction_gain)
+    assert watch.onsets == [put] and not watch.static_only, (watch.onsets, watch.static_only)
+    assert np.allclose(gains[put + 9:], true_gain, atol=1e-9), np.round(gains[put:], 3)
+    assert np.allclose(watch.displacement, load, atol=1e-9), watch.displacement
+    static = [-rotate_about_z(load, azimuth[k]) / true_gain for k in range(put + 10, n)]   # -R D / g
+    assert np.allclose(watch.sent[put + 10:], static, atol=1e-9)
+
+
 def test_a_compensation_plan_that_rings_up_falls_back_to_the_held_static_correction():
-    """With almost no regularisation (mu 1e-4) the plan's corrections grow from sample to sample; once it
+    """With almost no regularisation (mu 1e-6; 1e-4 rang up too until the hanging mass's gain was fitted at
+    the deviations it gives, 2026-12-25) the plan's corrections grow from sample to sample; once it
     asks more than PLAN_DIVERGED times the static correction a period after the onset, the static one alone,
     its displacement and gain held, is sent for the rest of the load (an event says so), not a plan that
     keeps growing."""
     learning = learned()
-    _, events, watch, _ = loaded_run(learning, compensate=True, hanging_scale=0.55, cancel_ringing=1e-4, pendulum=True)
+    _, events, watch, _ = loaded_run(learning, compensate=True, hanging_scale=0.55, cancel_ringing=1e-6, pendulum=True)
     tripped = watch.static_from
     assert watch.static_only and (tripped, LOAD_COMPENSATED) in events, (tripped, events)
     assert tripped - events[0][0] >= watch.change_window
