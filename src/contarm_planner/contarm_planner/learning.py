@@ -516,8 +516,8 @@ class LoadOnRepeatedRun:
     radial displacement fitted, r the row's expected distance from the axis) scales the response to what
     was sent; without it the corrections' shortfall read as more load (the twin: 74-87 mm fitted for a
     45 mm sag). The deviations the free fit reads are taken at the gain that fit gives (_fit_at_own_gain;
-    at the row before's, the pair alternated from row to row and the plan rang up). `deliver` records a compensation that went out smaller than asked (the actuators' speed,
-    IterativeLearning.command_within_rate).
+    at the row before's, the pair alternated from row to row and the plan rang up). `deliver` records a
+    compensation that went out smaller than asked (the actuators' speed, IterativeLearning.command_within_rate).
 
     With `pendulum_length` L_e (and `mode`), one load on a hanging arm is fitted as the pendulum it is,
     from its LOADED_MODE_MIN_ROWS-th row to half a period of the free mode (_fit_tied: its gain, its mode
@@ -542,9 +542,10 @@ class LoadOnRepeatedRun:
     builds it (learned_run_watch) leaves 1.63 % L (1.42 with the load handed to it at the detection; 1.60
     and 0.82 with the servos stepped once a row, which acted half a row early), and on the demo's moving
     circle replayed from a planner record (scripts/load_replay.py) 1.60 / 0.90 / 0.31 (1.60 / 0.98 / 0.31
-    before the gain was fitted at its own deviations; 1.27 / 0.76 through the rod's own Jacobians), where fitting displacement, mode and gain apart left 3.04 and 2.81
-    / 0.77. What is left is the first swing, before the fit can tell the size, and the forward model's
-    Jacobian errors; a row of measurement latency costs 1.3 % L (2.91 at `--latency 1`).
+    before the gain was fitted at its own deviations; 1.27 / 0.76 through the rod's own Jacobians), where
+    fitting displacement, mode and gain apart left 3.04 and 2.81 / 0.77. What is left is the first swing,
+    before the fit can tell the size, and the forward model's Jacobian errors; a row of measurement latency
+    costs 1.3 % L (2.91 at `--latency 1`).
     """
 
     def __init__(self, expected, points, step_response, allowed_error: float = 0.004, consecutive: int = 3,
