@@ -40,6 +40,11 @@ from load_loop import _loads, static_jacobian
 from load_oracle import JUDGED_FROM, Twin
 
 
+def substeps_of(config, dt: float) -> int:
+    """The rod's sub-steps a row of `dt` [s], as cosserat_node takes them (ceil(dt / time_step))."""
+    return max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
+
+
 def learner_of(record: dict, jacobians=None) -> IterativeLearning:
     """The run's learner, its corrections as recorded (the commands it gives are the run's before the load)."""
     learner = IterativeLearning(record["points"], record["references"],
@@ -56,7 +61,7 @@ def rod_learner(config, record: dict, learner: IterativeLearning) -> IterativeLe
     """A learner whose references are the run's learned commands and whose Jacobians are the rod's own at
     them: its compensation goes through the rod's map, its commands before the load are the run's."""
     commands = learner.commands()
-    substeps = max(1, int(np.ceil(record["dt"] / config.dynamics.time_step - 1e-9)))
+    substeps = substeps_of(config, record["dt"])
     rows = len(commands)
     jacobians = np.zeros((rows, 3, commands.shape[1]))
     every = list(range(0, rows, 2)) + ([rows - 1] if (rows - 1) % 2 else [])
@@ -96,7 +101,7 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
            put_substep: int = 0) -> dict:
     """One case (module doc)."""
     dt = record["dt"]
-    substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
+    substeps = substeps_of(config, dt)
     learner = learner_of(record)
     commands = learner.commands()
     if rod_jacobians:
@@ -107,7 +112,8 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
     rate = config.actuation.tension_rate * dt if config.actuation.tension_rate else None
     twin = Twin(config, commands[0], dt, substeps)
     if not 0 <= put_substep < substeps:
-        raise ValueError(f"put_substep must be within [0, {substeps - 1}] (the rod's sub-steps a row), got {put_substep}")
+        raise ValueError(f"put_substep must be within [0, {substeps - 1}] (the rod's sub-steps a row), "
+                         f"got {put_substep}")
 
     def run(command_of, observe=None, load: float = 0.0) -> np.ndarray:
         return on_the_rod(twin, commands[0], command_of, rows, load, put, observe, put_substep)
@@ -166,7 +172,7 @@ def rod_check(config, record: dict, mass: float, put: int, off_mm: float = 3.0) 
     is one the graph paired with a sample a row late (on the demo's circle the tip moves 6.3 mm a row): the
     first such row after the load is `first_late_row` (None: none)."""
     dt = record["dt"]
-    substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
+    substeps = substeps_of(config, dt)
     commands, measured = record["commands"], record["measured"]
     if not 0 < put < len(commands):
         raise ValueError(f"put must be within (0, {len(commands)}), got {put}")

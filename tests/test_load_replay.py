@@ -91,7 +91,7 @@ def test_a_mass_put_on_later_within_its_row_has_moved_the_tip_less_by_the_rows_e
     config, record = case
     commands = record["commands"]
     dt = float(record["dt"])
-    substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
+    substeps = load_replay.substeps_of(config, dt)
     twin = load_replay.Twin(config, commands[0], dt, substeps)
 
     def tips(mass, put_substep=0):

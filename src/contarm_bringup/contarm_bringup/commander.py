@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -233,8 +234,6 @@ class Commander:
 
     def wait_until_ready(self, timeout: float = 60.0) -> None:
         """Until planner_node's action and services and cosserat_node's parameters answer; TimeoutError."""
-        import time
-
         from contarm_interfaces.action import TrackPath
         from contarm_interfaces.msg import PathSpec
 
@@ -261,8 +260,6 @@ class Commander:
 
     def _until_answered(self, request, deadline: float, what: str):
         """The answer to `request()` (a future), sent again every 3 s until one comes or `deadline`."""
-        import time
-
         while True:
             try:
                 return self._wait(request(), 3.0, what)
@@ -292,8 +289,6 @@ class Commander:
 
         client = self._arm_parameters if node == "cosserat" else self._planner_parameters if node == "planner" else \
             self.node.create_client(SetParameters, f"{node}/set_parameters")
-        import time
-
         # sent again once if unanswered: setting a parameter to a value twice is setting it once
         result = self._until_answered(lambda: client.call_async(self._parameter_request(name, value)),
                                       time.monotonic() + 10.0, f"set {node} {name}")
