@@ -45,3 +45,51 @@ def normal_scheduling() -> None:
     a pool's worker thread that ran a loop under SCHED_FIFO goes back to the pool as it came."""
     if hasattr(os, "sched_setscheduler"):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+# -- the garbage collector -----------------------------------------------------------------------------
+# CPython's cyclic collector stops every thread of the process while it runs (it holds the GIL), and a
+# full (oldest-generation) collection visits every container object the process tracks: a node's
+# imports and set-up alone are about 58 000 of them (planner_node: rclpy, numpy, scipy, contarm), 16-26
+# ms a full collection on the 2-core development machine, more than half the twin's 30 ms sample. Whether
+# one falls inside a control loop is what CollectionPauses tells.
+
+import gc
+import time
+
+
+class CollectionPauses:
+    """The collector's pauses in this process from construction to close(), timed by gc.callbacks
+    (the interpreter calls them just before and after each collection, in the thread it stops):
+    counts per generation, the longest pause [s] and its generation, the total [s]."""
+
+    def __init__(self) -> None:
+        self.counts = [0, 0, 0]
+        self.longest_s, self.longest_generation, self.total_s = 0.0, None, 0.0
+        self._started: float | None = None
+        gc.callbacks.append(self._callback)
+
+    def _callback(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._started = time.perf_counter()
+            return
+        if self._started is None:
+            return
+        pause = time.perf_counter() - self._started
+        self._started = None
+        generation = int(info.get("generation", 0))
+        self.counts[generation] += 1
+        self.total_s += pause
+        if pause > self.longest_s:
+            self.longest_s, self.longest_generation = pause, generation
+
+    def close(self) -> None:
+        if self._callback in gc.callbacks:
+            gc.callbacks.remove(self._callback)
+
+    def summary(self) -> str:
+        if not any(self.counts):
+            return "no garbage collections"
+        return (f"garbage collections {self.counts[0]} / {self.counts[1]} / {self.counts[2]} (generation 0 / 1 / 2), "
+                f"longest {self.longest_s * 1000:.1f} ms (generation {self.longest_generation}), "
+                f"{self.total_s * 1000:.0f} ms in all")

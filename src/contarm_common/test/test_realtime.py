@@ -118,3 +118,36 @@ def test_a_thread_started_after_a_request_inherits_it_only_when_asked_and_normal
             assert "SCHED_OTHER" in chrt(int(pid))
         finally:
             child.communicate("\n", timeout=10)
+
+
+# -- the garbage collector's pauses (CollectionPauses) ---------------------------------------------------
+# The reference: the collections this test asks for itself (gc.collect(generation)), each counted once.
+import gc  # noqa: E402
+
+from contarm_common.realtime import CollectionPauses  # noqa: E402
+
+
+def test_collection_pauses_count_each_generation_and_time_the_longest():
+    pauses = CollectionPauses()
+    try:
+        gc.collect(2)
+        gc.collect(0)
+    finally:
+        pauses.close()
+    assert pauses.counts[2] >= 1 and pauses.counts[0] >= 1
+    assert pauses.longest_s > 0 and pauses.total_s >= pauses.longest_s
+    assert pauses.longest_generation in (0, 1, 2)
+    assert "generation 0 / 1 / 2" in pauses.summary()
+    counts = list(pauses.counts)
+    gc.collect(2)                          # closed: no longer counted
+    assert pauses.counts == counts
+
+
+def test_no_collection_says_so():
+    gc.disable()                           # no automatic collection between the two lines
+    try:
+        pauses = CollectionPauses()
+        pauses.close()
+    finally:
+        gc.enable()
+    assert pauses.summary() == "no garbage collections"

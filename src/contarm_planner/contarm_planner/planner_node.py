@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import rclpy.duration
 import rclpy.time
-from contarm_common.realtime import FIFO_PRIORITY_MAX, normal_scheduling, request_fifo_priority
+from contarm_common.realtime import FIFO_PRIORITY_MAX, CollectionPauses, normal_scheduling, request_fifo_priority
 from contarm_common.ros.node_main import log_at_severity, run_node
 from contarm_common.ros.params import DYNAMIC, ParameterError, declare_validated
 from geometry_msgs.msg import Point, PointStamped, PoseStamped, Vector3
@@ -718,6 +718,10 @@ class PlannerNode(Node):
         realtime, scheduling = request_fifo_priority(self.p["thread_priority"], inherited=False)
         if self.p["thread_priority"] and not realtime:
             self.get_logger().warning(f"track_path's command stream: {scheduling}", once=True)
+        # the garbage collector's pauses in the goal (every thread stopped; a full collection of this process
+        # takes tens of ms), logged with its end: 2026-12-25, the twin graph's five goals 0.3-1.2 ms at most,
+        # none a full one, so not what delayed its commands (contarm_common.realtime)
+        pauses = CollectionPauses()
         try:
             return self._track(goal_handle)
         except Exception as error:  # noqa: BLE001 (a bug must end the goal, not leave the client waiting)
@@ -728,6 +732,8 @@ class PlannerNode(Node):
         finally:
             with self._position_cv:
                 self._measurement_log = None
+            pauses.close()
+            self.get_logger().info(f"track_path: {pauses.summary()}")
             if realtime:
                 normal_scheduling()
             self._tracking.release()
