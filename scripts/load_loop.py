@@ -17,8 +17,8 @@ is the bound on any compensation (the rod's own response, the servos' speed); th
 
     scripts/with_env.sh python scripts/load_loop.py [--config roboarm_twin] [--mass 0.01] [--tensions T1 .. T6]
         [--rows 60] [--put 10] [--consecutive 1] [--allowed-error 0.004] [--repeatability 0.001] [--mu 0.03]
-        [--reach 2] [--mode HZ ZETA] [--known] [--free-fit] [--scaled-rate] [--offset-free] [--json out.json]
-        [--trace]
+        [--reach 2] [--mode HZ ZETA] [--known] [--free-fit] [--scaled-rate] [--offset-free] [--mode-search-beside]
+        [--json out.json] [--trace]
 
 The default pose: the clock demo's circle half way round, where the demo puts the load on (load_oracle's).
 The largest error per axis from 5 rows after the detection, as issue 17's goal [% L]. The arm holds still here;
@@ -110,14 +110,15 @@ def arm_at_pose(config, tensions, mass: float, dt: float, substeps: int) -> dict
 def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, allowed_error: float,
         repeatability: float, mu: float, reach: float, known: bool, dt: float = 0.03, trace=None,
         mode: tuple[float, float] | None = None, free_fit: bool = False, scaled_rate: bool = False,
-        latency: int = 0, offset_free: bool = False) -> dict:
+        latency: int = 0, offset_free: bool = False, mode_search_beside: bool = False) -> dict:
     """One case (module doc); `mode` (frequency [Hz], damping ratio) in place of the free arm's as measured here
     (e.g. the one the planner logged from its ring-down); `latency`: the rows a measurement reaches the watch
     after the one it was taken on (0: before the next command, as the clock-pace planner aligns it). As planner_node by default; `free_fit`: the load's
     displacement, mode and gain fitted apart (no pendulum_length: the planner before 2026-12-24's
     eighteenth session), `scaled_rate`: a compensation over the servos' speed scaled back along its
     direction (command_within_rate without allocate), `offset_free`: the plan anchored at the latest measured
-    row's misfit (LoadOnRepeatedRun's)."""
+    row's misfit (LoadOnRepeatedRun's); `mode_search_beside`: the loaded mode's search after the next command,
+    as planner_node in clock pace (LoadOnRepeatedRun.search_mode)."""
     substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
     arm = arm_at_pose(config, tensions, mass, dt, substeps)
     if mode is not None:
@@ -131,6 +132,7 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
     watch = learned_run_watch(learner, points, np.zeros((n, 3)), allowed_error, consecutive, mu, repeatability,
                               config, free_fit=free_fit, offset_free=offset_free)
     watch.reach = float(reach)
+    watch.mode_search_beside = mode_search_beside
     if known:
         fraction = arm["loaded_mode"][0] / frequency
         watch._impulses[fraction] = mode_impulse_response(n, dt, arm["loaded_mode"][0], arm["loaded_mode"][1])
@@ -161,6 +163,7 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
                                                                  last, rate, allocate=not scaled_rate)
                 watch.deliver(k, delivered)
         last = command
+        watch.search_mode()      # the row before's, left for after this command (mode_search_beside)
         for _ in range(substeps):   # the servos with the rod's sub-steps, as cosserat_node steps them
             acting = servo.step(command, dt / substeps)
             state = rod.step(_loads(acting, mass if k >= put else 0.0))
@@ -176,6 +179,7 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
     uncompensated = np.abs(np.vstack([np.repeat(twin.rest[None], put, axis=0), held]) - twin.rest) / config.length * 100
     out = {"mass_kg": mass, "put_row": put, "known": known, "mu": mu, "consecutive": consecutive, "reach": reach,
            "free_fit": free_fit, "scaled_rate": scaled_rate, "latency": latency, "offset_free": offset_free,
+           "mode_search_beside": mode_search_beside,
            "free_mode": arm["free_mode"], "loaded_mode": arm["loaded_mode"],
            "displacement_mm": (arm["displacement_m"] * 1000).tolist(), "correction_gain": arm["correction_gain"],
            "detected_after_samples": None if detected is None else detected - put + 1,
@@ -204,6 +208,8 @@ def main(argv=None) -> int:
                    help="the free arm's mode the learning uses (default: identify_mode on the rod's step response)")
     p.add_argument("--known", action="store_true", help="the load given exactly from the detection on")
     p.add_argument("--latency", type=int, default=0, help="[samples] a measurement reaches the watch this late")
+    p.add_argument("--mode-search-beside", action="store_true",
+                   help="the loaded mode's search after the next command, as planner_node in clock pace")
     p.add_argument("--free-fit", action="store_true",
                    help="the load's displacement, mode and gain fitted apart (no pendulum: the fit before)")
     p.add_argument("--scaled-rate", action="store_true",
@@ -227,7 +233,7 @@ def main(argv=None) -> int:
     out = run(config, args.tensions, args.mass, args.rows, args.put, args.consecutive, args.allowed_error,
               args.repeatability, args.mu, args.reach, args.known, trace=trace, mode=args.mode,
               free_fit=args.free_fit, scaled_rate=args.scaled_rate, latency=args.latency,
-              offset_free=args.offset_free)
+              offset_free=args.offset_free, mode_search_beside=args.mode_search_beside)
     out["seconds"] = round(time.perf_counter() - started, 1)
     print(json.dumps(out, indent=1))
     if args.json:

@@ -11,8 +11,8 @@ IterativeLearning.command_within_rate). What scripts/load_loop.py does for an ar
 arm moves along, with the forward model's Jacobians the graph's learning used.
 
     scripts/with_env.sh python scripts/load_replay.py RECORD [--config NAME] [--mass 0.01] [--put ROW]
-        [--put-substep S] [--mu 0.03] [--free-fit] [--scaled-rate] [--rod-jacobians] [--offset-free] [--trace]
-        [--json out.json]
+        [--put-substep S] [--mu 0.03] [--free-fit] [--scaled-rate] [--rod-jacobians] [--offset-free]
+        [--mode-search-beside] [--trace] [--json out.json]
     scripts/with_env.sh python scripts/load_replay.py RECORD --rod-check    # the record's commands on the rod
 
 `--rod-jacobians`: the compensation mapped through the rod's own static Jacobians at the run's commands (the
@@ -98,8 +98,9 @@ def on_the_rod(twin, first_command, command_of, rows: int, mass: float, put: int
 
 def replay(config, record: dict, mass: float, put: int, mu: float | None = None, free_fit: bool = False,
            scaled_rate: bool = False, rod_jacobians: bool = False, trace=None, offset_free: bool = False,
-           put_substep: int = 0) -> dict:
-    """One case (module doc)."""
+           put_substep: int = 0, mode_search_beside: bool = False) -> dict:
+    """One case (module doc); `mode_search_beside`: the loaded mode's search after the next command, as
+    planner_node in clock pace (LoadOnRepeatedRun.search_mode)."""
     dt = record["dt"]
     substeps = substeps_of(config, dt)
     learner = learner_of(record)
@@ -122,6 +123,7 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
     watch = learned_run_watch(learner, free, np.zeros((rows, 3)), record["allowed_error"], record["consecutive"],
                               record["cancel_ringing"] if mu is None else mu, record["repeatability"], config,
                               free_fit=free_fit, offset_free=offset_free)
+    watch.mode_search_beside = mode_search_beside
     state = {"last": commands[0].copy(), "detected": None}
 
     def command_of(k: int) -> np.ndarray:
@@ -135,6 +137,7 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
                                                                  allocate=not scaled_rate)
                 watch.deliver(k, delivered)
         state["last"] = command
+        watch.search_mode()      # the row before's, left for after this command (mode_search_beside)
         return command
 
     def observe(k: int, tip: np.ndarray) -> None:
@@ -152,7 +155,7 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
     seen = np.all(np.isfinite(measured), axis=1)
     out = {"mass_kg": mass, "put_row": put, "mu": watch.cancel_ringing, "free_fit": free_fit,
            "scaled_rate": scaled_rate, "rod_jacobians": rod_jacobians,
-           "offset_free": offset_free,
+           "offset_free": offset_free, "mode_search_beside": mode_search_beside,
            "replay_off_the_record_before_the_load_mm": float(np.max(np.linalg.norm(free[:put][seen] - measured[seen],
                                                                                   axis=1)) * 1000),
            "detected_after_samples": None if state["detected"] is None else state["detected"] - put + 1,
@@ -205,6 +208,8 @@ def main(argv=None) -> int:
                    help="the compensation through the rod's own static Jacobians at the run's commands")
     p.add_argument("--offset-free", action="store_true",
                    help="the plan anchored at the latest measured row's misfit (LoadOnRepeatedRun offset_free)")
+    p.add_argument("--mode-search-beside", action="store_true",
+                   help="the loaded mode's search after the next command, as planner_node in clock pace")
     p.add_argument("--rod-check", action="store_true",
                    help="instead: the record's own commands re-run on the rod against the tip the graph measured "
                         "(rod_check: a sample paired a row late)")
@@ -248,7 +253,8 @@ def main(argv=None) -> int:
     try:
         out = replay(config, record, args.mass, put, mu=args.mu, free_fit=args.free_fit,
                      scaled_rate=args.scaled_rate, rod_jacobians=args.rod_jacobians, trace=trace,
-                     offset_free=args.offset_free, put_substep=args.put_substep)
+                     offset_free=args.offset_free, put_substep=args.put_substep,
+                     mode_search_beside=args.mode_search_beside)
     except ValueError as error:
         p.error(str(error))
     out["seconds"] = round(time.perf_counter() - started, 1)

@@ -37,6 +37,8 @@ previous run, non-causally: latency in the measurements (a camera's frames) shif
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from scipy.optimize import lsq_linear
 
@@ -625,6 +627,13 @@ class LoadOnRepeatedRun:
         self._held = (np.zeros(3), 1.0)           # (D, g) of that static correction
         self.static_from: int | None = None       # the row it took over
         self._pending: list[tuple[str, str, tuple]] = []   # events raised between rows (compensation)
+        # the loaded mode's search (47 fits a row, ~95 % of a row's work: 7-10 ms on the 2-core development
+        # machine) left by observe for search_mode, which a clock-paced caller runs after the next command
+        # is out: that command goes through the mode chosen at the row before, the one after through this
+        # row's (planner_node in clock pace; in one call, as before, without it)
+        self.mode_search_beside = False
+        self._mode_search_row: tuple | None = None   # (row, its fit's onsets and gain before it)
+        self._observed_upto = -1                 # the latest row observed
         self.correction_gains = (float(correction_gains[0]), float(correction_gains[1]))
         if not (0 < self.correction_gains[0] <= 1.0 and self.correction_gains[0] <= self.correction_gains[1]):
             raise ValueError(f"correction_gains must be (low, high) with 0 < low <= 1 and low <= high, got "
@@ -762,13 +771,17 @@ class LoadOnRepeatedRun:
         carried load (onset CARRIED) settled before the run: R(az_k)."""
         if onset == CARRIED:
             return self._R[rows]
-        key = (self.frequency_fraction, onset)
+        return self._step_regressor(self.frequency_fraction, onset)[rows]
+
+    def _step_regressor(self, fraction: float, onset: int) -> np.ndarray:
+        """(n, 3, 3) _regressor's M at every row through the mode at `fraction` (cached)."""
+        key = (fraction, onset)
         if key not in self._regressors:
             n = len(self.h)
             M = np.zeros((n, 9))
-            M[onset:] = self._toeplitz()[:n - onset, :n - onset] @ self._R[onset:].reshape(-1, 9)
+            M[onset:] = self._toeplitz(fraction)[:n - onset, :n - onset] @ self._R[onset:].reshape(-1, 9)
             self._regressors[key] = M.reshape(n, 3, 3)
-        return self._regressors[key][rows]
+        return self._regressors[key]
 
     def _fit(self, onsets: list[int], upto: int, start: int | None = None):
         """The steps D (m, 3) for these onsets over rows onsets[0]..upto (from `start` where given: the
@@ -802,16 +815,42 @@ class LoadOnRepeatedRun:
             self._fit_tied(k)
             return
         self._tied_fit = False
-        loaded_rows = k - max(self.onsets[0], 0) + 1
-        if len(self._impulses) > 1 and self.onsets[0] != CARRIED and not self._load_gone \
-                and loaded_rows >= LOADED_MODE_MIN_ROWS:
-            # the loaded mode: the frequency whose fitted steps leave the least residual
-            residuals = {}
-            for fraction in self._impulses:      # each at the correction gain its own fit gives
-                self._use_mode(fraction, matrix=False)
-                residuals[fraction] = self._fit_at_own_gain(self.onsets, k)[1]
-            self._use_mode(min(residuals, key=residuals.get))
+        if self._mode_search_due(k):
+            if self.mode_search_beside:        # search_mode's, after the next command, from the onsets and gain
+                self._mode_search_row = (k, list(self.onsets), self.correction_gain)   # this fit starts from
+            else:
+                self._choose_mode(k)
         self._fit_steps(k)
+
+    def _mode_search_due(self, k: int) -> bool:
+        """Whether row k's fit chooses the loaded mode: a load come in this run and on, with the modes to
+        choose from and LOADED_MODE_MIN_ROWS rows of it."""
+        return (len(self._impulses) > 1 and bool(self.onsets) and self.onsets[0] != CARRIED
+                and not self._load_gone and k - max(self.onsets[0], 0) + 1 >= LOADED_MODE_MIN_ROWS)
+
+    def _choose_mode(self, k: int) -> None:
+        """The loaded mode: the frequency whose fitted steps leave the least residual over rows ..k."""
+        residuals = {}
+        for fraction in self._impulses:      # each at the correction gain its own fit gives
+            self._use_mode(fraction, matrix=False)
+            residuals[fraction] = self._fit_at_own_gain(self.onsets, k)[1]
+        self._use_mode(min(residuals, key=residuals.get))
+
+    def search_mode(self) -> bool:
+        """The loaded mode's search that observe left (`mode_search_beside`) for its latest row, and that
+        row's steps fitted again through the mode it chooses, so that the next compensation goes through
+        it: the state is then what observe alone would have left. True when there was one to run (none
+        where the row's fit no longer chooses a mode: the tied fit's rows, a load removed since)."""
+        pending, self._mode_search_row = self._mode_search_row, None
+        if pending is None or self._tied_fit or not self._mode_search_due(pending[0]):
+            return False
+        k, onsets, gain = pending
+        if len(onsets) != len(self.onsets):   # a change detected since: its own row's search is the one due
+            return False
+        self.onsets[:], self.correction_gain = onsets, gain
+        self._choose_mode(k)
+        self._fit_steps(k)
+        return True
 
     def _fit_tied(self, k: int) -> None:
         """One load on a hanging arm (`pendulum_length` L_e), fitted as the pendulum it is: a tip mass m adds
@@ -969,24 +1008,63 @@ class LoadOnRepeatedRun:
         d = h * ((g - 1) r R e_r - m / (K + a) x''), g = K / (K + a). On a circle about the axis at Omega
         the inertia takes Omega^2 L_e / g0 off the pull (the twin's 100 mm circle in 3 s: 22 %): left out,
         the fit read the twin's 10 g as a lighter load (g 0.66 where it is 0.54-0.58) for its first rows."""
-        key = (self.frequency_fraction, onset, "pendulum")
+        M = self._pendulum_regressor(self.frequency_fraction, onset)[rows]
+        return M[:, 0] * (gain - 1.0) - self._inertia.get(self.frequency_fraction, 0.0) * M[:, 1]
+
+    def _pendulum_regressor(self, fraction: float, onset: int) -> np.ndarray:
+        """(n, 2, 3) the pull's and the inertia's responses at every row through the mode at `fraction`
+        (_pendulum_response's, cached)."""
+        key = (fraction, onset, "pendulum")
         if key not in self._regressors:
             n = len(self.h)
             M = np.zeros((n, 2, 3))
             pull = self._R[onset:, :, 0] * self._radius[onset:, None]
-            T = self._toeplitz()[:n - onset, :n - onset]
+            T = self._toeplitz(fraction)[:n - onset, :n - onset]
             M[onset:, 0], M[onset:, 1] = T @ pull, T @ self._acceleration[onset:]
             self._regressors[key] = M
-        M = self._regressors[key][rows]
-        return M[:, 0] * (gain - 1.0) - self._inertia.get(self.frequency_fraction, 0.0) * M[:, 1]
-
-    def _toeplitz(self) -> np.ndarray:
-        """(n, n) lower_toeplitz(h) of the mode in use (cached per fraction): a convolution with h as one
-        matrix product (the regressors' 9 convolutions per onset and mode were most of a row's fit)."""
-        key = (self.frequency_fraction, "toeplitz")
-        if key not in self._regressors:
-            self._regressors[key] = lower_toeplitz(self.h)
         return self._regressors[key]
+
+    def _toeplitz(self, fraction: float | None = None) -> np.ndarray:
+        """(n, n) lower_toeplitz(h) of the mode at `fraction` (default: the one in use; cached per
+        fraction): a convolution with h as one matrix product (the regressors' 9 convolutions per onset
+        and mode were most of a row's fit)."""
+        fraction = self.frequency_fraction if fraction is None else fraction
+        key = (fraction, "toeplitz")
+        if key not in self._regressors:
+            self._regressors[key] = lower_toeplitz(self._impulses[fraction])
+        return self._regressors[key]
+
+    def prepare(self, until: float, clock=time.monotonic) -> int:
+        """Build the responses the coming rows' fits will read (cached: the same numbers, sooner), the
+        ones needed first first, until clock() passes `until` [s]: after a detection the tied fit's,
+        per mode of its gain grid (the coarse ones first) and onset candidate, then the loaded modes'
+        for the free fit's search. Built the first time a fit reads them, they were most of the first
+        tied fit's 8-10 ms (the twin's committed record replayed; on the twin's graph a stall of 15 ms
+        there, between the sample and the next command, re-timed the stream by a sample). planner_node
+        calls it after each command in clock pace, with half a sample to spend. Returns how many it built."""
+        if not self.onsets or self.onsets[-1] == CARRIED or self._load_gone:
+            return 0
+        candidates = self._candidates if self._candidates and self._observed_upto < self._choose_until \
+            else [self.onsets[-1]]
+        wanted = []
+        loaded_rows = self._observed_upto - max(self.onsets[0], 0) + 1
+        if self._tied and len(self.onsets) == 1 and loaded_rows < self.change_window // 2:
+            grid = list(self._tied)
+            order = list(range(0, len(grid), TIED_COARSE)) + [i for i in range(len(grid)) if i % TIED_COARSE]
+            wanted += [(self._pendulum_regressor, grid[i], onset) for i in order for onset in candidates]
+            wanted += [(self._step_regressor, grid[i], onset) for i in order for onset in candidates]
+        if len(self._impulses) > 1:
+            wanted += [(self._step_regressor, fraction, onset) for fraction in self._impulses
+                       for onset in self.onsets[:-1] + candidates]
+        built = 0
+        for build, fraction, onset in wanted:
+            if clock() > until:
+                break
+            key = (fraction, onset, "pendulum") if build == self._pendulum_regressor else (fraction, onset)
+            if key not in self._regressors:
+                build(fraction, onset)
+                built += 1
+        return built
 
     def _model(self, rows: np.ndarray) -> np.ndarray:
         """(len(rows), 3) the fitted steps' response at these rows [m]."""
@@ -1027,6 +1105,7 @@ class LoadOnRepeatedRun:
         """Row k's measured tip position (3,) [m] (NaN: none came, no evidence); returns the events
         (kind, message, values) as contarm_planner.tracking's load kinds."""
         measured = np.asarray(measured, float).reshape(3)
+        self._observed_upto = max(self._observed_upto, k)
         self.measured_offset[k] = measured - self.expected[k]
         self.deviation[k] = self.measured_offset[k] - self.correction_gain * (self._H[k] @ self.sent)
         events, self._pending = self._pending, []

@@ -284,6 +284,11 @@ class PlannerNode(Node):
                                 "learning's updates) runs at one below it while it works. Needs root, CAP_SYS_NICE or "
                                 "`ulimit -r`; refused, the node warns and streams at normal priority",
                                 (0, FIFO_PRIORITY_MAX)),
+            "gil_switch_interval": (0.0005, "[s] the interpreter's thread switch interval (sys.setswitchinterval, "
+                                    "for this process): how long the command stream's thread, wanting the GIL, "
+                                    "waits at most for another thread (an executor's callbacks) to hand it over. At "
+                                    "Python's 5 ms the twin graph's commands went out 4-9 ms late every few rows "
+                                    "while the load watch worked; at 0.5 ms 0.12 ms median, 2.7 p90", (1e-5, 0.1)),
         })
         from contarm_common.arm import ConfigError, load_config
 
@@ -292,6 +297,7 @@ class PlannerNode(Node):
         except ConfigError as error:
             raise ParameterError(f"parameter 'config': {error}") from None
         self.p = p
+        sys.setswitchinterval(p["gil_switch_interval"])
         self.names = self.config.tendon_names
         act = self.config.actuation
         self.low = np.full(len(self.names), act.tension_min)
@@ -948,6 +954,11 @@ class PlannerNode(Node):
             expected, change = learner.expected_positions(), learner.expected_change()
             watch = self._load_watch(learner, expected, change, repeatability, carried) \
                 if compensate_load and repeatability is not None else None
+            if watch is not None:
+                # in clock pace the loaded mode's search (7-10 ms a row on the twin's graph, between a sample and
+                # the next command: from the load on the stream went 5.3 ms late median, 13.8 at most) after the
+                # next command: that command through the mode the row before chose (LoadOnRepeatedRun.search_mode)
+                watch.mode_search_beside = pace == "clock"
             observed, filled_late = 0, set()   # the rows the watch has seen, and those it had filled late
             # what went out row by row, how late [s], and whether its sample came in time (a learning record's)
             run_commands, run_lateness, run_in_time = [], [], []
@@ -983,6 +994,11 @@ class PlannerNode(Node):
                 self._point_stamps.append(sent_ns)
                 if watch is not None and deferred:   # the row before's sample came after its deadline: seen now
                     observed = self._watch_rows(watch, measured, k, observed, filled_late, waiting=2)
+                if watch is not None and pace == "clock":
+                    # with the command out: the mode search the latest row left, and the responses the next
+                    # rows' fits will read, built until half the sample is gone (LoadOnRepeatedRun.prepare)
+                    watch.search_mode()
+                    watch.prepare(until=t0 + (k + 0.5) * dt)
                 deadline = t0 + (k + 1) * dt if pace == "clock" else time.monotonic() + self.p["measurement_timeout"]
                 measured[k] = self._measure(sent_ns, deadline, pace)
                 # a sample not there by the deadline (and its grace: the twin's solve slows with a load on), or
@@ -1010,6 +1026,8 @@ class PlannerNode(Node):
                     delay = deadline - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
+            if watch is not None:
+                watch.search_mode()              # the last row's (clock pace), so that the run's fit is whole
             # the last command held (streamed) while the run's last samples come in and the arm comes to rest
             # (until it is still, at most `rest`); what the run taught is worked out beside the hold after that
             # (a worker thread; the mode is measured from the ring-down): nothing waits for it

@@ -318,6 +318,93 @@ def test_a_load_that_lowers_the_mode_is_compensated_through_the_loaded_mode():
     assert same.frequency_fraction >= 0.9, same.frequency_fraction
 
 
+def test_the_loaded_modes_search_left_for_after_the_next_command_leaves_what_observe_alone_would():
+    """In clock pace the loaded mode's search (a fit per mode: most of a row's work) runs after the next
+    command is out (`mode_search_beside`, search_mode), so the command goes through the mode the row
+    before chose. The reference: the same watch doing all of a row in observe, fed the same samples: with
+    search_mode run before the next compensation the two hold the same onsets, steps, gain and mode and send
+    the same compensation at every row; observe alone leaves the mode where it was."""
+    learning = learned()
+    points = learning.points
+
+    def watch_of(beside: bool) -> LoadOnRepeatedRun:
+        watch = LoadOnRepeatedRun(learning.expected_positions(), points, learning.step_response(), 0.004, 3,
+                                  axis_xy=ORIGIN[:2], change_window=int(round(1 / (MODE[0] * DT))),
+                                  expected_change=learning.expected_change(), first_row=RUN_UP_MODE,
+                                  mode=(*learning.mode, learning.delay or 0, DT), pendulum=True)
+        watch.mode_search_beside = beside
+        return watch
+
+    whole, beside, unsearched = watch_of(False), watch_of(True), watch_of(True)
+    planned = learning.commands()
+    arm = ResonantArm(planned[0], dt=DT, loaded_frequency=0.94)
+    rng = np.random.default_rng(1)
+    searched_rows, fractions, gains = 0, set(), set()
+    for k in range(len(points)):
+        wanted = [watch.compensation(k) if watch.onsets else np.zeros(3) for watch in (whole, beside, unsearched)]
+        np.testing.assert_allclose(wanted[1], wanted[0], atol=1e-12, err_msg=f"row {k}")
+        seen = arm.step(learning.command_at(k, wanted[0]) if whole.onsets else planned[k],
+                        scale=0.55 if k >= LOAD_ON else None) + rng.normal(0, 2e-4, 3)    # a hanging mass
+        for watch in (whole, beside, unsearched):
+            watch.observe(k, seen)
+        searched_rows += beside.search_mode()
+        assert beside.onsets == whole.onsets, k
+        np.testing.assert_allclose(beside.steps, whole.steps, atol=1e-12, err_msg=f"row {k}")
+        assert beside.correction_gain == whole.correction_gain and beside.frequency_fraction == whole.frequency_fraction
+        fractions.add(whole.frequency_fraction)
+        gains.add(whole.correction_gain)
+    # the search ran, chose, and the gain it starts from moved with the fit
+    assert searched_rows > 10 and len(fractions) > 1 and len(gains) > 10, (searched_rows, fractions, len(gains))
+    assert unsearched.frequency_fraction == 1.0 and whole.frequency_fraction < 0.9, whole.frequency_fraction
+
+
+def test_the_responses_prepared_after_a_command_are_the_ones_the_next_rows_fits_read():
+    """LoadOnRepeatedRun.prepare builds, after a command, the responses the next rows' fits will read (the
+    tied fit's per gain and onset candidate, the loaded modes'), within a time budget. The reference: the
+    same watch without it, fed the same samples: the same fit at every row (a cache, the same numbers);
+    the first tied fit after a prepare with time enough builds nothing of its own; no time, nothing built;
+    a budget of a few clock readings, at most that many."""
+    learning = learned()
+    points = learning.points
+
+    def watch_of() -> LoadOnRepeatedRun:
+        return LoadOnRepeatedRun(learning.expected_positions(), points, learning.step_response(), 0.004, 3,
+                                 axis_xy=ORIGIN[:2], change_window=int(round(1 / (MODE[0] * DT))),
+                                 expected_change=learning.expected_change(), first_row=RUN_UP_MODE,
+                                 mode=(*learning.mode, learning.delay or 0, DT), pendulum=True,
+                                 pendulum_length=0.5)
+
+    plain, prepared = watch_of(), watch_of()
+    planned = learning.commands()
+    arm = ResonantArm(planned[0], dt=DT, loaded_frequency=0.94)
+    rng = np.random.default_rng(2)
+    built, own_builds_after_prepare, tied_rows = [], [], 0
+    for k in range(len(points)):
+        wanted = [watch.compensation(k) if watch.onsets else np.zeros(3) for watch in (plain, prepared)]
+        np.testing.assert_array_equal(wanted[1], wanted[0], err_msg=f"row {k}")
+        if prepared.onsets:
+            assert prepared.prepare(until=-np.inf) == 0          # no time: nothing built
+            built.append(prepared.prepare(until=np.inf))
+        seen = arm.step(learning.command_at(k, wanted[0]) if plain.onsets else planned[k],
+                        scale=0.55 if k >= LOAD_ON else None) + rng.normal(0, 2e-4, 3)
+        cached = len(prepared._regressors)
+        plain.observe(k, seen)
+        prepared.observe(k, seen)
+        if built and built[-1] > 0:
+            own_builds_after_prepare.append(len(prepared._regressors) - cached)
+        tied_rows += plain._tied_fit
+        assert prepared.onsets == plain.onsets and prepared._tied_fit == plain._tied_fit, k
+        np.testing.assert_array_equal(prepared.steps, plain.steps, err_msg=f"row {k}")
+        assert prepared.correction_gain == plain.correction_gain
+        assert prepared.frequency_fraction == plain.frequency_fraction
+    assert tied_rows >= 3 and sum(built) > 50, (tied_rows, built)
+    assert own_builds_after_prepare and own_builds_after_prepare[0] == 0, own_builds_after_prepare
+    fresh = watch_of()
+    fresh.onsets, fresh._candidates, fresh._choose_until = [LOAD_ON], [LOAD_ON - 1, LOAD_ON], LOAD_ON + 4
+    readings = iter(range(100))
+    assert fresh.prepare(until=3, clock=lambda: next(readings)) == 4     # readings 0..3 within, 4 past it
+
+
 def test_the_offset_free_plan_starts_from_where_the_tip_is_and_only_through_a_fitted_mode():
     """A mass hanging at the tip, its pendulum and loaded mode fitted (mu 0.03): the plan anchored at the
     latest row's misfit leaves less than half the swing a second on that the plan from the fit alone does
