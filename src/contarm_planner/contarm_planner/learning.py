@@ -816,8 +816,8 @@ class LoadOnRepeatedRun:
             return
         self._tied_fit = False
         if self._mode_search_due(k):
-            if self.mode_search_beside:        # search_mode's, after the next command, from the onsets and gain
-                self._mode_search_row = (k, list(self.onsets), self.correction_gain)   # this fit starts from
+            if self.mode_search_beside:        # search_mode's, after the next command, from where this fit starts
+                self._mode_search_row = (k, list(self.onsets), self.correction_gain)
             else:
                 self._choose_mode(k)
         self._fit_steps(k)
@@ -1039,8 +1039,9 @@ class LoadOnRepeatedRun:
         ones needed first first, until clock() passes `until` [s]: after a detection the tied fit's,
         per mode of its gain grid (the coarse ones first) and onset candidate, then the loaded modes'
         for the free fit's search. Built the first time a fit reads them, they were most of the first
-        tied fit's 8-10 ms (the twin's committed record replayed; on the twin's graph a stall of 15 ms
-        there, between the sample and the next command, re-timed the stream by a sample). planner_node
+        tied fit's work (the twin's committed record replayed: 5.2 ms, 2.2 with them built before; on the
+        twin's graph a stall of 15 ms there, between the sample and the next command, re-timed the stream
+        by a sample). planner_node
         calls it after each command in clock pace, with half a sample to spend. Returns how many it built."""
         if not self.onsets or self.onsets[-1] == CARRIED or self._load_gone:
             return 0
