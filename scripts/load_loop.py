@@ -132,7 +132,7 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
     watch = learned_run_watch(learner, points, np.zeros((n, 3)), allowed_error, consecutive, mu, repeatability,
                               config, free_fit=free_fit, offset_free=offset_free)
     watch.reach = float(reach)
-    watch.mode_search_beside = mode_search_beside
+    watch.mode_search_beside = mode_search_beside and not known    # `known` sets the mode itself
     if known:
         fraction = arm["loaded_mode"][0] / frequency
         watch._impulses[fraction] = mode_impulse_response(n, dt, arm["loaded_mode"][0], arm["loaded_mode"][1])
