@@ -50,6 +50,11 @@ def _loads(tensions, mass: float) -> Loads:
     return Loads(np.clip(np.asarray(tensions, float), 0.0, None), np.zeros(3), np.zeros(3), mass, True)
 
 
+def substeps_of(config, dt: float) -> int:
+    """The rod's sub-steps a row of `dt` [s], as cosserat_node takes them (ceil(dt / time_step))."""
+    return max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
+
+
 def static_jacobian(config, tensions: np.ndarray, dt: float, substeps: int, step: float = 0.02) -> np.ndarray:
     """(3, n) dX/dT of the rod at rest at `tensions` [m/N], by forward differences of rest shapes."""
     rest = Twin(config, tensions, dt, substeps).rest
@@ -119,7 +124,7 @@ def run(config, tensions, mass: float, rows: int, put: int, consecutive: int, al
     direction (command_within_rate without allocate), `offset_free`: the plan anchored at the latest measured
     row's misfit (LoadOnRepeatedRun's); `mode_search_beside`: the loaded mode's search after the next command,
     as planner_node in clock pace (LoadOnRepeatedRun.search_mode)."""
-    substeps = max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
+    substeps = substeps_of(config, dt)
     arm = arm_at_pose(config, tensions, mass, dt, substeps)
     if mode is not None:
         arm["free_mode"] = (float(mode[0]), float(mode[1]))

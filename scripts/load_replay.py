@@ -36,13 +36,8 @@ from contarm_common.arm import load_config, resolve_config_path
 from contarm_planner.learning import IterativeLearning, learned_run_watch, load_learning_record
 from contarm_sim.actuation import ServoActuator
 
-from load_loop import _loads, static_jacobian
+from load_loop import _loads, static_jacobian, substeps_of
 from load_oracle import JUDGED_FROM, Twin
-
-
-def substeps_of(config, dt: float) -> int:
-    """The rod's sub-steps a row of `dt` [s], as cosserat_node takes them (ceil(dt / time_step))."""
-    return max(1, int(np.ceil(dt / config.dynamics.time_step - 1e-9)))
 
 
 def learner_of(record: dict, jacobians=None) -> IterativeLearning:

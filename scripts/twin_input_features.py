@@ -26,12 +26,11 @@ import argparse
 
 import numpy as np
 
+from contarm_common.arm import load_config
+from contarm_common.servo import servo_input_operators
 from contarm_model.data import contiguous_split, load_npz
 from contarm_model.identify import DirectionData, TrainOptions, direction_data, fit
 from contarm_model.narx import NarxSpec, input_operators, play_operator
-
-# the twin's servo operators (bench/identification.py's servo_operators for roboarm_twin) [N]
-DEAD_BAND, PLAY = 0.005118267601156392, 0.005
 
 
 def proportional_play(p: np.ndarray, rho: float) -> np.ndarray:
@@ -73,8 +72,9 @@ def main() -> None:
     args = parser.parse_args()
     data = load_npz(args.data)
     forward = direction_data(data, "forward")
+    dead_band, play = servo_input_operators(load_config("roboarm_twin"))   # the recipe's, from the arm file
     spec = NarxSpec(n_inputs=forward.inputs.shape[1], n_outputs=forward.outputs.shape[1], na=2, nb=2,
-                    input_delay=1, hidden=(20,), input_play=PLAY, input_dead_band=DEAD_BAND)
+                    input_delay=1, hidden=(20,), input_play=play, input_dead_band=dead_band)
     played, _ = input_operators(spec, forward.inputs)
     inputs = features(args.variant, played, forward.outputs)
     augmented = DirectionData("forward", inputs, forward.outputs, [f"u{i}" for i in range(inputs.shape[1])],

@@ -1041,8 +1041,8 @@ class LoadOnRepeatedRun:
         for the free fit's search. Built the first time a fit reads them, they were most of the first
         tied fit's work (the twin's committed record replayed: 5.2 ms, 2.2 with them built before; on the
         twin's graph a stall of 15 ms there, between the sample and the next command, re-timed the stream
-        by a sample). planner_node
-        calls it after each command in clock pace, with half a sample to spend. Returns how many it built."""
+        by a sample). planner_node calls it after each command in clock pace, with half a sample to spend.
+        Returns how many it built."""
         if not self.onsets or self.onsets[-1] == CARRIED or self._load_gone:
             return 0
         candidates = self._candidates if self._candidates and self._observed_upto < self._choose_until \
