@@ -1055,6 +1055,11 @@ class PlannerNode(Node):
                     ring = on_sample_clock(np.array([stamp * 1e-9 for stamp, _ in ring]),
                                            np.array([xyz for _, xyz in ring]).reshape(-1, 3), dt)
                     self._learning_mode(learner, ring, dt, result)
+                if pace == "clock" and self._point_stamps:
+                    # the last points' samples, as a plain goal waits for them: the final run's statistics are
+                    # worked out two samples into its hold, and on the hardware path under CI's load a last
+                    # point's sample came later (counted unmeasured here, heard by the test's own client)
+                    self._await_samples_through(self._point_stamps[-1] + int(dt * 1e9), 10 * dt)
                 missing = ~np.all(np.isfinite(measured), axis=1)
                 recording = self.p["learning_record"] and watch is not None and watch.onsets and learner.mode is not None
                 if recording:   # what the watch saw and the samples it was paired from, before the match by stamp
