@@ -136,6 +136,19 @@ def test_a_missing_servo_stops_the_node_at_start(processes):
     assert "no answer from ids [3]" in node.log()
 
 
+def test_a_bus_that_answers_late_at_power_up_is_waited_for(processes, probe):
+    """The emulator's devices answer nothing for their first 1.5 s (a bus still powering up; CI once saw a
+    freshly started emulator answer late on a loaded machine): the node pings again within
+    `start_patience` and drives the arm, where one cycle's transaction (20 ms, no retry) would give up."""
+    states = probe.collector(JointState, "actuator_state", reliable())
+    _, port = start_emulator(processes, "--boot-time", "1.5")
+    node = processes.start_node("contarm_hw", "roboarm_node", label="roboarm",
+                                params={"port": port, **FAST, "retries": 0, "start_patience": 5.0})
+    node.wait_for_log("driving 6 servos", timeout=20.0)
+    probe.spin_until(lambda: len(states) > 3, 10.0, "actuator_state after a late start")
+    assert all(np.isfinite(states[-1].position))
+
+
 def test_an_alarm_stops_the_servo_until_an_explicit_reset(processes, probe):
     from std_srvs.srv import Trigger
 

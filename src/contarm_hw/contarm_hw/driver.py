@@ -70,13 +70,15 @@ class RoboArmDriver:
 
     # -- start and stop ----------------------------------------------------------------------
     def start(self, speed_rad_s: float, return_delay_us: int | None = None,
-              compliance_margin: int | None = None) -> np.ndarray:
-        """Ping every device, read the positions, set the speed, torque on. `return_delay_us`: the
+              compliance_margin: int | None = None, patience_s: float = 2.0) -> np.ndarray:
+        """Ping every device, read the positions, set the speed, torque on. `patience_s`: how long
+        [s] a device that does not answer is pinged again (`ping_all`) before start fails naming it.
+        `return_delay_us`: the
         servos' Return Delay Time (e-Manual address 5, 2 us per unit; factory 500 us) written where it
         differs (EEPROM: not rewritten at every start); None leaves it. `compliance_margin`: the CW and
         CCW Compliance Margin [ticks] (addresses 26, 27; RAM, factory 1) written to every servo; None
         leaves it."""
-        missing = [i for i in self.ids + [self.loadcell_id] if self.link.transact(p.ping(i)) is None]
+        missing = self.ping_all(patience_s)
         if missing:
             raise HardwareError(f"no answer from ids {missing} on {self.link.port} at {self.link.baud} baud")
         if return_delay_us is not None:
@@ -92,6 +94,21 @@ class RoboArmDriver:
         self.torque(True)
         self.tensions = self.read_tensions()
         return positions
+
+    def ping_all(self, patience_s: float) -> list[int]:
+        """The ids (servos, then the load cells) that did not answer a PING within `patience_s` [s].
+        Each is asked at least once, through the link's timeout and retries (tuned for a running
+        cycle, 10 ms x 3 by default), and asked again until it answers or the time is up: a bus just
+        powered, or an emulator just started on a loaded machine, answers its first pings late."""
+        if not patience_s >= 0:
+            raise ValueError(f"patience must be >= 0 s, got {patience_s}")
+        deadline = time.monotonic() + patience_s
+        missing = self.ids + [self.loadcell_id]
+        while True:
+            missing = [i for i in missing if self.link.transact(p.ping(i)) is None]
+            if not missing or time.monotonic() >= deadline:
+                return missing
+            time.sleep(min(0.01, max(0.0, deadline - time.monotonic())))
 
     def set_return_delay(self, microseconds: int) -> None:
         """Each servo's Return Delay Time to `microseconds` (even, 0..508), written only where it differs.

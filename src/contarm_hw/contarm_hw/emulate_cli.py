@@ -35,6 +35,8 @@ def parse_args(argv):
     p.add_argument("--corrupt", type=float, default=0.0, help="probability a reply has a flipped byte")
     p.add_argument("--delay", type=float, default=0.0, help="added reply delay [s]")
     p.add_argument("--silent", default="", help="ids that never answer, comma separated")
+    p.add_argument("--boot-time", type=float, default=0.0,
+                   help="seconds after start during which no device answers (a bus still powering up)")
     p.add_argument("--stalled", default="", help="servo ids whose horn is blocked (load rises, then overload)")
     p.add_argument("--overload-time", type=float, default=1.0,
                    help="seconds a blocked servo holds its torque limit before the overload error")
@@ -47,8 +49,8 @@ def parse_args(argv):
     for name in ("drop", "corrupt"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             p.error(f"--{name} must be a probability in [0, 1]")
-    if args.delay < 0 or args.baud <= 0 or args.overload_time <= 0:
-        p.error("--delay must be >= 0, --baud and --overload-time > 0")
+    if args.delay < 0 or args.boot_time < 0 or args.baud <= 0 or args.overload_time <= 0:
+        p.error("--delay and --boot-time must be >= 0, --baud and --overload-time > 0")
     try:
         args.stiffness = [float(v) for v in args.stiffness.split(",")] if args.stiffness else None
     except ValueError:
@@ -67,7 +69,7 @@ def main(argv=None) -> int:
         config = load_config(args.config)
         ids = sorted(_ids(args.ids))
         faults = Faults(args.drop, args.corrupt, args.delay, _ids(args.silent), _ids(args.stalled),
-                        _ids(args.overload), args.seed)
+                        _ids(args.overload), args.seed, args.boot_time)
     except (ConfigError, ValueError) as error:
         print(f"emulate: {error}", file=sys.stderr)
         return 2

@@ -81,6 +81,7 @@ class Faults:
     stalled: set = field(default_factory=set)   # servos that cannot move (blocked horn)
     overload: set = field(default_factory=set)  # servos reporting overload (alarm shutdown)
     seed: int = 0
+    boot_time: float = 0.0            # [s] after the emulator's creation during which nothing answers
 
 
 def factory_table(ident: int = 1, position: float = SERVO_HOME_TICKS) -> bytearray:
@@ -287,6 +288,7 @@ class BusEmulator:
         self.received_at: list[float] = []     # [s] time.monotonic() each packet was taken off the line
         self._lock = threading.Lock()
         self._last = time.monotonic()
+        self._answers_from = self._last + self.faults.boot_time   # [s, time.monotonic()] powered up
         self.tensions = np.zeros(len(self.servo_ids))
         self.physics(0.0)
 
@@ -326,7 +328,7 @@ class BusEmulator:
             if packet.checksum_ok:
                 self._broadcast(packet, servos)
             return []   # a broadcast is never answered
-        if packet.ident in self.faults.silent:
+        if packet.ident in self.faults.silent or time.monotonic() < self._answers_from:
             return []
         replies = []
         for servo in servos:

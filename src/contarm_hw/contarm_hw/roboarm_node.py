@@ -136,6 +136,9 @@ class RoboArmNode(Node):
                                   "the same goals leave the servos up to 2 ticks apart by the way they came); "
                                   "-1 leaves it", (-1, 255)),
             "retries": (2, "resends after a timeout", (0, 10)),
+            "start_patience": (2.0, "how long a device that does not answer its start-up PING is pinged again "
+                               "before the node fails naming it [s] (a bus just powered answers late)",
+                               (0.0, 60.0)),
             "thread_priority": (50, "SCHED_FIFO priority of the cycle's thread (as ros2_control's controller "
                                 "manager: 50); 0: normal scheduling. Needs root, CAP_SYS_NICE or `ulimit -r`; "
                                 "refused, the node warns and runs at normal priority", (0, FIFO_PRIORITY_MAX)),
@@ -159,7 +162,8 @@ class RoboArmNode(Node):
             self.driver = RoboArmDriver(self.link, params["servo_ids"], params["loadcell_id"], self.safety,
                                         cycle_period=self.dt)
             self.driver.start(params["run_speed"], None if params["return_delay"] < 0 else params["return_delay"],
-                              None if params["compliance_margin"] < 0 else params["compliance_margin"])
+                              None if params["compliance_margin"] < 0 else params["compliance_margin"],
+                              patience_s=params["start_patience"])
         except (LinkError, HardwareError) as error:
             raise ParameterError(str(error)) from None
         self.watchdog = Watchdog(params["watchdog_hold"], params["watchdog_home"])

@@ -112,8 +112,23 @@ def test_start_sets_the_compliance_margin_and_a_goal_is_held_from_either_side(bu
 
 @pytest.mark.parametrize("bus", [Faults(silent={3, 100})], indirect=True)
 def test_missing_devices_are_named_at_start(bus):
+    started = time.monotonic()
     with pytest.raises(HardwareError, match=r"no answer from ids \[3, 100\]"):
-        driver_for(bus, retries=0).start(2.0)
+        driver_for(bus, retries=0).start(2.0, patience_s=0.3)
+    assert time.monotonic() - started >= 0.3   # asked again for the whole patience, then named
+
+
+@pytest.mark.parametrize("bus", [Faults(boot_time=0.4)], indirect=True)
+def test_a_bus_that_answers_late_after_power_up_is_waited_for_at_start(bus):
+    """Nothing answers for the first 0.4 s (a bus still powering up): a cycle's transaction (20 ms, no
+    retry here) gives up long before; start pings again within its patience, then starts as usual."""
+    with pytest.raises(HardwareError, match=r"no answer from ids \[1, 2, 3, 4, 5, 6, 100\]"):
+        driver_for(bus, retries=0).start(2.0, patience_s=0.0)
+    driver = driver_for(bus, retries=0)
+    assert np.allclose(driver.start(2.0, patience_s=2.0), 510.0)
+    assert bus.emulator.servos[1].table[ct.TORQUE_ENABLE] == 1
+    with pytest.raises(ValueError, match="patience"):
+        driver.ping_all(-1.0)
 
 
 def test_one_sync_write_per_cycle_and_the_servos_move(bus):
