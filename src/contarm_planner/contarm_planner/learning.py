@@ -442,20 +442,25 @@ def hanging(gravity, base_rotation, within_deg: float = 18.0) -> bool:
     return float(axis @ gravity) / (size * float(np.linalg.norm(axis))) >= np.cos(np.radians(within_deg))
 
 
-def _least_squares_2(M: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """(2,) the least-squares solution of M x = y for M (m, 2): the normal equations solved in closed
-    form (Cramer) where they are well conditioned (condition number of M^T M under 1e12, from its two
-    eigenvalues), else lstsq. The tied fit solves it 60 times a row (np.linalg.cond and solve took
-    most of its 12 ms at a detection)."""
-    a, b, c = float(M[:, 0] @ M[:, 0]), float(M[:, 0] @ M[:, 1]), float(M[:, 1] @ M[:, 1])
+def _least_squares_2_batch(M: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(b, 2) the least-squares solutions of M_i x_i = y_i for M (b, m, 2), y (b, m): the normal equations
+    solved in closed form (Cramer) where they are well conditioned (condition number of M^T M under 1e12,
+    from its two eigenvalues), else lstsq. The tied fit solves one per onset candidate for each of its
+    grid gains at a row (np.linalg.cond and solve took most of its 12 ms at a detection; one at a time,
+    the loop over the candidates most of the 2-6 ms left)."""
+    a, b, c = (np.einsum("bm,bm->b", M[:, :, i], M[:, :, j]) for i, j in ((0, 0), (0, 1), (1, 1)))
+    p, q = np.einsum("bmi,bm->ib", M, y)
     det = a * c - b * b
     half_trace = 0.5 * (a + c)
-    spread = float(np.sqrt(max(half_trace * half_trace - det, 0.0)))
+    spread = np.sqrt(np.maximum(half_trace * half_trace - det, 0.0))
     smallest, largest = half_trace - spread, half_trace + spread
-    if smallest > 0 and largest < 1e12 * smallest and det > 0:
-        p, q = float(M[:, 0] @ y), float(M[:, 1] @ y)
-        return np.array([(c * p - b * q) / det, (a * q - b * p) / det])
-    return np.linalg.lstsq(M, y, rcond=None)[0]
+    good = (smallest > 0) & (largest < 1e12 * smallest) & (det > 0)
+    out = np.empty((len(M), 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out[:, 0], out[:, 1] = (c * p - b * q) / det, (a * q - b * p) / det
+    for i in np.flatnonzero(~good):
+        out[i] = np.linalg.lstsq(M[i], y[i], rcond=None)[0]
+    return out
 
 
 class LoadOnRepeatedRun:
@@ -875,18 +880,23 @@ class LoadOnRepeatedRun:
 
         def fit(index: int):     # the best onset's (residual, fraction, gain, onset, steps) at a grid gain
             fraction, gain = grid[index]
-            self.correction_gain = gain
-            self._use_mode(fraction, matrix=False)      # the deviations through this gain's mode
-            seen = rows[np.all(np.isfinite(self.deviation[rows]), axis=1)]
-            out = None
-            for onset in onsets if len(seen) else ():
-                M = self._regressor(onset, seen)[:, :, 1:].reshape(-1, 2)      # the tangential and axial steps
-                y = (self.deviation[seen] - self._pendulum_response(onset, seen, gain)).reshape(-1)
-                rest = _least_squares_2(M, y)
-                sse = float(np.sum((y - M @ rest) ** 2))
-                if out is None or sse < out[0]:
-                    out = (sse, fraction, gain, onset, rest)
-            return out
+            # the deviations through this gain's mode (as _use_mode makes them) at the fit's rows only
+            deviation = self.measured_offset[rows] - gain * (self._toeplitz(fraction)[rows] @ self.sent)
+            finite = np.all(np.isfinite(deviation), axis=1)
+            seen, deviation = rows[finite], deviation[finite]
+            if not len(seen) or not onsets:
+                return None
+            # every onset candidate at once: the tangential and axial steps' regressors (m, 3 s, 2) and the
+            # deviations less the pendulum's response (m, 3 s), as _regressor and _pendulum_response give them
+            M = np.stack([self._step_regressor(fraction, o)[seen][:, :, 1:] for o in onsets]).reshape(
+                len(onsets), -1, 2)
+            P = np.stack([self._pendulum_regressor(fraction, o)[seen] for o in onsets])
+            pendulum = P[:, :, 0] * (gain - 1.0) - self._inertia.get(fraction, 0.0) * P[:, :, 1]
+            y = (deviation[None] - pendulum).reshape(len(onsets), -1)
+            rests = _least_squares_2_batch(M, y)
+            sse = np.sum((y - np.einsum("bmi,bi->bm", M, rests)) ** 2, axis=1)
+            i = int(np.argmin(sse))          # the first of equal ones, as the candidates' order has it
+            return float(sse[i]), fraction, gain, onsets[i], rests[i]
 
         # coarse to fine: every TIED_COARSE-th gain, then the gains between the best one's neighbours
         fits = {i: fit(i) for i in range(0, len(grid), TIED_COARSE)}

@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from contarm_planner.detection import rotate_about_z
-from contarm_planner.learning import (IterativeLearning, LoadOnRepeatedRun, estimate_lead, hanging,
-                                      load_residual_bound, zero_phase_average)
+from contarm_planner.learning import (IterativeLearning, LoadOnRepeatedRun, _least_squares_2_batch, estimate_lead,
+                                      hanging, load_residual_bound, zero_phase_average)
 from contarm_planner.tracking import LOAD_COMPENSATED, LOAD_DETECTED, LOAD_REMOVED
 
 N = 100
@@ -731,3 +731,18 @@ def test_a_learning_record_round_trips_and_a_damaged_one_is_refused(tmp_path):
     (tmp_path / "e.npz").write_bytes(b"not a record")
     with pytest.raises(ValueError, match="not a learning record"):
         load_learning_record(tmp_path / "e.npz")
+
+
+def test_the_batched_two_parameter_least_squares_is_numpys_for_each_system():
+    """The tied fit's batched 2-parameter least squares (Cramer on the normal equations where they are
+    well conditioned, lstsq where not) against np.linalg.lstsq one system at a time: random systems,
+    one with two parallel columns (rank 1: the minimum-norm solution) and one of zeros."""
+    rng = np.random.default_rng(3)
+    M = rng.normal(size=(6, 12, 2))
+    y = rng.normal(size=(6, 12))
+    M[4, :, 1] = 2.0 * M[4, :, 0]          # rank deficient
+    M[5] = 0.0                             # nothing to fit
+    got = _least_squares_2_batch(M, y)
+    for i in range(len(M)):
+        assert np.allclose(got[i], np.linalg.lstsq(M[i], y[i], rcond=None)[0], rtol=1e-10, atol=1e-12), i
+    assert np.all(np.isfinite(got))
