@@ -160,6 +160,9 @@ def replay(config, record: dict, mass: float, put: int, mu: float | None = None,
         judged = slice(state["detected"] + JUDGED_FROM, rows)
         out["max_pct_L_from_5_after_detection"] = error[judged].max(axis=0).tolist()
         out["without_load_max_pct_L_same_rows"] = own[judged].max(axis=0).tolist()
+    # from a fixed row, put + 2 + JUDGED_FROM (5 after the twin graph's usual detection, 3 samples after the
+    # load: its row put + 2): a detection sooner or later moves the figure above's first row with it
+    out["max_pct_L_from_7_after_the_load"] = error[put + 2 + JUDGED_FROM:].max(axis=0).tolist()
     return out
 
 

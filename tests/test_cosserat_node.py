@@ -515,3 +515,71 @@ def test_the_dynamic_rod_keeps_wall_time_through_a_stall_of_its_node(processes, 
     swing = np.ptp(np.array(expected), axis=0).max()
     assert swing > 0.01                                # centimetres of swing: 10 um tells the instant
     node.wait_for_log(r"\d+ sample\(s\) simulated but not published: the timer's callback came that late")
+
+
+def test_a_command_that_comes_during_a_slow_sample_acts_at_its_stamp(probe):
+    """A sample whose solve outlasts the sample period (the dynamic rod's first steps with a load put on,
+    camera images rendered beside it) must not hold back a command that comes meanwhile: stamped for the
+    next instant, it acts there (DESIGN.md, "Stamps"), not a sample later. The node runs in this process,
+    spun as its main() spins it (two executor threads), with one sample's solve made 80 ms long at 20 Hz.
+    Spun in one thread (as until 2026-12-25), the next instant's timer went before the waiting command
+    (rclpy takes the ready timers first), which then counted as late and acted from the instant after."""
+    import threading
+
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.parameter import Parameter as Override
+
+    from contarm_sim.cosserat_node import CosseratNode
+
+    node = CosseratNode(parameter_overrides=[Override("config", value="roboarm"), Override("rate", value=20.0),
+                                             Override("time_constant", value=0.0), Override("dynamics", value=False)])
+    executor = MultiThreadedExecutor(num_threads=2)   # cosserat_node.main's run_node(..., threads=2)
+    executor.add_node(node)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    slow, started, slowed = threading.Event(), threading.Event(), []
+    tick = node._tick
+
+    def slow_tick(stamp=None, publish=True):
+        if slow.is_set() and not slowed:
+            slowed.append(stamp.sec * 1_000_000_000 + stamp.nanosec)
+            started.set()
+            time.sleep(0.08)      # past the next instant (50 ms on)
+        tick(stamp, publish)
+
+    node._tick = slow_tick
+    try:
+        spinner.start()
+        ee = probe.collector(PointStamped, "ee_position", reliable(100))
+        commands = probe.node.create_publisher(TendonCommand, "tendon_command", reliable(10))
+        probe.wait_for_subscribers(commands)
+        home = expected_tip([CONFIG.actuation.pretension] * 6)
+        settle_on(probe, ee, home, "the home position")
+        slow.set()
+        assert started.wait(5.0), "no slow sample"
+        period = 50_000_000
+        act_ns = slowed[0] + period - 5_000_000          # just before the next instant, as planner_node stamps
+        pulled = [1.5, 0.05, 0.3, 0.05, 0.8, 0.05]
+        msg = TendonCommand(values=pulled)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(act_ns, 1_000_000_000)
+        commands.publish(msg)
+
+        def stamp_ns(m):
+            return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+
+        next_instant = slowed[0] + period
+        probe.spin_until(lambda: any(stamp_ns(m) >= next_instant for m in ee), 5.0, "the sample after the slow one")
+        sample = next(m for m in ee if stamp_ns(m) >= next_instant)
+        assert stamp_ns(sample) == next_instant
+        assert np.linalg.norm(xyz(sample) - expected_tip(pulled)) < 1e-6, "the command acted a sample late"
+        assert node.late_commands == 0
+    finally:
+        stop.set()
+        spinner.join(timeout=2.0)
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()

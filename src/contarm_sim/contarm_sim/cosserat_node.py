@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 
 import numpy as np
 from contarm_common.arm import ConfigError, load_config
@@ -96,8 +97,10 @@ def valid_obstacle(value) -> bool:
 
 
 class CosseratNode(Node):
-    def __init__(self) -> None:
-        super().__init__("cosserat")
+    def __init__(self, **node_options) -> None:
+        """`node_options`: rclpy Node's keyword arguments (e.g. parameter_overrides, for a node run
+        in-process); `ros2 run` passes none."""
+        super().__init__("cosserat", **node_options)
         p = declare_validated(self, {
             "config": ("roboarm", "arm configuration: a YAML path or a shipped name", None),
             "rate": (33.3, "publishing and simulation rate [Hz]", (0.1, 1000.0)),
@@ -154,7 +157,11 @@ class CosseratNode(Node):
                     else ActuatorLag(tc, np.full(len(self.names), pre)))
         self.commanded = np.full(len(self.names), pre)
         self.schedule = CommandSchedule()
-        self._last_instant: int | None = None    # [ns] the last sample instant simulated on the timer
+        self._last_instant: int | None = None    # [ns] the last sample instant on the clock whose command was chosen
+        # on the clock, the inputs' callbacks (this node's executor) run beside the samples' (the clock's thread):
+        # the schedule and _last_instant under one lock, a sample's tick and a parameter's change under another
+        self._inputs_lock = threading.Lock()
+        self._state_lock = threading.Lock()
         self.unpublished_samples = 0   # simulated on the clock but not published: the node fell behind
         self.lost_samples = 0          # on the clock's schedule but not simulated (a clock step)
         self.late_commands = 0   # arrived after the sample instant their stamp named had been simulated
@@ -214,13 +221,23 @@ class CosseratNode(Node):
             self.render_leds = render_leds
             self.image_pubs = {side: self.create_publisher(Image, f"camera/{side}/image_raw", qos_profile_sensor_data)
                                for side in ("left", "right")}
-        self.timer = None if self.lockstep else self.create_timer(self.dt, self._on_clock)
+        # on the clock the samples run on a timer of a helper node (`<name>_clock`: no topics, no parameters),
+        # spun by an executor of its own in a thread of its own; this node's executor takes the inputs and the
+        # parameters. In one executor a command that came while a sample's solve outlasted the sample period
+        # (the dynamic rod's first steps with a load put on, two camera images rendered beside it) waited, and
+        # rclpy takes the ready timers first: the next instant went without it and it acted a sample after its
+        # stamp ("came after it" below), on the twin's and the vision graph's load runs at the first
+        # compensation command after the detection.
+        self._sampler = None if self.lockstep else _ClockThread(self, self.dt, self._on_clock)
+        self.timer = None if self._sampler is None else self._sampler.timer
         self.get_logger().info(
             f"simulating {self.config.name} ({len(self.names)} tendons, L = {self.config.length:.3f} m) "
             f"at {p['rate']:g} Hz" + (" (lockstep: one sample per command)" if self.lockstep else "")
             + (", servo dynamics" if self.config.actuation.servo else f", lag {tc:g} s")
             + (f", dynamics in {self.substeps} sub-steps of {self.dt / self.substeps * 1000:.2f} ms"
                if self.rod is not None else ", quasi-static"))
+        if self._sampler is not None:
+            self._sampler.start()   # last: its first sample may come at once
 
     @staticmethod
     def _sphere(obstacle) -> SphereObstacle | None:
@@ -268,8 +285,10 @@ class CosseratNode(Node):
                 updates["tip_force"] = np.array(value, float)
             else:
                 return SetParametersResult(successful=False, reason=f"{param.name} is read-only")
+        with self._state_lock:   # between two samples, never within one
+            for name, value in updates.items():
+                setattr(self.rod if name == "obstacle" else self, name, value)
         for name, value in updates.items():
-            setattr(self.rod if name == "obstacle" else self, name, value)
             self.get_logger().info(f"{name} set to {value}")
         return SetParametersResult(successful=True)
 
@@ -293,13 +312,15 @@ class CosseratNode(Node):
             if not self.lockstep:   # on the clock: from the first sample instant at or after its stamp
                 # judged by arrival the sender's clock is not ours: its stamps say nothing of when to act
                 by_stamp = self.age_gate.judged_by == "stamp"
-                self.schedule.add(stamp if by_stamp else 0.0, tensions)
-                if by_stamp and self._last_instant is not None and stamp * 1e9 <= self._last_instant:
+                with self._inputs_lock:
+                    self.schedule.add(stamp if by_stamp else 0.0, tensions)
+                    chosen_through = self._last_instant
+                if by_stamp and chosen_through is not None and stamp * 1e9 <= chosen_through:
                     # the instant it was stamped for is simulated already: it acts from the next one, a
                     # sample (or more) later than its stamp says (a sender whose stamps race our ticks)
                     self.late_commands += 1
                     self.get_logger().warning(
-                        f"a tendon_command stamped {(self._last_instant - stamp * 1e9) * 1e-6:.1f} ms before the "
+                        f"a tendon_command stamped {(chosen_through - stamp * 1e9) * 1e-6:.1f} ms before the "
                         f"last sample instant simulated came after it: it acts from the next instant, later than "
                         f"its stamp says ({self.late_commands} so far)",
                         throttle_duration_sec=1.0)
@@ -363,23 +384,26 @@ class CosseratNode(Node):
                                       f"came over {MAX_SIMULATED} samples late (the rod did not move over them; "
                                       f"{self.lost_samples} so far)")
         for k, instant in enumerate(instants.simulated):
-            due = self.schedule.due(instant * 1e-9)
+            with self._inputs_lock:   # the command for this instant chosen: one that comes later acts next
+                due = self.schedule.due(instant * 1e-9)
+                self._last_instant = instant
             if due is not None:
                 self.commanded = due
             stamp = Time(nanoseconds=instant, clock_type=self.get_clock().clock_type).to_msg()
-            self._tick(stamp, publish=k >= instants.unpublished)
-            self._last_instant = instant
+            with self._state_lock:
+                self._tick(stamp, publish=k >= instants.unpublished)
 
     def _tick(self, stamp=None, publish: bool = True) -> None:
         previous = self.lag.state.copy()
+        commanded = self.commanded   # the sample's input, whatever measured tensions come meanwhile
         try:
             if self.rod is None:
-                tensions = self.lag.step(self.commanded, self.dt)
+                tensions = self.lag.step(commanded, self.dt)
                 if publish or self.contact is not None:   # the quasi-static shape has no past but the contact's
                     self.solution = self._solve(self._loads(tensions))
             else:   # the lag and the rod advance together, sub-step by sub-step
                 for _ in range(self.substeps):
-                    self.solution = self.rod.step(self._loads(self.lag.step(self.commanded, self.dt / self.substeps)))
+                    self.solution = self.rod.step(self._loads(self.lag.step(commanded, self.dt / self.substeps)))
         except (ConvergenceError, ValueError) as error:
             self.lag.state = previous  # keep the last good state
             self.get_logger().error(f"solver failed, keeping the last shape: {error}")
@@ -437,17 +461,66 @@ class CosseratNode(Node):
             self._send_images(pair)
             return
         timer = None
+        host = self if self._sampler is None else self._sampler.node   # the node whose executor runs the sample
 
         def release():   # a one-shot timer per pair: the pair goes out `camera_latency` after its instant
             timer.cancel()
-            self.destroy_timer(timer)
+            host.destroy_timer(timer)
             self._send_images(pair)
 
-        timer = self.create_timer(wait, release)
+        timer = host.create_timer(wait, release)
 
     def _send_images(self, pair) -> None:
         for side, msg in pair:
             self.image_pubs[side].publish(msg)
+
+
+    def destroy_node(self) -> None:
+        if self._sampler is not None:
+            self._sampler.close()
+        super().destroy_node()
+
+
+class _ClockThread:
+    """A timer calling `callback` every `period` [s] on a helper node of `owner`'s (`<name>_clock`, no
+    global arguments: a launch file's `__node:=` renames the owner alone), spun by a single-threaded
+    executor of its own in a thread of its own: the owner's executor stays free for its inputs."""
+
+    def __init__(self, owner: Node, period: float, callback) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.node = rclpy.create_node(f"{owner.get_name()}_clock", namespace=owner.get_namespace(),
+                                      use_global_arguments=False, context=owner.context,
+                                      start_parameter_services=False)
+        self.timer = self.node.create_timer(period, callback)
+        self.executor = SingleThreadedExecutor(context=owner.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, name="clock", daemon=True)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException, ShutdownException
+
+        while not self._stop.is_set() and self.node.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except (ShutdownException, ExternalShutdownException):
+                return
+            except Exception as error:  # noqa: BLE001 (one failed sample must not stop the clock)
+                self.node.get_logger().error(f"sample failed: {error!r}")
+
+    def close(self) -> None:
+        """Stop the thread and wait for it before the executor and the node go (a node destroyed under a
+        thread still waiting on it can abort the process)."""
+        self._stop.set()
+        if self.thread.is_alive():
+            self.thread.join(timeout=2.0)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
 
 
 def main(args=None) -> int:
