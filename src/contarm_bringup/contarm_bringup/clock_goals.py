@@ -63,10 +63,14 @@ HARDWARE_PLANNER = {"learning_still": 0.0, "learning_rest": 3.0}
 # glitch is not answered with more than twice its size (LoadOnRepeatedRun's reach); 2 samples
 # (tracking_graph.PLANNER_PARAMS) detected 4-6 after it
 CLOCK_PLANNER = {"pace": "clock", "load_consecutive": 1}
-# through the cameras two samples: a stereo glitch of one sample (5-5.6 mm at the same point of runs 7 and 8,
-# 2026-12-24, learning_gain 0.65) was taken for a load, compensated for 12 samples (run 7 2.2 % L in y
-# against 0.5), and the real load, put on 8 samples after the second, told 9 samples late
-VISION_PLANNER = {"load_consecutive": 2}
+# with vision too: until 2026-12-25 it took two samples, after a deviation of one sample (5-5.6 mm at the same
+# point of runs 7 and 8, 2026-12-24) was taken for a load. Not the cameras': the stereo positions against the
+# true tip at the same stamps, a whole vision graph run (5329 pairs), median 0.20 mm, max 0.47 mm, no sample
+# off its neighbours by more than 0.42 mm; the tip itself had moved (a run 8 4.1 mm off what run 7 said, in
+# the true tip's figures too), as a command acting a sample late moves it, which cosserat_node's clock thread
+# ended. On one sample, two runs of the vision graph: no event in 12 watched runs without a load, the load
+# told 6 samples after it, 3.87-3.94 % L in x from 5 after (4.44-4.49 over the whole run); on two, three runs:
+# told 7 after, 5.12-6.00 (5.46-6.25).
 CONTACT_LOAD_ALLOWED_ERROR = 0.1   # [m] during the contact run: no load detection
 CONTACT_REST = 3.0                 # [s] before it: the twin's 1.3 Hz mode (zeta ~0.1) rings down
 PLANNER_LOAD_ALLOWED_ERROR = 0.003   # [m] tracking_graph.PLANNER_PARAMS', restored after
@@ -360,7 +364,6 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
             start_graph(group, config_path, models, out, cosserat=HARDWARE_SIM,
                         cosserat_remaps=HARDWARE_SIM_REMAPS, planner=planner, record=False)
         elif which == "vision":
-            planner = {**planner, **VISION_PLANNER}
             # 640x480 pairs at 33 Hz: Fast DDS's 0.5 MiB shared-memory segment does not hold a pair, and
             # a frame sent over UDP in fragments is lost with any one of them (29 of 100 points had no
             # position without the project's profile); README "Large images over Fast DDS"
