@@ -70,7 +70,7 @@ CLOCK_PLANNER = {"pace": "clock", "load_consecutive": 1}
 # the true tip's figures too), as a command acting a sample late moves it, which cosserat_node's clock thread
 # ended. On one sample, two runs of the vision graph: no event in 12 watched runs without a load, the load
 # told 6 samples after it, 3.87-3.94 % L in x from 5 after (4.44-4.49 over the whole run); on two, three runs:
-# told 7 after, 5.12-6.00 (5.46-6.25).
+# told 7 after, 5.12-6.00 (5.46-6.29).
 CONTACT_LOAD_ALLOWED_ERROR = 0.1   # [m] during the contact run: no load detection
 CONTACT_REST = 3.0                 # [s] before it: the twin's 1.3 Hz mode (zeta ~0.1) rings down
 PLANNER_LOAD_ALLOWED_ERROR = 0.003   # [m] tracking_graph.PLANNER_PARAMS', restored after
