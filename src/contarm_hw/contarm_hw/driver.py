@@ -71,13 +71,12 @@ class RoboArmDriver:
     # -- start and stop ----------------------------------------------------------------------
     def start(self, speed_rad_s: float, return_delay_us: int | None = None,
               compliance_margin: int | None = None, patience_s: float = 2.0) -> np.ndarray:
-        """Ping every device, read the positions, set the speed, torque on. `patience_s`: how long
-        [s] a device that does not answer is pinged again (`ping_all`) before start fails naming it.
-        `return_delay_us`: the
+        """Ping every device, read the positions, set the speed, torque on. `return_delay_us`: the
         servos' Return Delay Time (e-Manual address 5, 2 us per unit; factory 500 us) written where it
         differs (EEPROM: not rewritten at every start); None leaves it. `compliance_margin`: the CW and
         CCW Compliance Margin [ticks] (addresses 26, 27; RAM, factory 1) written to every servo; None
-        leaves it."""
+        leaves it. `patience_s`: how long [s] a device that does not answer is pinged again
+        (`ping_all`) before start fails naming it."""
         missing = self.ping_all(patience_s)
         if missing:
             raise HardwareError(f"no answer from ids {missing} on {self.link.port} at {self.link.baud} baud")
