@@ -20,7 +20,8 @@ learned commands unchanged): what the forward model's Jacobian error costs. `--p
 on at the rod's sub-step S of row --put (of 6 on the twin: dt / time_step), as the graph's does at any instant
 within a row (tests/data/twin_learning_record.npz: 1.60 / 0.90 / 0.31 at S 0, 1.49 / 0.66 / 0.32 at 2, 2.26 /
 0.69 / 0.42 at 4, detected a sample later). Largest error per axis from 5 rows
-after the detection [% L], against the path's points, beside the replay's own without a load.
+after the detection [% L], against the path's points, beside the replay's own without a load, and from the
+fixed row 7 after the load (a detection sooner or later moves the first figure's first row with it).
 """
 from __future__ import annotations
 
