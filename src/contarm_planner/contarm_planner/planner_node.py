@@ -26,6 +26,7 @@ import numpy as np
 import rclpy.duration
 import rclpy.time
 from contarm_common.realtime import FIFO_PRIORITY_MAX, CollectionPauses, normal_scheduling, request_fifo_priority
+from contarm_common.ros.helper_thread import HelperNodeThread
 from contarm_common.ros.node_main import log_at_severity, run_node
 from contarm_common.ros.params import DYNAMIC, ParameterError, declare_validated
 from geometry_msgs.msg import Point, PointStamped, PoseStamped, Vector3
@@ -123,53 +124,21 @@ def _unreachable_text(message: str, points: np.ndarray, names, what: str) -> str
     return f"unreachable: the {name} {where}: {message}"
 
 
-class MeasurementListener:
-    """ee_position on a node and a single-threaded executor of its own, in a thread of its own.
+class MeasurementListener(HelperNodeThread):
+    """ee_position on a helper node with a single-threaded executor of its own, in a thread of its own
+    (contarm_common.ros.helper_thread), started at once.
 
     The planner's MultiThreadedExecutor (threads for the long track_path goal, the services and the
     re-plans) dispatched a subscription's callback 30-60 ms late at the median and up to 2 s late
     (measured: a lockstep arm's answer waited for 33 ms median, 330 ms p90; 1.4 ms with a
     SingleThreadedExecutor), which made every point of a measurement-paced goal wait that long and
-    a clock-paced goal miss its measurements. The helper node takes no global arguments (a launch
-    file's `__node:=` would otherwise rename it too) and subscribes the planner's resolved topic."""
+    a clock-paced goal miss its measurements; a sample handled late is a point without a measurement
+    at its deadline, hence the priority. `topic`: the planner's resolved name."""
 
     def __init__(self, owner: Node, topic: str, callback, qos, priority: int = 0) -> None:
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.node = rclpy.create_node(f"{owner.get_name()}_measurements", namespace=owner.get_namespace(),
-                                      use_global_arguments=False, context=owner.context)
+        super().__init__(owner, "measurements", "ee_position listener", priority)
         self.node.create_subscription(PointStamped, topic, callback, qos)
-        self.executor = SingleThreadedExecutor(context=owner.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self.priority = priority
-        self.thread = threading.Thread(target=self._spin, name="measurements", daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException, ShutdownException
-
-        # a sample handled late is a point without a measurement at its deadline
-        realtime, scheduling = request_fifo_priority(self.priority, inherited=False)
-        log = self.node.get_logger()
-        (log.warning if self.priority and not realtime else log.info)(f"ee_position listener: {scheduling}")
-
-        while not self._stop.is_set() and self.node.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except (ShutdownException, ExternalShutdownException):
-                return   # the process's shutdown: nothing left to listen to
-            except Exception as error:  # noqa: BLE001 (one bad callback must not end the listening)
-                self.node.get_logger().error(f"ee_position callback failed: {error!r}")
-
-    def close(self) -> None:
-        """Stop the thread and wait for it before the executor and the node go: a node destroyed under a
-        thread still waiting on it aborted the process on Ctrl-C ("terminate called without an active
-        exception", exit -6), once in a launch test."""
-        self._stop.set()
-        self.thread.join(timeout=2.0)
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
+        self.start()
 
 
 class PlannerNode(Node):

@@ -49,6 +49,7 @@ import numpy as np
 from contarm_common.arm import ConfigError, load_config
 from contarm_common.command_age import JUDGEMENTS, CommandAgeGate, CommandSchedule, sample_instants
 from contarm_common.commands import CommandError, in_arm_order
+from contarm_common.ros.helper_thread import HelperNodeThread
 from contarm_common.ros.node_main import run_node
 from contarm_common.ros.params import DYNAMIC, EMPTY_DOUBLES, ParameterError, declare_validated
 from contarm_common.servo import ServoModel
@@ -228,8 +229,11 @@ class CosseratNode(Node):
         # rclpy takes the ready timers first: the next instant went without it and it acted a sample after its
         # stamp ("came after it" below), on the twin's and the vision graph's load runs at the first
         # compensation command after the detection.
-        self._sampler = None if self.lockstep else _ClockThread(self, self.dt, self._on_clock)
-        self.timer = None if self._sampler is None else self._sampler.timer
+        self._sampler = None
+        self.timer = None
+        if not self.lockstep:
+            self._sampler = HelperNodeThread(self, "clock", "clock", start_parameter_services=False)
+            self.timer = self._sampler.node.create_timer(self.dt, self._on_clock)
         self.get_logger().info(
             f"simulating {self.config.name} ({len(self.names)} tendons, L = {self.config.length:.3f} m) "
             f"at {p['rate']:g} Hz" + (" (lockstep: one sample per command)" if self.lockstep else "")
@@ -479,48 +483,6 @@ class CosseratNode(Node):
         if self._sampler is not None:
             self._sampler.close()
         super().destroy_node()
-
-
-class _ClockThread:
-    """A timer calling `callback` every `period` [s] on a helper node of `owner`'s (`<name>_clock`, no
-    global arguments: a launch file's `__node:=` renames the owner alone), spun by a single-threaded
-    executor of its own in a thread of its own: the owner's executor stays free for its inputs."""
-
-    def __init__(self, owner: Node, period: float, callback) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.node = rclpy.create_node(f"{owner.get_name()}_clock", namespace=owner.get_namespace(),
-                                      use_global_arguments=False, context=owner.context,
-                                      start_parameter_services=False)
-        self.timer = self.node.create_timer(period, callback)
-        self.executor = SingleThreadedExecutor(context=owner.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, name="clock", daemon=True)
-
-    def start(self) -> None:
-        self.thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException, ShutdownException
-
-        while not self._stop.is_set() and self.node.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except (ShutdownException, ExternalShutdownException):
-                return
-            except Exception as error:  # noqa: BLE001 (one failed sample must not stop the clock)
-                self.node.get_logger().error(f"sample failed: {error!r}")
-
-    def close(self) -> None:
-        """Stop the thread and wait for it before the executor and the node go (a node destroyed under a
-        thread still waiting on it can abort the process)."""
-        self._stop.set()
-        if self.thread.is_alive():
-            self.thread.join(timeout=2.0)
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
 
 
 def main(args=None) -> int:
