@@ -3,12 +3,14 @@ and positions, the watchdog holds and homes, shutdown goes home with the torque 
 reported while it keeps publishing, and a missing servo stops it at start with one line."""
 from __future__ import annotations
 
+import os
 import subprocess
 import time
 
 import numpy as np
 import pytest
 import rclpy.duration
+import rclpy.time
 from contarm_hw.link import SerialLink
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ros_harness import fifo_permitted, reliable
@@ -48,14 +50,19 @@ def test_commands_watchdog_and_shutdown(processes, probe):
     diagnostics = probe.collector(DiagnosticArray, "diagnostics", reliable())
     node = processes.start_node("contarm_hw", "roboarm_node", label="roboarm", params={"port": port, **FAST})
     node.wait_for_log("driving 6 servos")
-    # the cycle's thread (the node's main thread: the spin) under SCHED_FIFO 50 where that is permitted, as
-    # util-linux's chrt reads it from the kernel; else the node's warning says it runs at normal priority
-    scheduling = subprocess.run(["chrt", "-p", str(node.pid)], capture_output=True, text=True, check=True).stdout
+    # the cycle's thread (a thread of its own) under SCHED_FIFO 50 where that is permitted, the main thread
+    # (the executor's spin: commands, services) at normal priority, as util-linux's chrt reads them from the
+    # kernel; else the node's warning says the cycle runs at normal priority
+    node.wait_for_log("scheduling: ")
+    policies = {int(tid): subprocess.run(["chrt", "-p", tid], capture_output=True, text=True, check=True).stdout
+                for tid in os.listdir(f"/proc/{node.pid}/task")}
+    assert "SCHED_OTHER" in policies[node.pid], policies[node.pid]
+    fifo = [tid for tid, text in policies.items() if "SCHED_FIFO" in text]
     if fifo_permitted():
-        assert "SCHED_FIFO" in scheduling and "priority: 50" in scheduling, scheduling
+        assert len(fifo) == 1 and "priority: 50" in policies[fifo[0]], policies
         node.wait_for_log("scheduling: SCHED_FIFO priority 50")
     else:
-        assert "SCHED_OTHER" in scheduling, scheduling
+        assert not fifo, policies
         node.wait_for_log("not permitted")
     probe.spin_until(lambda: len(states) > 3 and diagnostics, 10.0, "actuator_state and diagnostics")
     # started where the servos were: no jump (520 ticks -> +0.10 rad from home 500)
@@ -311,6 +318,94 @@ def test_a_command_stamped_ahead_acts_from_the_first_cycle_at_or_after_its_stamp
         assert due - 0.01 <= first <= due + 0.15, first - due   # 10 ms: the two clocks read apart
     finally:
         server.close()
+
+
+
+def _stamp_s(header) -> float:
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def test_a_state_stamped_at_or_after_a_command_shows_it_however_the_stamp_falls_in_the_cycle(processes, probe):
+    """DESIGN.md, "Stamps": a measurement stamped t reflects the latest command stamped at or before t.
+    A cycle writes its goals and then reads; its actuator_state is stamped with the reads' middle. Each
+    command here is stamped between a cycle's start and that instant (where the old rule, due by the
+    cycle's start, wrote it a cycle later than the state stamped after it): its goal must be on the wire
+    before the reads of the first state stamped at or after it, and not before the reads of the last
+    state stamped more than a cycle before it."""
+    server = _in_process_bus(start_position=500.0)
+    try:
+        rate = 50.0
+        dt = 1.0 / rate
+        states = probe.collector(JointState, "actuator_state", reliable())
+        processes.start_node("contarm_hw", "roboarm_node", label="roboarm",
+                             params={"port": server.port, **FAST, "rate": rate, "watchdog_hold": 5.0,
+                                     "watchdog_home": 10.0}).wait_for_log("driving")
+        pub = probe.node.create_publisher(TendonCommand, "tendon_command", reliable())
+        probe.wait_for_subscribers(pub)
+        probe.spin_until(lambda: len(states) >= 30, 10.0, "30 actuator states")
+        emulator = server.emulator
+        clock_offset = min(time.time() - time.monotonic() for _ in range(5))   # ROS stamps - monotonic
+        # where in a cycle its reads' instant lies: the cycle's first packet (servo 1's READ: no goal is
+        # written while nothing is commanded) to the state's stamp, from the bus's own arrival times
+        starts = [at for packet, at in zip(list(emulator.received), list(emulator.received_at))
+                  if packet.code == p.READ and packet.ident == 1]
+        stamps = np.array([_stamp_s(s.header) - clock_offset for s in list(states)[5:]])
+        into = [t - max(a for a in starts if a <= t) for t in stamps if any(a <= t for a in starts)]
+        offset = float(np.median(into))
+        assert offset > 0.0015, f"the reads' instant {offset * 1e3:.2f} ms into the cycle: too near its start"
+        checked = 0
+        for k in range(6):
+            last = _stamp_s(states[-1].header) - clock_offset
+            # a state instant about 0.2 s on (the cycle keeps its grid), and a stamp between its cycle's
+            # start and it
+            target = last + round(0.2 / dt) * dt
+            stamp = target - 0.5 * offset
+            goal = 510.0 + 4 * k
+            msg = TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=[goal] * 6)
+            msg.header.stamp = rclpy.time.Time(seconds=stamp + clock_offset).to_msg()
+            pub.publish(msg)
+            probe.spin_until(lambda: any(_stamp_s(s.header) - clock_offset > stamp + 2 * dt for s in list(states)),
+                             5.0, "two states after the stamp")
+            written = min(at for at, g in _goal_writes(emulator) if g == goal)
+            after = [_stamp_s(s.header) - clock_offset for s in list(states)]
+            first_after = min(t for t in after if t >= stamp)
+            # that state's reads began after the write (the reads of servo 1 that began its cycle)
+            reads_began = max(a for a in [at for packet, at in zip(list(emulator.received), list(emulator.received_at))
+                                          if packet.code == p.READ and packet.ident == 1] if a <= first_after)
+            assert written < reads_began, (f"command {k}: its goal went out {(written - first_after) * 1e3:.1f} ms "
+                                           f"after the instant of the first state stamped after it")
+            assert written > stamp - dt, f"command {k}: written {(stamp - written) * 1e3:.1f} ms before its stamp"
+            checked += 1
+        assert checked == 6
+    finally:
+        server.close()
+
+
+def test_the_cycle_keeps_its_grid_when_cycles_overrun(processes, probe):
+    """roboarm_node's cycle starts on a fixed grid (contarm_common.realtime.CycleClock): against a bus that
+    answers 1.8 ms late (a cycle of seven transactions, about 13 ms, overruns the 10 ms period) the states'
+    stamps stay on one 10 ms grid, every other instant skipped and counted, where a timer that starts the
+    next callback at once after an overrun (rclpy's) drifts by the overrun every cycle."""
+    _, port = start_emulator(processes, "--delay", "0.0018")
+    states = probe.collector(JointState, "actuator_state", reliable())
+    diagnostics = probe.collector(DiagnosticArray, "diagnostics", reliable())
+    processes.start_node("contarm_hw", "roboarm_node", label="roboarm",
+                         params={"port": port, **FAST, "rate": 100.0}).wait_for_log("driving")
+    probe.spin_until(lambda: len(states) >= 80, 15.0, "80 actuator states")
+    stamps = np.array([_stamp_s(s.header) for s in list(states)[10:]])
+    gaps = np.diff(stamps)
+    assert np.median(gaps) > 0.0155, f"median gap {np.median(gaps) * 1e3:.2f} ms: the cycles did not overrun"
+    # each stamp's place on the 10 ms grid, about the mean place (taken around the circle: no wrap at the
+    # edges): a cycle starts at its grid instant or up to late_allowed (2.5 ms) after it, and its reads'
+    # middle moves with the replies; a drifting timer's places go round the whole period
+    turn = np.exp(2j * np.pi * (stamps / 0.010 % 1.0))
+    places = np.angle(turn / np.mean(turn)) / (2 * np.pi) * 0.010
+    low, high = np.percentile(places, [2, 98])
+    assert high - low < 0.006, (f"the states' places on the 10 ms grid spread over {(high - low) * 1e3:.1f} ms: "
+                                f"{np.round(np.percentile(places, [0, 2, 25, 50, 75, 98, 100]) * 1e3, 2)} ms")
+    link = [s for d in list(diagnostics) for s in d.status if s.name == "roboarm: link"][-1]
+    skipped = {kv.key: kv.value for kv in link.values}["cycles_skipped"]
+    assert int(skipped) > 20, skipped
 
 
 def test_actuator_state_is_stamped_within_the_reads_it_shows(processes, probe):

@@ -298,7 +298,9 @@ def hardware_graph(group, config_path: Path) -> None:
     from contarm_bringup.graph import ros_args
 
     cfg = str(config_path)
-    emulator = group.start([find_executable("contarm_hw", "emulate"), "--config", cfg], "emulate")
+    # the emulated bus under SCHED_FIFO (where permitted) above roboarm_node's cycle (50), as a device
+    # answers after its return delay whatever the host's load
+    emulator = group.start([find_executable("contarm_hw", "emulate"), "--config", cfg, "--priority", "60"], "emulate")
     port = emulator.wait_for_log(r"(/dev/\S+)", 30).group(1)
     group.start([find_executable("contarm_hw", "roboarm_node"),
                  *ros_args({"port": port, "config": cfg, "rate": 100.0})], "roboarm").wait_for_log("driving", 30)

@@ -10,6 +10,7 @@ by default 95 % of each second) keeps a runaway thread from locking the machine 
 """
 from __future__ import annotations
 
+import math
 import os
 
 FIFO_PRIORITY_MAX = 99
@@ -45,6 +46,45 @@ def normal_scheduling() -> None:
     a pool's worker thread that ran a loop under SCHED_FIFO goes back to the pool as it came."""
     if hasattr(os, "sched_setscheduler"):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+
+class CycleClock:
+    """The start instants of a periodic loop on a fixed grid, `first + k * period` [s, one clock's], as
+    ros2_control's controller manager sleeps until its next iteration time: a cycle that overruns its
+    period moves none of the later ones. (rclpy's timer runs the next callback at once after an overrun
+    and keeps the lateness: a 10.5 ms callback on a 10 ms timer came every 11.1 ms, measured; roboarm_node's
+    cycle, 8-9 ms against the emulator on a loaded machine, drifted 0.45 ms a cycle, and where the arm acts
+    on a stamped command wandered across its cycles within a path.)
+
+    After a cycle, `next_start(now)` gives the instant the next one starts at: its grid instant, which may
+    have passed by at most `late_allowed` [s] (then at once: a cycle that ran a little long does not cost
+    a period); later than that, the grid instants passed are skipped (counted in `skipped`) and the next
+    is the first within `late_allowed` of now or after it."""
+
+    def __init__(self, period: float, first: float, late_allowed: float | None = None) -> None:
+        if not period > 0:
+            raise ValueError(f"period must be > 0 s, got {period}")
+        late_allowed = 0.25 * period if late_allowed is None else float(late_allowed)
+        if not 0 <= late_allowed < period:
+            raise ValueError(f"late_allowed must be in [0, period), got {late_allowed}")
+        self.period, self.first, self.late_allowed = float(period), float(first), late_allowed
+        self.index = 0        # the grid instant of the cycle that runs now (or the first, before any)
+        self.skipped = 0      # grid instants no cycle started at (the cycle before overran them)
+
+    def instant(self, index: int) -> float:
+        return self.first + index * self.period
+
+    def next_start(self, now: float) -> float:
+        """[s] when the next cycle starts, the cycle before having ended at `now`; at or before now: at once."""
+        index = self.index + 1
+        if now > self.instant(index) + self.late_allowed:
+            # the first grid instant no more than late_allowed before now (round up from now - late_allowed)
+            later = math.ceil((now - self.late_allowed - self.first) / self.period - 1e-9)
+            self.skipped += later - index
+            index = later
+        self.index = index
+        return self.instant(index)
 
 
 # -- the garbage collector -----------------------------------------------------------------------------

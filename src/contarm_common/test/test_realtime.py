@@ -5,6 +5,7 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from contarm_common.realtime import request_fifo_priority
@@ -151,3 +152,49 @@ def test_no_collection_says_so():
     finally:
         gc.enable()
     assert pauses.summary() == "no garbage collections"
+
+
+# -- CycleClock: a loop's start instants on a fixed grid --------------------------------------------------
+
+def test_a_cycle_clock_keeps_its_grid_through_overruns_and_skips_what_it_missed():
+    from contarm_common.realtime import CycleClock
+
+    clock = CycleClock(0.010, first=0.0)            # late_allowed: a quarter period, 2.5 ms
+    assert clock.next_start(0.004) == pytest.approx(0.010)       # ended early: wait for the grid
+    assert clock.next_start(0.0223) == pytest.approx(0.020)      # 2.3 ms past 20 ms: at once, on its instant
+    assert clock.skipped == 0
+    assert clock.next_start(0.0381) == pytest.approx(0.040)      # 8.1 ms past 30 ms: 30 skipped
+    assert clock.skipped == 1
+    assert clock.next_start(0.0626) == pytest.approx(0.070)      # 50 and 60 (2.6 ms past) skipped
+    assert clock.skipped == 3
+    assert clock.index == 7
+
+
+def test_a_loop_on_a_cycle_clock_starts_every_cycle_on_the_grid_where_a_timer_would_drift():
+    """Cycles of 6-13 ms on a 10 ms period (roboarm_node's against the emulator on a loaded machine): every
+    start within late_allowed after a grid instant, however many overran; rclpy's timer, which starts the
+    next at once after an overrun, drifts by the overruns (its mean period the mean of max(duration, period))."""
+    from contarm_common.realtime import CycleClock
+
+    rng = np.random.default_rng(3)
+    durations = rng.uniform(0.006, 0.013, 2000)
+    clock = CycleClock(0.010, first=1.0)
+    start, starts = 1.0, []
+    for duration in durations:
+        starts.append(start)
+        start = max(clock.next_start(start + duration), start + duration)   # never before the cycle ended
+    offsets = (np.array(starts) - 1.0) / 0.010
+    late = (offsets - np.floor(offsets + 1e-9)) * 0.010
+    assert np.all(late <= 0.0025 + 1e-9)
+    assert clock.skipped > 0
+    assert np.all(np.diff(starts) > 0)
+    timer_period = np.mean(np.maximum(durations, 0.010))          # the drifting timer's, for contrast
+    assert timer_period > 0.0104
+
+
+@pytest.mark.parametrize("period, late_allowed", [(0.0, None), (-1.0, None), (0.01, 0.01), (0.01, -0.001)])
+def test_a_cycle_clock_refuses_a_period_or_lateness_that_cannot_be(period, late_allowed):
+    from contarm_common.realtime import CycleClock
+
+    with pytest.raises(ValueError):
+        CycleClock(period, first=0.0, late_allowed=late_allowed)

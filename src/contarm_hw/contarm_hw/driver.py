@@ -205,14 +205,28 @@ class RoboArmDriver:
         return decision, self.write_goals(self.goals)
 
     def cycle(self, requested: np.ndarray | None) -> CycleResult:
-        """One control cycle: safety-checked goals out (if any), servo states and tensions in."""
+        """One control cycle: safety-checked goals out (if any), servo states and tensions in
+        (write_cycle, read_state, take_readings, which a caller sharing the driver between threads runs
+        apart: the reads need no other lock than the link's)."""
+        decision, write_seconds = self.write_cycle(requested)
+        return self.take_readings(self.read_state(), decision, write_seconds)
+
+    def write_cycle(self, requested: np.ndarray | None) -> tuple[Decision | None, float]:
+        """A cycle's goals out, safety-checked: (decision, seconds the write took); (None, 0) holding."""
         if requested is None and self.tensions is not None and np.any(self.tensions > self.safety.tension_max):
             requested = self.goals.copy()  # holding, but a tendon is over its maximum: the safety loosens it
-        decision, write_seconds = self.command(requested) if requested is not None else (None, 0.0)
+        return self.command(requested) if requested is not None else (None, 0.0)
+
+    def read_state(self) -> CycleResult:
+        """A cycle's reads, the servos' states and the tensions, with their span; the driver unchanged."""
         read_started = time.monotonic()
         servos = [self.read_servo(i) for i in self.ids]
         tensions = self.read_tensions()
-        read_finished = time.monotonic()
+        return CycleResult(None, servos, tensions, 0.0, [], read_started, time.monotonic())
+
+    def take_readings(self, result: CycleResult, decision: Decision | None, write_seconds: float) -> CycleResult:
+        """The reads taken in: the tensions the safety judges by, a servo that reports an alarm stopped."""
+        servos, tensions = result.servos, result.tensions
         if tensions is not None:
             self.tensions = tensions
         new_alarms = []
@@ -221,4 +235,5 @@ class RoboArmDriver:
                 self.alarmed.add(k)
                 self.goals[k] = reading.position if np.isfinite(reading.position) else self.goals[k]
                 new_alarms.append(k)
-        return CycleResult(decision, servos, tensions, write_seconds, new_alarms, read_started, read_finished)
+        return CycleResult(decision, servos, tensions, write_seconds, new_alarms, result.read_started,
+                           result.read_finished)

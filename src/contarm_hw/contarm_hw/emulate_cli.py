@@ -3,6 +3,7 @@
     emulate --config roboarm                       # prints the port, e.g. /dev/pts/7
     emulate --corrupt 0.1 --drop 0.01 --stalled 3  # fault injection
     emulate --stiffness 2600,2000,2000,2000,2000,2000   # a real spring stiffer than the config's
+    emulate --priority 60                          # the bus served under SCHED_FIFO, as a device answers
     roboarm_node --ros-args -p port:=/dev/pts/7
 
 Runs until Ctrl-C or SIGTERM; prints the bus statistics on exit.
@@ -14,6 +15,7 @@ import sys
 import threading
 
 from contarm_common.cli import OneLineParser
+from contarm_common.realtime import FIFO_PRIORITY_MAX, request_fifo_priority
 from contarm_common.servo import SERVO_HOME_TICKS
 
 from contarm_hw.control_table import LOADCELL_DEFAULT_ID
@@ -45,10 +47,17 @@ def parse_args(argv):
                         "(default: the config's tendon_stiffness for all)")
     p.add_argument("--overload", default="", help="servo ids reporting overload")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--priority", type=int, default=0,
+                   help="SCHED_FIFO priority of the thread that serves the bus (1..99; 0: normal scheduling). A "
+                        "device answers after its return delay whatever the host's load; an emulator scheduled "
+                        "as any other process answers as late as the machine makes it (a 100 Hz roboarm_node "
+                        "cycle took 7.4-8.4 ms median against it on a loaded 2-core machine, 6.1-7.0 at 60)")
     args = p.parse_args(argv)
     for name in ("drop", "corrupt"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             p.error(f"--{name} must be a probability in [0, 1]")
+    if not 0 <= args.priority <= FIFO_PRIORITY_MAX:
+        p.error(f"--priority must be in 0..{FIFO_PRIORITY_MAX}")
     if args.delay < 0 or args.boot_time < 0 or args.baud <= 0 or args.overload_time <= 0:
         p.error("--delay and --boot-time must be >= 0, --baud and --overload-time > 0")
     try:
@@ -82,6 +91,10 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f"emulate: {error}", file=sys.stderr)
         return 2
+    if args.priority:
+        # the serving thread, started next, inherits it
+        realtime, scheduling = request_fifo_priority(args.priority)
+        print(f"emulate: {scheduling}", file=sys.stderr, flush=True)
     server = PtyServer(emulator).start()
     print(server.port, flush=True)
     stop = threading.Event()

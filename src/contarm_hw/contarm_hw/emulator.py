@@ -35,6 +35,7 @@ answering, stalled servos, and overload.
 from __future__ import annotations
 
 import contextlib
+from collections import deque
 import fcntl
 import math
 import os
@@ -59,6 +60,7 @@ STALL_RISE_S = 0.2             # [s] a blocked servo's load climbs to its torque
 # [s] the servo's position loop (assumed: the e-Manual gives none; the horn moves at most 1.2 ticks in it at
 # 59 rpm): the horn stops in the period it comes within the margin, however long since the host's last packet
 CONTROL_PERIOD_S = 0.001
+HISTORY = 20_000               # packets (and writes per servo) kept for tests: 25 s of a 100 Hz cycle
 
 
 def travel_until_stopped(distance: float, margin: float, rate: float, dt: float) -> float:
@@ -117,7 +119,7 @@ class EmulatedServo:
         self.overload_time = float(overload_time)   # [s] at the torque limit before the overload error
         self.stall_load = 0.0     # fraction of full torque a blocked servo pushes with
         self.stalled_for = 0.0    # [s] at its torque limit
-        self.writes: list[tuple[int, bytes]] = []  # (address, data) applied, for tests
+        self.writes: deque[tuple[int, bytes]] = deque(maxlen=HISTORY)  # (address, data) applied, for tests
         self.registered: tuple[int, bytes] | None = None  # a REG_WRITE waiting for ACTION
 
     @property
@@ -284,8 +286,11 @@ class BusEmulator:
         self.tension_max = act.tension_max
         self.overload_tension = overload_tension or 1.5 * self.tension_max
         self.parser = p.PacketParser(keep_bad=True)
-        self.received: list[p.Packet] = []
-        self.received_at: list[float] = []     # [s] time.monotonic() each packet was taken off the line
+        # the latest packets, for tests: bounded, as a process that serves a bus for minutes must not grow
+        # (unbounded, the lists' tens of thousands of packets made each of the cyclic collector's full passes
+        # longer, and the replies late, as the demo's hardware path went on)
+        self.received: deque[p.Packet] = deque(maxlen=HISTORY)
+        self.received_at: deque[float] = deque(maxlen=HISTORY)   # [s] time.monotonic() each was taken off the line
         self._lock = threading.Lock()
         self._last = time.monotonic()
         self._answers_from = self._last + self.faults.boot_time   # [s, time.monotonic()] powered up

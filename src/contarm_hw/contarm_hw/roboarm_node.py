@@ -19,10 +19,14 @@ margin the horn stops anywhere within it of its goal, on the side it came from,
 and repeated commands leave the tendons a tick or two apart (10 mN a tick at the
 RoboArm's springs, several mm at the two-section tip).
 
-Scheduling: the cycle's thread asks for SCHED_FIFO at `thread_priority` (default 50, as
-ros2_control's controller manager; 0: normal scheduling), so that the machine's other work does not
-make it late (contarm_common.realtime); where that is not permitted the node says so and runs at
-normal priority.
+Scheduling: the cycle runs in a thread of its own, on a fixed grid of start instants (every
+1/`rate` from the first, as ros2_control's controller manager; contarm_common.realtime.CycleClock): a
+cycle that overruns its period moves none of the later ones, the next starts at once if its instant
+passed by at most a quarter period and otherwise the instants passed are skipped (`cycles_skipped` in
+the diagnostics). The thread asks for SCHED_FIFO at `thread_priority` (default 50, as ros2_control's
+controller manager; 0: normal scheduling), so that the machine's other work does not make it late;
+where that is not permitted the node says so and runs at normal priority. The executor's thread
+(commands, the reset service) stays at normal priority; the bus is one device at a time (a lock).
 
 Step limit: a goal moves at most `max_step` ticks per cycle period (1/`rate`)
 of time, however fast commands come (a command is written on arrival with the
@@ -35,20 +39,30 @@ its stamp, which needs synchronised clocks across machines, or by
 `command_age_by:=arrival`, contarm_common/command_age.py). The subscription
 keeps one command (reliable, depth 1): after an outage only the newest queued
 command can arrive, and it too is judged by its age. A command stamped ahead
-(judged by stamp) waits and acts from the first cycle at or after its stamp
-(DESIGN.md, "Stamps"; contarm_common.command_age.CommandSchedule).
+(judged by stamp) waits and acts from the first cycle whose sample instant is
+at or after its stamp (DESIGN.md, "Stamps"; contarm_common.command_age.CommandSchedule):
+a cycle writes its goals first and then reads, and `actuator_state` is stamped
+with the reads' middle, so a cycle writes the commands stamped up to the instant
+its reads will stand for (its start plus the last cycle's offset from start to
+that instant) and the state it publishes shows every command stamped at or
+before its stamp. (Judged at the cycle's start instead, a command stamped
+between the start and the reads' instant acted a cycle later than the state
+stamped after it said; the planner, sending mid-way between the states' stamps,
+then sent onto the cycles' starts, and which cycle acted on a command came down
+to jitter: 10 ms, 2 mm of the 100 mm circle, from run to run.)
 """
 from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
 from collections import deque
 
 import numpy as np
 from contarm_common.command_age import JUDGEMENTS, CommandAgeGate, CommandSchedule
 from contarm_common.commands import CommandError, in_arm_order
-from contarm_common.realtime import FIFO_PRIORITY_MAX, request_fifo_priority
+from contarm_common.realtime import FIFO_PRIORITY_MAX, CycleClock, request_fifo_priority
 from contarm_common.ros.node_main import log_at_severity, run_node
 from contarm_common.ros.params import ParameterError, declare_validated
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -142,6 +156,11 @@ class RoboArmNode(Node):
             "thread_priority": (50, "SCHED_FIFO priority of the cycle's thread (as ros2_control's controller "
                                 "manager: 50); 0: normal scheduling. Needs root, CAP_SYS_NICE or `ulimit -r`; "
                                 "refused, the node warns and runs at normal priority", (0, FIFO_PRIORITY_MAX)),
+            "gil_switch_interval": (0.0005, "[s] the interpreter's thread switch interval (sys.setswitchinterval, "
+                                    "for this process): how long the cycle's thread, wanting the GIL back after "
+                                    "a wait on the bus, waits at most for the executor's thread (commands, "
+                                    "services) to hand it over (Python's default: 5 ms, half a 100 Hz cycle)",
+                                    (1e-5, 0.1)),
         })
         if params["watchdog_hold"] > params["watchdog_home"]:
             raise ParameterError("parameter 'watchdog_hold' must not exceed 'watchdog_home'")
@@ -155,6 +174,7 @@ class RoboArmNode(Node):
         except ValueError as error:
             raise ParameterError(str(error)) from None
         self.p = params
+        sys.setswitchinterval(params["gil_switch_interval"])
         self.names = self.config.tendon_names
         self.dt = 1.0 / params["rate"]
         try:
@@ -192,16 +212,38 @@ class RoboArmNode(Node):
         self.event_pub = self.create_publisher(ArmEvent, "events", reliable)
         self.create_subscription(TendonCommand, "tendon_command", self._on_command, newest_command)
         self.create_service(Trigger, "~/reset_alarms", self._reset_alarms)
-        self.timer = self.create_timer(self.dt, self._cycle)
-        # the cycle runs in this thread (contarm_common.ros.node_main spins the node here): on a busy
-        # machine a normally scheduled cycle came every 10-17 ms for 10 ms asked, and a servo goal a
-        # cycle late moved the tip by millimetres where a command steps fast
-        self.realtime, scheduling = request_fifo_priority(params["thread_priority"])
-        if params["thread_priority"] and not self.realtime:
-            self.get_logger().warning(scheduling)
-        self.get_logger().info(f"scheduling: {scheduling}")
+        # the bus, the goals and the schedule: the cycle's thread and the executor's (commands, the service)
+        self._lock = threading.RLock()
+        self.read_offset = 0.0     # [s] the last cycle's start to its reads' instant (actuator_state's stamp)
+        self.clock = CycleClock(self.dt, time.monotonic() + self.dt)
+        self._stop = threading.Event()
+        # the cycle in a thread of its own, not on a timer of the executor: rclpy's executor takes ready
+        # timers before ready subscriptions and starts a timer's next call at once after an overrun, so
+        # the cycle drifted (0.45 ms a cycle on a loaded machine) and a command that came during one
+        # waited behind the next; on a busy machine a normally scheduled cycle came every 10-17 ms for
+        # 10 ms asked, and a servo goal a cycle late moved the tip by millimetres where a command steps fast
+        self._scheduling = threading.Event()
+        self.cycle_thread = threading.Thread(target=self._run_cycles, name="roboarm_cycle", daemon=True)
+        self.cycle_thread.start()
+        self._scheduling.wait(5.0)
         self.get_logger().info(f"driving {n} servos {params['servo_ids']} and load cells {params['loadcell_id']} on "
                                f"{params['port']} at {params['baud']} baud, {params['rate']:g} Hz")
+
+    def _run_cycles(self) -> None:
+        """The cycle's thread: SCHED_FIFO where permitted, one cycle per instant of the clock's grid."""
+        self.realtime, scheduling = request_fifo_priority(self.p["thread_priority"])
+        (self.get_logger().warning if self.p["thread_priority"] and not self.realtime
+         else self.get_logger().info)(f"scheduling: {scheduling}")
+        self._scheduling.set()
+        start = self.clock.instant(0)
+        while not self._stop.wait(max(0.0, start - time.monotonic())):
+            try:
+                self._cycle()
+            except RCLError:
+                return      # the context shut down under the cycle (the process is ending)
+            except Exception as error:  # noqa: BLE001 (a failed cycle must not end the arm's cycles)
+                self.get_logger().error(f"cycle failed: {error!r}")
+            start = self.clock.next_start(time.monotonic())
 
     # -- commands ----------------------------------------------------------------------------
     def _event(self, kind: int, severity: int, message: str, values=(), indices=()) -> None:
@@ -218,6 +260,10 @@ class RoboArmNode(Node):
 
     def _on_command(self, msg: TendonCommand) -> None:
         arrived = time.perf_counter()
+        with self._lock:
+            self._handle_command(msg, arrived)
+
+    def _handle_command(self, msg: TendonCommand, arrived: float) -> None:
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         verdict = self.age_gate.judge(stamp, self.get_clock().now().nanoseconds * 1e-9)
         if verdict.stale:
@@ -290,22 +336,42 @@ class RoboArmNode(Node):
         return self.tension_loop.goals(base, self.target_tensions, tensions)
 
     def _cycle(self) -> None:
-        due = self.schedule.due(self.get_clock().now().nanoseconds * 1e-9)
-        if due is not None:
-            self._apply(*due, time.perf_counter())
+        """One cycle: the goals out, the reads in, the state published. The goals' part and the readings'
+        are under the node's lock; the reads between them are not (a servo command arriving meanwhile is
+        written between two of their transactions: the link's lock)."""
+        started = time.monotonic()
+        with self._lock:
+            # the commands due by the instant this cycle's reads will stand for (what its actuator_state is
+            # stamped with), so that the state shows every command stamped at or before its stamp
+            due = self.schedule.due(self.get_clock().now().nanoseconds * 1e-9 + self.read_offset)
+            if due is not None:
+                self._apply(*due, time.perf_counter())
+            try:
+                if not self.link_up:
+                    self.link.reconnect()
+                    self.link_up = True
+                    self._event(ArmEvent.KIND_LINK_RESTORED, ArmEvent.SEVERITY_OK, f"{self.link.port} answers again")
+                decision, write_seconds = self.driver.write_cycle(self._goals())
+            except LinkError as error:
+                return self._link_lost(error)
         try:
-            if not self.link_up:
-                self.link.reconnect()
-                self.link_up = True
-                self._event(ArmEvent.KIND_LINK_RESTORED, ArmEvent.SEVERITY_OK, f"{self.link.port} answers again")
-            result = self.driver.cycle(self._goals())
+            readings = self.driver.read_state()
         except LinkError as error:
-            if self.link_up:
-                self._event(ArmEvent.KIND_LINK_LOST, ArmEvent.SEVERITY_ERROR, f"serial link lost: {error}")
-            self.link_up = False
-            self._publish_diagnostics(None)
-            return
+            with self._lock:
+                return self._link_lost(error)
+        with self._lock:
+            self._take_readings(self.driver.take_readings(readings, decision, write_seconds), started)
+
+    def _link_lost(self, error: LinkError) -> None:
+        if self.link_up:
+            self._event(ArmEvent.KIND_LINK_LOST, ArmEvent.SEVERITY_ERROR, f"serial link lost: {error}")
+        self.link_up = False
+        self._publish_diagnostics(None)
+
+    def _take_readings(self, result, started: float) -> None:
         self.cycles += 1
+        if np.isfinite(result.read_instant):
+            self.read_offset = min(max(result.read_instant - started, 0.0), self.dt)
         if result.decision is not None and result.decision.refused:
             self._report(result.decision)
         self._report_tensions(result.decision)
@@ -320,6 +386,10 @@ class RoboArmNode(Node):
 
     def _reset_alarms(self, request, response):
         """The explicit reset an alarmed servo needs: torque limit back, torque on, if the fault is gone."""
+        with self._lock:
+            return self._reset_alarms_now(response)
+
+    def _reset_alarms_now(self, response):
         alarmed = sorted(self.driver.alarmed)
         if not alarmed:
             response.success, response.message = True, "no servo is in alarm"
@@ -397,7 +467,7 @@ class RoboArmNode(Node):
         link.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ("transactions", stats.transactions), ("timeouts", stats.timeouts), ("retries", stats.retries),
             ("bad_checksums", parser.bad_checksum), ("garbage_bytes", parser.garbage_bytes),
-            ("reconnects", stats.reconnects), ("cycles", self.cycles),
+            ("reconnects", stats.reconnects), ("cycles", self.cycles), ("cycles_skipped", self.clock.skipped),
             ("command_to_write_p99_ms", f"{np.percentile(self.command_latency, 99) * 1000:.3f}"
              if self.command_latency else "nan"))]
         array.status.append(link)
@@ -422,7 +492,8 @@ class RoboArmNode(Node):
                 self._event(ArmEvent.KIND_SHUTDOWN, ArmEvent.SEVERITY_OK, "going home, then torque off")
             except RCLError:  # SIGINT already shut the context down: the arm still goes home
                 print("roboarm_node: going home, then torque off", file=sys.stderr)
-            self.timer.cancel()
+            self._stop.set()
+            self.cycle_thread.join(timeout=2.0)
             arrived = self.driver.go_home(self.p["home_speed"], timeout=10.0)
             self.driver.torque(False)
             self.get_logger().info("home reached, torque off" if arrived else "torque off (home not reached)")

@@ -136,7 +136,7 @@ def test_one_sync_write_per_cycle_and_the_servos_move(bus):
     driver.start(5.0)
     before = len(bus.emulator.received)
     result = driver.cycle(np.array([540.0, 530.0, 520.0, 510.0, 505.0, 600.0]))
-    packets = bus.emulator.received[before:]
+    packets = list(bus.emulator.received)[before:]
     syncs = [q for q in packets if q.code == p.SYNC_WRITE]
     assert len(syncs) == 1
     address, rows = p.parse_sync_write(syncs[0].params)
