@@ -6,7 +6,9 @@
   include what the wire would cost. Sustained rate = 1 / p99 cycle time.
 - roboarm_node: a tendon_command's SYNC_WRITE written after the message arrives
   (the node measures it and reports the p99 in `diagnostics`), at 1 Mbps while
-  it cycles at 33.3 Hz, with 500 commands at 50 Hz.
+  it cycles at 33.3 Hz, with 500 commands at 50 Hz; and from its publish to its
+  goal on the wire (the bus served in this process, each SYNC_WRITE timed as it
+  comes off the line), which counts the wait before the node takes the message too.
 - roboarm_node's cycle on a busy machine: 100 Hz against the emulator, tension commands at 33 Hz, one
   busy loop per core beside it at nice 0, 20 s: the spacing of its `actuator_state` stamps (the
   instants of its reads), with the cycle's thread under SCHED_FIFO 50 (the default `thread_priority`)
@@ -55,9 +57,10 @@ def _cycles(baud: int, n: int = 300) -> dict:
 
 
 @contextlib.contextmanager
-def _roboarm_graph(node_name: str, emulator_args=(), params=None):
+def _roboarm_graph(node_name: str, emulator_args=(), params=None, port=None):
     """`emulate` on a pty and roboarm_node on it (`params` beside the port), each its own process, and a
-    probe node of this process: yields (probe, the roboarm_node process)."""
+    probe node of this process: yields (probe, the roboarm_node process). `port`: a bus already served
+    (no `emulate`)."""
     import rclpy
     from contarm_bringup.graph import ProcessGroup, ros_args
     from contarm_common.domains import use_own_domain
@@ -68,8 +71,9 @@ def _roboarm_graph(node_name: str, emulator_args=(), params=None):
     rclpy.init()
     probe = rclpy.create_node(node_name)
     try:
-        emulator = group.start([find_executable("contarm_hw", "emulate"), *emulator_args], "emulate")
-        port = emulator.wait_for_log(r"(/dev/\S+)").group(1)
+        if port is None:
+            emulator = group.start([find_executable("contarm_hw", "emulate"), *emulator_args], "emulate")
+            port = emulator.wait_for_log(r"(/dev/\S+)").group(1)
         roboarm = group.start([find_executable("contarm_hw", "roboarm_node"),
                                *ros_args({"port": port, **(params or {})})], "roboarm")
         roboarm.wait_for_log("driving")
@@ -87,7 +91,18 @@ def _node_latency() -> dict:
 
     from contarm_interfaces.msg import TendonCommand
 
-    with _roboarm_graph("hw_bench", params={"watchdog_hold": 5.0, "watchdog_home": 10.0}) as (node, _):
+    from contarm_common.arm import load_config
+    from contarm_hw import control_table as ct
+    from contarm_hw import protocol as p
+    from contarm_hw.emulator import BusEmulator, PtyServer
+
+    # the bus served here, so that each goal's SYNC_WRITE is timed on the wire against its publish
+    server = PtyServer(BusEmulator(load_config("roboarm"))).start()
+    published: list[tuple[float, int]] = []     # (time.monotonic() at publish, servo 1's goal [ticks])
+    with contextlib.ExitStack() as stack:
+        stack.callback(server.close)
+        node, _ = stack.enter_context(_roboarm_graph("hw_bench", params={"watchdog_hold": 5.0, "watchdog_home": 10.0},
+                                                     port=server.port))
         reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         diagnostics = []
         node.create_subscription(DiagnosticArray, "diagnostics", diagnostics.append, reliable)
@@ -97,6 +112,7 @@ def _node_latency() -> dict:
             rclpy.spin_once(node, timeout_sec=0.05)
         for k in range(500):
             values = [float(550 + 40 * np.sin(0.05 * k + j)) for j in range(6)]
+            published.append((time.monotonic(), int(round(values[0]))))
             pub.publish(TendonCommand(mode=TendonCommand.MODE_SERVO_POSITION, values=values))
             end = time.monotonic() + 0.02
             while time.monotonic() < end:
@@ -106,8 +122,29 @@ def _node_latency() -> dict:
             rclpy.spin_once(node, timeout_sec=0.05)
         link = [s for d in diagnostics for s in d.status if s.name == "roboarm: link"][-1]
         values = {kv.key: kv.value for kv in link.values}
-        return {"commands": 500, "command_to_write_p99_ms": float(values["command_to_write_p99_ms"]),
-                "cycles": int(values["cycles"]), "timeouts": int(values["timeouts"])}
+        emulator = server.emulator
+        writes = [(at, p.from_u16(rows[1])) for packet, at in zip(list(emulator.received), list(emulator.received_at))
+                  if packet.code == p.SYNC_WRITE for address, rows in [p.parse_sync_write(packet.params)]
+                  if address == ct.GOAL_POSITION and 1 in rows]
+    # publish -> its goal on the wire: what the node's own figure (arrival -> written) leaves out, the time
+    # the message waits to be taken (in the executor's queue behind a cycle, before the cycle had a thread
+    # of its own)
+    # a goal written within 0.1 s of its publish (the sine repeats its goals 2.5 s on: a command the node
+    # never took, its one-deep queue holding the newer, must not be matched to a later one's)
+    wire, superseded = [], 0
+    for sent, goal in published:
+        later = [at for at, written in writes if sent <= at <= sent + 0.1 and written == goal]
+        if later:
+            wire.append(later[0] - sent)
+        else:
+            superseded += 1
+    wire_ms = np.array(wire) * 1000
+    return {"commands": 500, "command_to_write_p99_ms": float(values["command_to_write_p99_ms"]),
+            "publish_to_wire_p50_ms": round(float(np.median(wire_ms)), 3),
+            "publish_to_wire_p99_ms": round(float(np.percentile(wire_ms, 99)), 3),
+            "publish_to_wire_max_ms": round(float(wire_ms.max()), 3), "commands_matched_on_the_wire": len(wire),
+            "commands_not_on_the_wire_within_100_ms": superseded,
+            "cycles": int(values["cycles"]), "timeouts": int(values["timeouts"])}
 
 
 def _cycle_under_load(priority: int, seconds: float = 20.0) -> dict:

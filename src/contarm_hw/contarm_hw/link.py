@@ -11,6 +11,7 @@ again between its reads, keep a waiting command off the bus for a whole cycle).
 """
 from __future__ import annotations
 
+import termios
 import threading
 import time
 from dataclasses import dataclass
@@ -94,7 +95,7 @@ class SerialLink:
             raise LinkError(f"{self.port} is closed")
         try:
             return action()
-        except (serial.SerialException, OSError) as error:
+        except (serial.SerialException, OSError, termios.error) as error:   # termios: a pty whose other end closed
             self.close()
             raise LinkError(f"{self.port}: {error}") from None
 

@@ -26,7 +26,9 @@ passed by at most a quarter period and otherwise the instants passed are skipped
 the diagnostics). The thread asks for SCHED_FIFO at `thread_priority` (default 50, as ros2_control's
 controller manager; 0: normal scheduling), so that the machine's other work does not make it late;
 where that is not permitted the node says so and runs at normal priority. The executor's thread
-(commands, the reset service) stays at normal priority; the bus is one device at a time (a lock).
+(commands, the reset service) asks for the same priority (at normal priority on a loaded machine a
+command stamped 10 ms ahead was taken after its stamp); the two share the bus one transaction
+attempt at a time, in turn (contarm_hw.link.TurnLock), and the node's state under a lock.
 
 Step limit: a goal moves at most `max_step` ticks per cycle period (1/`rate`)
 of time, however fast commands come (a command is written on arrival with the
@@ -43,8 +45,8 @@ command can arrive, and it too is judged by its age. A command stamped ahead
 at or after its stamp (DESIGN.md, "Stamps"; contarm_common.command_age.CommandSchedule):
 a cycle writes its goals first and then reads, and `actuator_state` is stamped
 with the reads' middle, so a cycle writes the commands stamped up to the instant
-its reads will stand for (its start plus the last cycle's offset from start to
-that instant) and the state it publishes shows every command stamped at or
+its reads will stand for (its start plus the median of the last 8 cycles' offsets
+from start to that instant) and the state it publishes shows every command stamped at or
 before its stamp. (Judged at the cycle's start instead, a command stamped
 between the start and the reads' instant acted a cycle later than the state
 stamped after it said; the planner, sending mid-way between the states' stamps,
@@ -214,7 +216,9 @@ class RoboArmNode(Node):
         self.create_service(Trigger, "~/reset_alarms", self._reset_alarms)
         # the bus, the goals and the schedule: the cycle's thread and the executor's (commands, the service)
         self._lock = threading.RLock()
-        self.read_offset = 0.0     # [s] the last cycle's start to its reads' instant (actuator_state's stamp)
+        # [s] a cycle's start to its reads' instant (actuator_state's stamp): the median of the last cycles'
+        self.read_offsets: deque[float] = deque(maxlen=8)
+        self.read_offset = 0.0
         self.clock = CycleClock(self.dt, time.monotonic() + self.dt)
         self._stop = threading.Event()
         # the cycle in a thread of its own, not on a timer of the executor: rclpy's executor takes ready
@@ -222,6 +226,10 @@ class RoboArmNode(Node):
         # the cycle drifted (0.45 ms a cycle on a loaded machine) and a command that came during one
         # waited behind the next; on a busy machine a normally scheduled cycle came every 10-17 ms for
         # 10 ms asked, and a servo goal a cycle late moved the tip by millimetres where a command steps fast
+        # the executor's thread too (this one: contarm_common.ros.node_main spins the node here): at normal
+        # priority on a loaded machine a command stamped 10 ms ahead was taken after its stamp, and acted a
+        # cycle late, for a quarter of a path at a time
+        self.realtime, scheduling = request_fifo_priority(params["thread_priority"])
         self._scheduling = threading.Event()
         self.cycle_thread = threading.Thread(target=self._run_cycles, name="roboarm_cycle", daemon=True)
         self.cycle_thread.start()
@@ -231,6 +239,7 @@ class RoboArmNode(Node):
 
     def _run_cycles(self) -> None:
         """The cycle's thread: SCHED_FIFO where permitted, one cycle per instant of the clock's grid."""
+        # the priority the node's thread got (inherited) or, where that was refused, asked again and logged
         self.realtime, scheduling = request_fifo_priority(self.p["thread_priority"])
         (self.get_logger().warning if self.p["thread_priority"] and not self.realtime
          else self.get_logger().info)(f"scheduling: {scheduling}")
@@ -371,7 +380,8 @@ class RoboArmNode(Node):
     def _take_readings(self, result, started: float) -> None:
         self.cycles += 1
         if np.isfinite(result.read_instant):
-            self.read_offset = min(max(result.read_instant - started, 0.0), self.dt)
+            self.read_offsets.append(min(max(result.read_instant - started, 0.0), self.dt))
+            self.read_offset = float(np.median(self.read_offsets))
         if result.decision is not None and result.decision.refused:
             self._report(result.decision)
         self._report_tensions(result.decision)
