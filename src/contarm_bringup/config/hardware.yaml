@@ -18,3 +18,4 @@
   ros__parameters:
     pace: clock               # the real arm does not wait
     ik_sequence: true
+    load_watch_patience: 0.15  # [s] ee_position from the cameras comes about 2 rows after its command

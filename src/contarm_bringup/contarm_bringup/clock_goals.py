@@ -71,6 +71,11 @@ CLOCK_PLANNER = {"pace": "clock", "load_consecutive": 1}
 # ended. On one sample, two runs of the vision graph: no event in 12 watched runs without a load, the load
 # told 6 samples after it, 3.87-3.94 % L in x from 5 after (4.44-4.49 over the whole run); on two, three runs:
 # told 7 after, 5.12-6.00 (5.46-6.29).
+# with vision the load watch waits for a row's sample up to 0.15 s after the row's interval: the cameras'
+# samples come 60 ms after their command's stamp (median; p99 109, max 160 ms in a vision graph run), and
+# given up 3 rows on (planner_node's default) 5 % of rows went unseen by the watch; in one run of
+# 2026-12-25 (15:20) 24 rows in a row while the load swung the tip 60 mm off (detected after 25)
+VISION_PLANNER = {"load_watch_patience": 0.15}
 CONTACT_LOAD_ALLOWED_ERROR = 0.1   # [m] during the contact run: no load detection
 CONTACT_REST = 3.0                 # [s] before it: the twin's 1.3 Hz mode (zeta ~0.1) rings down
 PLANNER_LOAD_ALLOWED_ERROR = 0.003   # [m] tracking_graph.PLANNER_PARAMS', restored after
@@ -370,6 +375,7 @@ def run_graph(which: str, out: Path, config_path: Path, models: Path, case: dict
             # a frame sent over UDP in fragments is lost with any one of them (29 of 100 points had no
             # position without the project's profile); README "Large images over Fast DDS"
             saved_env = use_large_image_profile()
+            planner = {**planner, **VISION_PLANNER}
             group.start([find_executable("contarm_vision", "stereo_node"),
                          *ros_args({"calibration": str(calibration)})], "stereo")
             start_graph(group, config_path, models, out,

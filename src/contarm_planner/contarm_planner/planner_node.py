@@ -241,6 +241,15 @@ class PlannerNode(Node):
                                   "offset: the paper's dT = T_sent - IK(X_real) added once",
                                   lambda v: v in LOAD_COMPENSATIONS or f"must be one of {LOAD_COMPENSATIONS}", DYNAMIC),
             "load_consecutive": (3, "samples in a row above the allowed error to detect a load", (1, 1000)),
+            "load_watch_patience": (0.0, "clock pace: how long after a row's interval (its next command's stamp) the "
+                                    "load watch still waits for the row's sample before it counts the row as "
+                                    "missing [s], at least until 1-2 rows on (0: just that); the rows after it wait "
+                                    "behind it (the watch sees them in order). Set it to cover the measurement's "
+                                    "latency: with the simulated cameras a row's sample comes 60 ms after its "
+                                    "command's stamp (median; p99 109, max 160: their 50 ms and stereo_node's "
+                                    "work) and given up 3 rows on, about 50 ms after the interval, 5 % of rows "
+                                    "went unseen by the watch, once 24 in a row while a load swung the tip 60 mm "
+                                    "off (the demo's vision graph sets 0.15)", (0.0, 2.0)),
             "contact_window": (5, "samples over which contact (no motion) is judged", (1, 1000)),
             "contact_min_motion": (0.003, "expected motion over the window that makes contact testable [m]",
                                    (1e-5, 1.0)),
@@ -1106,21 +1115,32 @@ class PlannerNode(Node):
         """Rows observed..k to the load watch, in order, their events published: a row without a
         measurement at its deadline gets the sample stamped in its interval if that came since (the
         dynamic twin's samples arrive late by a few ms when a load slows its solve; the row goes into
-        `filled_late`); a row still without one `waiting` rows before k is observed as missing (called at
-        row k's deadline: 1, a sample later; right after row k's command, a row earlier: 2). Returns the
-        rows seen so far."""
+        `filled_late`); a row still without one `waiting` rows before k (called at row k's deadline: 1, a
+        sample later; right after row k's command, a row earlier: 2) and `load_watch_patience` after its
+        interval is observed as missing. Returns the rows seen so far."""
+        now_ns = self.get_clock().now().nanoseconds
+        patience_ns = int(self.p["load_watch_patience"] * 1e9)
         with self._position_cv:
             log = list(self._measurement_log[-3 * (k + 2 - observed) - 3:]) if self._measurement_log else []
         stamps = self._point_stamps
         filled_late.update(fill_by_stamp(measured, log, stamps, stamps[1:], range(observed, min(k, len(stamps) - 1)),
                                          period=self._row_period_ns))
         while observed <= k:
-            if not np.all(np.isfinite(measured[observed])) and observed >= k - waiting:
+            if not np.all(np.isfinite(measured[observed])) and (
+                    observed >= k - waiting or now_ns < self._row_end_ns(observed) + patience_ns):
                 break    # its sample may still come
             for kind, message, values in watch.observe(observed, measured[observed]):
                 self._event(*TRACKING_EVENTS[kind], message, values=values)
             observed += 1
         return observed
+
+    def _row_end_ns(self, row: int) -> int:
+        """[ns] the end of a row's interval: the next command's stamp (the row's sample is the last stamped
+        before it), or a sample time after the row's own."""
+        stamps = self._point_stamps
+        if row + 1 < len(stamps):
+            return stamps[row + 1]
+        return stamps[row] + (self._row_period_ns or 0)
 
     def _load_watch(self, learner: IterativeLearning, expected: np.ndarray, change: np.ndarray,
                     repeatability: float, carried=None) -> LoadOnRepeatedRun | None:
