@@ -1125,13 +1125,12 @@ class PlannerNode(Node):
         stamps = self._point_stamps
         filled_late.update(fill_by_stamp(measured, log, stamps, stamps[1:], range(observed, min(k, len(stamps) - 1)),
                                          period=self._row_period_ns))
-        while observed <= k:
-            if not np.all(np.isfinite(measured[observed])) and (
-                    observed >= k - waiting or now_ns < self._row_end_ns(observed) + patience_ns):
-                break    # its sample may still come
-            for kind, message, values in watch.observe(observed, measured[observed]):
+        ends = {row: self._row_end_ns(row) for row in range(observed, min(k, len(stamps) - 1) + 1)}
+        # rows beyond the first still waited for (its sample may still come) wait behind it
+        for row in range(observed, tracking.rows_to_watch(measured, observed, k, waiting, ends, now_ns, patience_ns)):
+            for kind, message, values in watch.observe(row, measured[row]):
                 self._event(*TRACKING_EVENTS[kind], message, values=values)
-            observed += 1
+            observed = row + 1
         return observed
 
     def _row_end_ns(self, row: int) -> int:

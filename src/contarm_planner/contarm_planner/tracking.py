@@ -369,6 +369,22 @@ def fill_by_stamp(measured: np.ndarray, log: list, starts, ends, rows, latest: b
     return filled
 
 
+def rows_to_watch(measured: np.ndarray, observed: int, k: int, waiting: int, row_ends_ns, now_ns: int,
+                  patience_ns: int = 0) -> int:
+    """How far the load watch, which sees rows in order, may go now: the first row from `observed` up to k
+    it must still wait for (k + 1 if none). A row with a measurement is seen; one without is waited for
+    while it is within `waiting` rows of k, or while now [ns] is less than `patience_ns` past its
+    interval's end (`row_ends_ns[row]`, the next command's stamp); after that it is seen as missing (its
+    sample, if it comes, fills the statistics only). With patience 0, waiting alone decides."""
+    row = observed
+    while row <= k:
+        if not np.all(np.isfinite(measured[row])) and (
+                row >= k - waiting or now_ns < row_ends_ns[row] + patience_ns):
+            break
+        row += 1
+    return row
+
+
 def schedule_origin(t0: float, k: int, dt: float, now: float) -> tuple[float, bool]:
     """(origin, slipped): the origin of a clock-paced schedule that sends point k at origin + k dt [s],
     given the time `now` the loop is ready to send it. More than half a sample behind, the origin moves on

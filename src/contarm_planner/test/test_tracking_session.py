@@ -267,3 +267,25 @@ def test_a_schedule_moves_on_after_a_stall_by_whole_samples():
         assert shift >= 1 and abs(shift - round(shift)) < 1e-9                 # whole samples
         assert abs(now - (origin + k * dt)) <= 0.5 * dt + 1e-12                # the late point near its slot
         assert 0.5 * dt - 1e-12 <= origin + (k + 1) * dt - now <= 1.5 * dt + 1e-12
+
+
+def test_the_load_watch_waits_for_a_late_sample_its_patience_and_then_counts_the_row_missing():
+    """rows_to_watch: rows 30 ms apart (ends at 30, 60, 90, 120 ms), row 1's sample not there. Called at row
+    3 with waiting 1: without patience row 1 (more than a row back) is given up at once and rows up to 2
+    are seen; with 150 ms of patience row 1 is waited for until 60 + 150 ms, and row 2 behind it (its sample
+    came) waits too; a row with a measurement is never waited for."""
+    ms = 1_000_000
+    nan = np.full(3, np.nan)
+    measured = np.array([[0, 0, 1.0], nan, [0, 0, 1.0], nan])
+    ends = {0: 30 * ms, 1: 60 * ms, 2: 90 * ms, 3: 120 * ms}
+    assert tracking.rows_to_watch(measured, 0, 3, 1, ends, now_ns=125 * ms) == 3           # row 3 is k's own
+    assert tracking.rows_to_watch(measured, 0, 3, 1, ends, 125 * ms, patience_ns=150 * ms) == 1
+    assert tracking.rows_to_watch(measured, 1, 3, 1, ends, 209 * ms, patience_ns=150 * ms) == 1
+    assert tracking.rows_to_watch(measured, 1, 3, 1, ends, 210 * ms, patience_ns=150 * ms) == 3
+    # the row's sample came (filled): seen whatever the patience
+    measured[1] = [0, 0, 1.0]
+    assert tracking.rows_to_watch(measured, 0, 3, 1, ends, 125 * ms, patience_ns=150 * ms) == 3
+    # waiting rows: a row within `waiting` of k is waited for even with no patience
+    measured[2] = nan
+    assert tracking.rows_to_watch(measured, 0, 3, 1, ends, 10_000 * ms) == 2
+    assert tracking.rows_to_watch(measured, 0, 4, 1, {**ends, 4: 150 * ms}, 10_000 * ms) == 3
