@@ -155,8 +155,8 @@ class RoboArmNode(Node):
             "start_patience": (2.0, "how long a device that does not answer its start-up PING is pinged again "
                                "before the node fails naming it [s] (a bus just powered answers late)",
                                (0.0, 60.0)),
-            "thread_priority": (50, "SCHED_FIFO priority of the cycle's thread (as ros2_control's controller "
-                                "manager: 50); 0: normal scheduling. Needs root, CAP_SYS_NICE or `ulimit -r`; "
+            "thread_priority": (50, "SCHED_FIFO priority of the cycle's thread and the executor's (as ros2_control's "
+                                "controller manager: 50); 0: normal scheduling. Needs root, CAP_SYS_NICE or `ulimit -r`; "
                                 "refused, the node warns and runs at normal priority", (0, FIFO_PRIORITY_MAX)),
             "gil_switch_interval": (0.0005, "[s] the interpreter's thread switch interval (sys.setswitchinterval, "
                                     "for this process): how long the cycle's thread, wanting the GIL back after "
@@ -224,11 +224,11 @@ class RoboArmNode(Node):
         # the cycle in a thread of its own, not on a timer of the executor: rclpy's executor takes ready
         # timers before ready subscriptions and starts a timer's next call at once after an overrun, so
         # the cycle drifted (0.45 ms a cycle on a loaded machine) and a command that came during one
-        # waited behind the next; on a busy machine a normally scheduled cycle came every 10-17 ms for
-        # 10 ms asked, and a servo goal a cycle late moved the tip by millimetres where a command steps fast
-        # the executor's thread too (this one: contarm_common.ros.node_main spins the node here): at normal
-        # priority on a loaded machine a command stamped 10 ms ahead was taken after its stamp, and acted a
-        # cycle late, for a quarter of a path at a time
+        # waited behind the next. Both threads under SCHED_FIFO: on a busy machine a normally scheduled
+        # cycle came every 10-17 ms for 10 ms asked (a servo goal a cycle late moved the tip by
+        # millimetres where a command steps fast), and a normally scheduled executor (this thread:
+        # contarm_common.ros.node_main spins the node here) took a command stamped 10 ms ahead after its
+        # stamp, so that it acted a cycle late, for a quarter of a path at a time
         self.realtime, scheduling = request_fifo_priority(params["thread_priority"])
         self._scheduling = threading.Event()
         self.cycle_thread = threading.Thread(target=self._run_cycles, name="roboarm_cycle", daemon=True)
